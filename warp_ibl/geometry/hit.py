@@ -1,0 +1,47 @@
+"""The surface hit record every geometry kind returns, and robust secondary-ray origins."""
+
+import warp as wp
+
+# A miss is reported as t = T_MISS (any t >= the query's t_max counts as a miss).
+T_MISS = wp.constant(1.0e30)
+
+
+@wp.struct
+class Hit:
+    """Nearest intersection along a ray. ``t >= t_max`` means no hit.
+
+    Normals are world-space unit vectors in the geometry's outward orientation (not face-forwarded);
+    the integrator flips them towards the incoming ray. ``material`` indexes the material table.
+    """
+
+    t: float
+    normal: wp.vec3  # shading normal
+    geo_normal: wp.vec3  # geometric normal
+    uv: wp.vec2
+    material: int
+
+
+@wp.func
+def miss() -> Hit:
+    h = Hit()
+    h.t = T_MISS
+    h.normal = wp.vec3(0.0, 1.0, 0.0)
+    h.geo_normal = wp.vec3(0.0, 1.0, 0.0)
+    h.uv = wp.vec2(0.0, 0.0)
+    h.material = 0
+    return h
+
+
+@wp.func
+def offset_origin(p: wp.vec3, geo_normal: wp.vec3, direction: wp.vec3) -> wp.vec3:
+    """Move a surface point off the surface, to the side ``direction`` leaves through.
+
+    Warp's mesh queries have no t_min, so a secondary ray must start clear of the surface. The offset
+    scales with the point's magnitude (float32 spacing grows with it) so geometry far from the
+    origin does not self-intersect.
+    """
+    scale = wp.max(wp.max(wp.abs(p[0]), wp.abs(p[1])), wp.max(wp.abs(p[2]), 1.0))
+    eps = 1.0e-4 * scale
+    if wp.dot(direction, geo_normal) < 0.0:
+        eps = -eps
+    return p + geo_normal * eps

@@ -1,0 +1,187 @@
+"""The plain scene description that stands between USD and the kernels.
+
+Dataclasses and NumPy arrays only: the USD loader fills these in and never sees Warp; the renderer
+reads them and never sees USD.
+
+Conventions used throughout warp_ibl:
+- Matrices are 4x4 float64 for column vectors: ``p_world = M @ [x, y, z, 1]``. (USD's own matrices
+  are row-vector; the loader transposes them.)
+- World space is right-handed with +Y up, as in USD stages authored Y-up. A Z-up stage is rotated to
+  Y-up by the loader.
+- Colours are linear Rec.709 RGB.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+def identity4() -> np.ndarray:
+    return np.eye(4, dtype=np.float64)
+
+
+@dataclass
+class Camera:
+    """A pinhole camera. It looks down its local -Z with +Y up (USD convention).
+
+    Apertures, offsets and focal length share one unit (USD uses tenths of a scene unit; only the
+    ratios matter for a pinhole). The aperture is conformed to the image aspect at render time.
+    """
+
+    world_from_camera: np.ndarray = field(default_factory=identity4)
+    focal_length: float = 50.0
+    horizontal_aperture: float = 20.955
+    vertical_aperture: float = 15.2908
+    horizontal_aperture_offset: float = 0.0
+    vertical_aperture_offset: float = 0.0
+    name: str = "default"
+
+
+@dataclass
+class Texture:
+    """An image sampled by UV: (H, W, C) float32, row 0 is the top (v = 1), linear values."""
+
+    image: np.ndarray
+    name: str = ""
+
+
+@dataclass
+class Material:
+    """UsdPreviewSurface parameters, as authored (the mapping to BSDFs lives in warp_ibl.materials).
+
+    A ``*_texture`` is an index into ``Scene.textures`` (-1 for none); ``*_channel`` picks the
+    texture channel for scalar inputs (0 = r, 1 = g, 2 = b, 3 = a).
+    """
+
+    name: str = "default"
+    diffuse_color: tuple[float, float, float] = (0.18, 0.18, 0.18)
+    diffuse_texture: int = -1
+    metallic: float = 0.0
+    metallic_texture: int = -1
+    metallic_channel: int = 0
+    roughness: float = 0.5
+    roughness_texture: int = -1
+    roughness_channel: int = 0
+    use_specular_workflow: bool = False
+    specular_color: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    ior: float = 1.5
+    opacity: float = 1.0
+    emissive_color: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+
+@dataclass
+class TriangleMesh:
+    """Triangles in the mesh's own (object) space.
+
+    Shading data is stored per triangle corner (``3 * len(triangles)`` rows, corner ``3*f + k``), so
+    face-varying primvars need no re-indexing. ``corner_normals`` always exists (computed smooth
+    normals when none are authored); ``corner_uvs`` is None without ``primvars:st``.
+    """
+
+    name: str
+    points: np.ndarray  # (N, 3) float32
+    triangles: np.ndarray  # (T, 3) int32
+    corner_normals: np.ndarray  # (3T, 3) float32, unit length
+    corner_uvs: np.ndarray | None = None  # (3T, 2) float32
+    triangle_materials: np.ndarray | None = None  # (T,) int32 indices into Scene.materials
+
+
+@dataclass
+class MeshInstance:
+    """One placement of ``Scene.meshes[mesh]``. Many instances share one mesh (and one BVH)."""
+
+    mesh: int
+    world_from_object: np.ndarray = field(default_factory=identity4)
+    material: int = 0  # used for triangles whose triangle_materials entry is -1 (or when it is None)
+    name: str = ""
+
+
+# Implicit USD gprims, with their USD parameters in the shape's local frame.
+SHAPE_KINDS = ("sphere", "cube", "cylinder", "cone", "capsule", "plane")
+
+
+@dataclass
+class Shape:
+    """An implicit gprim (UsdGeom.Sphere, Cube, Cylinder, Cone, Capsule, Plane) in its local frame.
+
+    Parameters (USD meaning): sphere ``radius``; cube ``size`` (edge length, centred);
+    cylinder/cone/capsule ``radius``, ``height`` (capsule height excludes the caps), ``axis``;
+    plane ``width`` (along the first in-plane axis), ``length``, ``axis`` (the plane's normal).
+    ``axis`` is one of "X", "Y", "Z".
+    """
+
+    kind: str
+    world_from_object: np.ndarray = field(default_factory=identity4)
+    radius: float = 1.0
+    height: float = 2.0
+    size: float = 2.0
+    width: float = 2.0
+    length: float = 2.0
+    axis: str = "Z"
+    material: int = 0
+    name: str = ""
+
+
+@dataclass
+class SdfNode:
+    """A node of a signed-distance CSG tree (custom warp_ibl USD prims).
+
+    ``kind`` is a primitive ("sphere", "box", "torus", "plane", "cone", "capsule", "cylinder",
+    "curve") or an operation ("union", "subtraction", "intersection"). ``params`` holds the
+    primitive's numbers by name (see warp_ibl.geometry.sdf); ``children`` are operands in authored
+    order. ``parent_from_local`` maps points of this node's frame into its parent's frame.
+    """
+
+    kind: str
+    name: str = ""
+    params: dict = field(default_factory=dict)
+    children: list[SdfNode] = field(default_factory=list)
+    parent_from_local: np.ndarray = field(default_factory=identity4)
+    smoothness: float = 0.0
+
+
+@dataclass
+class SdfSolid:
+    """A CSG root: a tree placed in the world with one material."""
+
+    root: SdfNode
+    world_from_object: np.ndarray = field(default_factory=identity4)
+    material: int = 0
+    name: str = ""
+
+
+@dataclass
+class Environment:
+    """A lat-long environment map in the dome's local frame (USD DomeLight convention).
+
+    ``image`` is (H, W, 3) float32 radiance, row 0 at the top pole (+Y), column 0 at u = 0 (-Z),
+    u = 0.25 at +X (see warp_ibl.lights.envmap). Radiance = image * ``scale``, where scale =
+    intensity * 2^exposure * color.
+    """
+
+    image: np.ndarray
+    scale: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    world_from_dome: np.ndarray = field(default_factory=identity4)
+    name: str = "default"
+
+
+@dataclass
+class Scene:
+    """Everything the renderer needs, and nothing USD-specific."""
+
+    camera: Camera | None = None
+    environment: Environment | None = None
+    materials: list[Material] = field(default_factory=lambda: [Material()])
+    textures: list[Texture] = field(default_factory=list)
+    meshes: list[TriangleMesh] = field(default_factory=list)
+    instances: list[MeshInstance] = field(default_factory=list)
+    shapes: list[Shape] = field(default_factory=list)
+    sdf_solids: list[SdfSolid] = field(default_factory=list)
+    source: str = ""
+    warnings: list[str] = field(default_factory=list)
+
+    def add_material(self, material: Material) -> int:
+        self.materials.append(material)
+        return len(self.materials) - 1
