@@ -85,12 +85,24 @@ def chi2_directions(
         obs = np.append(obs, pooled_obs)
         exp = np.append(exp, pooled_exp)
     elif pooled_obs > 0:
-        return Chi2Result(0.0, np.inf, 0, float(integral.sum()), len(samples) / n_requested,
-                          f"{pooled_obs:.0f} samples fell where the pdf is zero")
+        return Chi2Result(
+            0.0,
+            np.inf,
+            0,
+            float(integral.sum()),
+            len(samples) / n_requested,
+            f"{pooled_obs:.0f} samples fell where the pdf is zero",
+        )
     # Samples that failed count against the expectation only through the pdf's integral; compare
     # the valid samples' histogram with the pdf's (which then integrates to the success fraction).
     statistic = float(((obs - exp) ** 2 / exp).sum())
     dof = max(len(exp) - 1, 1)
     p_value = float(stats.chi2.sf(statistic, dof))
-    return Chi2Result(p_value, statistic, dof, float(integral.sum()), len(samples) / n_requested,
-                      f"chi2={statistic:.1f} dof={dof} p={p_value:.3g}")
+    return Chi2Result(
+        p_value,
+        statistic,
+        dof,
+        float(integral.sum()),
+        len(samples) / n_requested,
+        f"chi2={statistic:.1f} dof={dof} p={p_value:.3g}",
+    )

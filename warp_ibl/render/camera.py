@@ -67,5 +67,10 @@ def camera_from_fov(eye, target, vertical_fov_deg: float, aspect: float = 1.0) -
     """A Camera with the given vertical field of view (apertures in USD's tenths of a unit)."""
     v_ap = 20.955 / aspect
     focal = 0.5 * v_ap / np.tan(np.radians(vertical_fov_deg) * 0.5)
-    return Camera(world_from_camera=look_at(eye, target), focal_length=focal, horizontal_aperture=20.955,
-                  vertical_aperture=v_ap, name="look_at")
+    return Camera(
+        world_from_camera=look_at(eye, target),
+        focal_length=focal,
+        horizontal_aperture=20.955,
+        vertical_aperture=v_ap,
+        name="look_at",
+    )
