@@ -2,6 +2,13 @@
 
 __version__ = "0.1.0"
 
+import logging as _logging
+
+import warp as _wp
+
+# Warp logs every module load at INFO; keep the terminal for warp_ibl's own progress output.
+_wp.config.log_level = _logging.WARNING
+
 
 def load_scene(stage_or_path, **kwargs):
     """Read a USD stage (a path or a ``Usd.Stage``) into a plain ``warp_ibl.scene.Scene``."""

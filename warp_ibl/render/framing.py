@@ -1,0 +1,42 @@
+"""A default camera for stages without one: frame the scene's bounds from the front, slightly above."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..scene.description import Camera, Scene
+from .camera import camera_from_fov
+
+DEFAULT_FOV_DEG = 40.0
+
+
+def scene_bounds(scene: Scene, mesh_geometry=None, sdf_geometry=None) -> tuple[np.ndarray, np.ndarray]:
+    """World AABB of everything renderable; a unit box at the origin for an empty scene."""
+    from ..geometry.shapes import shapes_bounds
+
+    boxes = []
+    if scene.shapes:
+        boxes.append(shapes_bounds(scene.shapes))
+    if mesh_geometry is not None:
+        boxes.append(mesh_geometry.bounds)
+    if sdf_geometry is not None:
+        boxes.append(sdf_geometry.bounds)
+    boxes = [(np.asarray(lo, float), np.asarray(hi, float)) for lo, hi in boxes if np.all(np.isfinite(lo))]
+    if not boxes:
+        return np.full(3, -1.0), np.full(3, 1.0)
+    lo = np.min([b[0] for b in boxes], axis=0)
+    hi = np.max([b[1] for b in boxes], axis=0)
+    return lo, hi
+
+
+def default_camera(scene: Scene, mesh_geometry=None, sdf_geometry=None, aspect: float = 1.0) -> Camera:
+    """Look at the bounds' centre from +Z and a little above, far enough that the bounding sphere fits."""
+    lo, hi = scene_bounds(scene, mesh_geometry, sdf_geometry)
+    center = 0.5 * (lo + hi)
+    radius = max(0.5 * float(np.linalg.norm(hi - lo)), 1e-3)
+    direction = np.array([0.0, 0.35, 1.0])
+    direction /= np.linalg.norm(direction)
+    distance = radius / np.sin(np.radians(DEFAULT_FOV_DEG) * 0.5)
+    cam = camera_from_fov(center + direction * distance, center, DEFAULT_FOV_DEG, aspect)
+    cam.name = "default (frames the scene bounds)"
+    return cam

@@ -1,0 +1,276 @@
+"""The path-tracing kernel, specialized to the scene's features.
+
+Unidirectional path tracing with next-event estimation towards the environment and BSDF sampling,
+combined by multiple importance sampling (power heuristic) with the same environment pdf on both
+sides. Path length follows Mitsuba's ``max_depth``: 1 shows only what the camera sees of the
+environment and emitters, 2 adds direct lighting, and so on.
+
+``make_trace_kernel(features)`` builds the kernel from closures: geometry the scene does not have is
+removed at compile time with ``wp.static``, so a scene without meshes compiles no mesh code. Each
+distinct feature set compiles once per process (and once per machine, thanks to Warp's kernel cache).
+"""
+
+import functools
+from dataclasses import dataclass
+
+import warp as wp
+
+from ..geometry.hit import T_MISS, Hit, miss, offset_origin
+from ..geometry.meshes import MeshesData
+from ..geometry.shapes import ShapesData, intersect_shapes, occluded_shapes
+from ..lights.envmap import EnvData, env_pdf, env_radiance, env_sample
+from ..materials.bsdf import bsdf_eval, bsdf_has_smooth_lobe, bsdf_pdf, bsdf_sample
+from ..materials.preview_surface import MaterialRecord
+from ..materials.textures import TextureData, make_surface_at
+
+# Russian roulette starts after this many surface interactions; survival probability is capped
+# below 1 so very bright throughputs still terminate eventually.
+RR_START = 3
+RR_MAX_SURVIVAL = 0.95
+
+
+@wp.struct
+class CameraData:
+    """Pinhole camera: the conformed film window on the z = -1 plane of camera space."""
+
+    origin: wp.vec3
+    world_from_camera: wp.mat33
+    window_min: wp.vec2  # (left, bottom)
+    window_size: wp.vec2  # (right - left, top - bottom)
+    pixel_cone: float  # angle subtended by one pixel at the image centre (radians), for SDF epsilons
+
+
+@dataclass(frozen=True)
+class Features:
+    """What the scene contains; one compiled kernel per distinct value."""
+
+    has_shapes: bool
+    has_world_mesh: bool
+    has_instances: bool
+    has_textures: bool
+    sdf_key: str | None  # topology key of the generated SDF code, None without SDF solids
+
+
+@wp.func
+def power_heuristic(pdf_a: float, pdf_b: float) -> float:
+    a2 = pdf_a * pdf_a
+    b2 = pdf_b * pdf_b
+    if a2 + b2 <= 0.0:
+        return 0.0
+    return a2 / (a2 + b2)
+
+
+@wp.func
+def max_component(v: wp.vec3) -> float:
+    return wp.max(v[0], wp.max(v[1], v[2]))
+
+
+@wp.func
+def camera_ray_direction(cam: CameraData, fx: float, fy: float) -> wp.vec3:
+    """Direction through film coordinates (fx, fy) in [0, 1]^2, fy = 0 at the top row."""
+    x = cam.window_min[0] + cam.window_size[0] * fx
+    y = cam.window_min[1] + cam.window_size[1] * (1.0 - fy)
+    return wp.normalize(cam.world_from_camera * wp.vec3(x, y, -1.0))
+
+
+def _sdf_funcs(sdf_geometry):
+    """The SDF intersect/occluded funcs and data type, or placeholders for a scene without SDFs."""
+    from ..geometry.sdf import SdfData
+
+    if sdf_geometry is not None:
+        return sdf_geometry.intersect, sdf_geometry.occluded, SdfData
+
+    @wp.func
+    def no_sdf_intersect(data: SdfData, ro: wp.vec3, rd: wp.vec3, t_max: float, cone: float) -> Hit:
+        return miss()
+
+    @wp.func
+    def no_sdf_occluded(data: SdfData, ro: wp.vec3, rd: wp.vec3, t_max: float, cone: float) -> bool:
+        return False
+
+    return no_sdf_intersect, no_sdf_occluded, SdfData
+
+
+def _kernel_cache_key(features: Features, mesh_funcs, sdf_geometry):
+    return (features, id(mesh_funcs[0]) if mesh_funcs else None, id(sdf_geometry.intersect) if sdf_geometry else None)
+
+
+_kernels: dict = {}
+
+
+def make_trace_kernel(features: Features, mesh_funcs, sdf_geometry):
+    """Build (or reuse) the path-tracing kernel for this feature set.
+
+    ``mesh_funcs``: (intersect, occluded) from warp_ibl.geometry.meshes, or None.
+    ``sdf_geometry``: the SdfGeometry of warp_ibl.geometry.sdf, or None.
+    """
+    key = _kernel_cache_key(features, mesh_funcs, sdf_geometry)
+    kernel = _kernels.get(key)
+    if kernel is None:
+        kernel = _build_trace_kernel(features, mesh_funcs, sdf_geometry)
+        _kernels[key] = kernel
+    return kernel
+
+
+def _build_trace_kernel(features: Features, mesh_funcs, sdf_geometry):
+    has_shapes = features.has_shapes
+    has_meshes = mesh_funcs is not None
+    has_sdf = sdf_geometry is not None
+    if has_meshes:
+        mesh_intersect, mesh_occluded = mesh_funcs
+    else:
+        mesh_intersect, mesh_occluded = _no_mesh_funcs()
+    sdf_intersect, sdf_occluded, SdfData = _sdf_funcs(sdf_geometry)
+    surface_at = make_surface_at(features.has_textures)
+
+    @wp.func
+    def scene_intersect(
+        shapes: ShapesData, meshes: MeshesData, sdf: SdfData, ro: wp.vec3, rd: wp.vec3, cone: float
+    ) -> Hit:
+        best = miss()
+        if wp.static(has_shapes):
+            h = intersect_shapes(shapes, ro, rd, best.t)
+            if h.t < best.t:
+                best = h
+        if wp.static(has_meshes):
+            h = mesh_intersect(meshes, ro, rd, best.t)
+            if h.t < best.t:
+                best = h
+        if wp.static(has_sdf):
+            h = sdf_intersect(sdf, ro, rd, best.t, cone)
+            if h.t < best.t:
+                best = h
+        return best
+
+    @wp.func
+    def scene_occluded(
+        shapes: ShapesData, meshes: MeshesData, sdf: SdfData, ro: wp.vec3, rd: wp.vec3, cone: float
+    ) -> bool:
+        if wp.static(has_shapes):
+            if occluded_shapes(shapes, ro, rd, T_MISS):
+                return True
+        if wp.static(has_meshes):
+            if mesh_occluded(meshes, ro, rd, T_MISS):
+                return True
+        if wp.static(has_sdf):
+            if sdf_occluded(sdf, ro, rd, T_MISS, cone):
+                return True
+        return False
+
+    @wp.kernel(enable_backward=False, module="unique")
+    def trace_pass(
+        cam: CameraData,
+        env: EnvData,
+        materials: wp.array(dtype=MaterialRecord),
+        textures: TextureData,
+        shapes: ShapesData,
+        meshes: MeshesData,
+        sdf: SdfData,
+        width: int,
+        height: int,
+        row_start: int,
+        row_step: int,
+        pass_seed: int,
+        max_depth: int,
+        accum: wp.array2d(dtype=wp.vec3),
+        nonfinite: wp.array(dtype=int),
+    ):
+        ty, x = wp.tid()
+        y = row_start + ty * row_step
+        if y >= height:
+            return
+        rng = wp.rand_init(pass_seed, y * width + x)
+
+        # Anti-aliasing: a fresh uniform jitter inside the pixel each pass (box filter).
+        fx = (float(x) + wp.randf(rng)) / float(width)
+        fy = (float(y) + wp.randf(rng)) / float(height)
+        ro = cam.origin
+        rd = camera_ray_direction(cam, fx, fy)
+        cone = cam.pixel_cone
+
+        radiance = wp.vec3(0.0)
+        throughput = wp.vec3(1.0)
+        prev_pdf = 0.0
+        prev_delta = 1  # the camera ray is not MIS-weighted
+
+        for depth in range(max_depth):
+            # `depth` surface interactions precede this ray, so it is segment depth + 1 of the path.
+            hit = scene_intersect(shapes, meshes, sdf, ro, rd, cone)
+            if hit.t >= T_MISS:
+                weight = 1.0
+                if prev_delta == 0:
+                    weight = power_heuristic(prev_pdf, env_pdf(env, rd))
+                radiance += wp.cw_mul(throughput, env_radiance(env, rd)) * weight
+                break
+
+            p = ro + rd * hit.t
+            wo = -rd
+            surface = surface_at(materials, textures, hit.material, hit.uv)
+            radiance += wp.cw_mul(throughput, surface.emission)
+            if depth + 1 >= max_depth:
+                break
+
+            # Next-event estimation towards the environment.
+            if bsdf_has_smooth_lobe(surface) != 0:
+                light = env_sample(env, wp.vec2(wp.randf(rng), wp.randf(rng)))
+                if light.pdf > 0.0:
+                    f = bsdf_eval(surface, hit.normal, wo, light.direction)
+                    # The light must leave on the side the BSDF scatters to, judged by the true
+                    # surface (shading normals must not let light leak through).
+                    if max_component(f) > 0.0:
+                        shadow_origin = offset_origin(p, hit.geo_normal, light.direction)
+                        if not scene_occluded(shapes, meshes, sdf, shadow_origin, light.direction, cone):
+                            weight = power_heuristic(light.pdf, bsdf_pdf(surface, hit.normal, wo, light.direction))
+                            radiance += wp.cw_mul(wp.cw_mul(throughput, f), light.radiance) * (weight / light.pdf)
+
+            # Continue the path by sampling the BSDF.
+            bs = bsdf_sample(surface, hit.normal, wo, wp.vec3(wp.randf(rng), wp.randf(rng), wp.randf(rng)))
+            if bs.valid == 0:
+                break
+            throughput = wp.cw_mul(throughput, bs.weight)
+            prev_pdf = bs.pdf
+            prev_delta = bs.delta
+            ro = offset_origin(p, hit.geo_normal, bs.wi)
+            rd = bs.wi
+
+            if depth + 1 >= RR_START:
+                survive = wp.min(max_component(throughput), RR_MAX_SURVIVAL)
+                if wp.randf(rng) >= survive:
+                    break
+                throughput = throughput / survive
+
+        if wp.isfinite(radiance):
+            accum[y, x] = accum[y, x] + radiance
+        else:
+            wp.atomic_add(nonfinite, 0, 1)
+
+    @wp.kernel(enable_backward=False, module="unique")
+    def coverage_pass(
+        cam: CameraData,
+        shapes: ShapesData,
+        meshes: MeshesData,
+        sdf: SdfData,
+        width: int,
+        height: int,
+        mask: wp.array2d(dtype=wp.int32),
+    ):
+        y, x = wp.tid()
+        rd = camera_ray_direction(cam, (float(x) + 0.5) / float(width), (float(y) + 0.5) / float(height))
+        hit = scene_intersect(shapes, meshes, sdf, cam.origin, rd, cam.pixel_cone)
+        if hit.t < T_MISS:
+            mask[y, x] = 1
+
+    return trace_pass, coverage_pass
+
+
+@functools.cache
+def _no_mesh_funcs():
+    @wp.func
+    def no_mesh_intersect(data: MeshesData, ro: wp.vec3, rd: wp.vec3, t_max: float) -> Hit:
+        return miss()
+
+    @wp.func
+    def no_mesh_occluded(data: MeshesData, ro: wp.vec3, rd: wp.vec3, t_max: float) -> bool:
+        return False
+
+    return no_mesh_intersect, no_mesh_occluded

@@ -1,0 +1,296 @@
+"""Progressive rendering: scene upload, the pass loop over worker threads, and the public ``render``.
+
+Each pass adds one jittered sample per pixel to the film. On the CPU one Warp launch runs on one
+thread (and releases the GIL), so a pass is split over ``threads`` workers that each launch every
+``threads``-th row: interleaved rows balance cheap sky pixels against expensive geometry. On CUDA one
+launch covers the image.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import warp as wp
+
+from ..scene.description import Camera, Scene
+from .camera import film_window
+from .progress import Progress
+
+DEFAULT_WIDTH = 512
+DEFAULT_HEIGHT = 512
+DEFAULT_MAX_DEPTH = 8
+
+
+@dataclass
+class RenderSettings:
+    width: int = DEFAULT_WIDTH
+    height: int = DEFAULT_HEIGHT
+    spp: int | None = 64
+    time_limit: float | None = None  # seconds; when set, render passes until the next would not fit
+    max_depth: int = DEFAULT_MAX_DEPTH
+    seed: int = 0
+    device: str = "cpu"
+    threads: int | None = None  # CPU worker threads; default os.cpu_count()
+    progress: bool = False
+
+
+@dataclass
+class RenderResult:
+    image: np.ndarray  # (H, W, 3) float32, linear radiance
+    spp: int
+    seconds: float
+    threads: int
+    device: str
+    nonfinite_samples: int
+    warnings: list[str] = field(default_factory=list)
+
+    @property
+    def paths_per_second(self) -> float:
+        h, w = self.image.shape[:2]
+        return w * h * self.spp / max(self.seconds, 1e-9)
+
+
+def _hash32(*values: int) -> int:
+    """A 31-bit mix of integers (per-pass RNG seeds; Warp's rand_init takes a signed 32-bit seed)."""
+    h = 0x811C9DC5
+    for v in values:
+        v &= 0xFFFFFFFF
+        for _ in range(4):
+            h ^= v & 0xFF
+            h = (h * 0x01000193) & 0xFFFFFFFF
+            v >>= 8
+    h ^= h >> 16
+    h = (h * 0x7FEB352D) & 0xFFFFFFFF
+    h ^= h >> 15
+    return h & 0x7FFFFFFF
+
+
+def camera_data(camera: Camera, width: int, height: int):
+    from .integrator import CameraData
+
+    win = film_window(camera, width, height)
+    m = np.asarray(camera.world_from_camera, dtype=np.float64)
+    rot = m[:3, :3]
+    cam = CameraData()
+    cam.origin = wp.vec3(*m[:3, 3].astype(np.float32))
+    cam.world_from_camera = wp.mat33(*rot.astype(np.float32).ravel())
+    cam.window_min = wp.vec2(win.left, win.bottom)
+    cam.window_size = wp.vec2(win.right - win.left, win.top - win.bottom)
+    # Pixel footprint on the unit-distance plane, scaled by the camera's scale (if any).
+    scale = float(np.cbrt(abs(np.linalg.det(rot)))) or 1.0
+    cam.pixel_cone = float((win.top - win.bottom) / height / scale)
+    return cam
+
+
+class PreparedScene:
+    """A scene uploaded to one device, with its kernels compiled. Reused across renders."""
+
+    def __init__(self, scene: Scene, device: str = "cpu"):
+        from ..geometry.meshes import MeshesData, build_meshes
+        from ..geometry.shapes import ShapesData, upload_shapes
+        from ..lights.default_env import make_default_environment
+        from ..lights.envmap import build_env_tables, upload_env
+        from ..materials.preview_surface import build_material_array
+        from ..materials.textures import upload_textures
+        from .framing import default_camera
+        from .integrator import Features, make_trace_kernel
+
+        self.scene = scene
+        self.device = device
+        self.warnings = list(scene.warnings)
+        environment = scene.environment or make_default_environment()
+        tables = build_env_tables(environment)
+        self.warnings += tables.warnings
+        self.env = upload_env(tables, device)
+        self.materials = build_material_array(scene.materials, device)
+        self.textures = upload_textures(scene.textures, device)
+
+        self.shapes = upload_shapes(scene.shapes, device) if scene.shapes else ShapesData()
+        mesh_geometry = build_meshes(scene, device) if scene.instances else None
+        self.mesh_geometry = mesh_geometry
+        self.meshes = mesh_geometry.data if mesh_geometry else MeshesData()
+        sdf_geometry = None
+        if scene.sdf_solids:
+            from ..geometry.sdf import make_sdf_geometry
+
+            sdf_geometry = make_sdf_geometry(scene.sdf_solids, device)
+        self.sdf_geometry = sdf_geometry
+        if sdf_geometry is not None:
+            self.sdf = sdf_geometry.data
+        else:
+            from ..geometry.sdf import SdfData
+
+            self.sdf = SdfData()
+
+        self.camera = scene.camera or default_camera(scene, mesh_geometry, sdf_geometry)
+        features = Features(
+            has_shapes=bool(scene.shapes),
+            has_world_mesh=bool(mesh_geometry and mesh_geometry.has_world_mesh),
+            has_instances=bool(mesh_geometry and mesh_geometry.has_instances),
+            has_textures=bool(scene.textures),
+            sdf_key=sdf_geometry.key if sdf_geometry else None,
+        )
+        mesh_funcs = (mesh_geometry.intersect, mesh_geometry.occluded) if mesh_geometry else None
+        self.trace_kernel, self.coverage_kernel = make_trace_kernel(features, mesh_funcs, sdf_geometry)
+        self.features = features
+
+    def compile(self) -> float:
+        """Load the kernels' module on the main thread (worker threads must not compile). Returns seconds."""
+        t0 = time.perf_counter()
+        wp.load_module(self.trace_kernel.module, device=self.device)
+        return time.perf_counter() - t0
+
+    def trace_inputs(self, width, height, row_start, row_step, pass_seed, max_depth, accum, nonfinite, cam):
+        return [
+            cam, self.env, self.materials, self.textures, self.shapes, self.meshes, self.sdf,
+            width, height, row_start, row_step, pass_seed, max_depth, accum, nonfinite,
+        ]  # fmt: skip
+
+    def coverage(self, width: int, height: int, camera: Camera | None = None) -> np.ndarray:
+        cam = camera_data(camera or self.camera, width, height)
+        mask = wp.zeros((height, width), dtype=wp.int32, device=self.device)
+        wp.launch(
+            self.coverage_kernel, dim=(height, width),
+            inputs=[cam, self.shapes, self.meshes, self.sdf, width, height, mask], device=self.device,
+        )  # fmt: skip
+        return mask.numpy().astype(bool)
+
+
+def _as_scene(stage_or_path) -> Scene:
+    if isinstance(stage_or_path, Scene):
+        return stage_or_path
+    from ..scene.usd_loader import load_scene
+
+    if stage_or_path is None:
+        stage_or_path = default_scene_path()
+    return load_scene(stage_or_path)
+
+
+SCENES_DIR = Path(__file__).resolve().parents[2] / "usd_scenes"
+
+
+def default_scene_path() -> Path:
+    """The bundled default scene, ``usd_scenes/default.usda`` in the source tree (install with ``pip install -e``)."""
+    path = SCENES_DIR / "default.usda"
+    if not path.is_file():
+        from ..scene.errors import SceneError
+
+        raise SceneError("the bundled default scene is missing (install warp_ibl from its source tree)", file=str(path))
+    return path
+
+
+def render_prepared(prepared: PreparedScene, settings: RenderSettings, camera: Camera | None = None) -> RenderResult:
+    """Render passes of one sample per pixel until ``settings.spp`` or ``settings.time_limit`` is reached."""
+    width, height, device = settings.width, settings.height, prepared.device
+    if width < 1 or height < 1:
+        raise ValueError("width and height must be positive")
+    if settings.spp is None and settings.time_limit is None:
+        raise ValueError("give spp or time_limit")
+    if settings.max_depth < 1:
+        raise ValueError("max_depth must be at least 1")
+    prepared.compile()
+    cam = camera_data(camera or prepared.camera, width, height)
+    accum = wp.zeros((height, width), dtype=wp.vec3, device=device)
+    nonfinite = wp.zeros(1, dtype=int, device=device)
+
+    is_cpu = wp.get_device(device).is_cpu
+    threads = max(1, min(settings.threads or os.cpu_count() or 1, height)) if is_cpu else 1
+
+    def launch_rows(row_start: int, pass_index: int):
+        rows = (height - row_start + threads - 1) // threads
+        inputs = prepared.trace_inputs(
+            width, height, row_start, threads, _hash32(settings.seed, pass_index), settings.max_depth, accum,
+            nonfinite, cam,
+        )  # fmt: skip
+        wp.launch(prepared.trace_kernel, dim=(rows, width), inputs=inputs, device=device)
+
+    def run_passes(first: int, count: int):
+        if threads == 1:
+            for s in range(first, first + count):
+                launch_rows(0, s)
+            wp.synchronize_device(device)
+            return
+
+        def worker(row_start):
+            for s in range(first, first + count):
+                launch_rows(row_start, s)
+
+        list(pool.map(worker, range(threads)))
+
+    target = settings.spp
+    progress = Progress(target, enabled=settings.progress, unit_scale=width * height, time_limit=settings.time_limit)
+    pool = ThreadPoolExecutor(max_workers=threads) if threads > 1 else None
+    done = 0
+    start = time.perf_counter()
+    try:
+        # Passes are grouped into batches of ~0.25 s so progress updates and time checks stay cheap.
+        batch = 1
+        while target is None or done < target:
+            if target is not None:
+                batch = min(batch, target - done)
+            t0 = time.perf_counter()
+            run_passes(done, batch)
+            done += batch
+            dt = time.perf_counter() - t0
+            progress.update(done, time.perf_counter() - start)
+            per_pass = dt / batch
+            elapsed = time.perf_counter() - start
+            if settings.time_limit is not None:
+                remaining = settings.time_limit - elapsed
+                if remaining < per_pass:
+                    break
+                batch = max(1, min(int(remaining / per_pass), int(0.25 / max(per_pass, 1e-6)) or 1))
+            else:
+                batch = max(1, int(0.25 / max(per_pass, 1e-6)))
+    finally:
+        if pool is not None:
+            pool.shutdown()
+        progress.close()
+    seconds = time.perf_counter() - start
+    image = accum.numpy() / max(done, 1)
+    bad = int(nonfinite.numpy()[0])
+    warnings = list(prepared.warnings)
+    if bad:
+        warnings.append(f"{bad} path samples were not finite and were dropped (a bug: please report it)")
+    return RenderResult(image.astype(np.float32), done, seconds, threads, device, bad, warnings)
+
+
+def render(
+    stage_or_path=None,
+    *,
+    spp: int | None = 64,
+    time_limit: float | None = None,
+    width: int = DEFAULT_WIDTH,
+    height: int = DEFAULT_HEIGHT,
+    max_depth: int = DEFAULT_MAX_DEPTH,
+    seed: int = 0,
+    device: str = "cpu",
+    threads: int | None = None,
+    environment=None,
+    progress: bool = False,
+    return_result: bool = False,
+):
+    """Render a USD stage (path or ``Usd.Stage``), a ``Scene``, or the default scene (None).
+
+    Returns the linear float32 (H, W, 3) image, or the full ``RenderResult`` with ``return_result``.
+    ``environment`` (an ``Environment`` or an image path) replaces the stage's dome light.
+    """
+    scene = _as_scene(stage_or_path)
+    if environment is not None:
+        from ..lights.default_env import load_environment
+
+        scene.environment = load_environment(environment) if isinstance(environment, (str, Path)) else environment
+    prepared = PreparedScene(scene, device)
+    settings = RenderSettings(width, height, spp, time_limit, max_depth, seed, device, threads, progress)
+    result = render_prepared(prepared, settings)
+    return result if return_result else result.image
+
+
+def coverage_mask(scene, width: int, height: int, device: str = "cpu") -> np.ndarray:
+    """First-hit mask (True where the camera ray through the pixel centre hits geometry)."""
+    return PreparedScene(_as_scene(scene), device).coverage(width, height)
