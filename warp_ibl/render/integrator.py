@@ -190,14 +190,14 @@ def _build_trace_kernel(features: Features, mesh_funcs, sdf_geometry):
 
         radiance = wp.vec3(0.0)
         throughput = wp.vec3(1.0)
-        prev_pdf = 0.0
-        prev_delta = 1  # the camera ray is not MIS-weighted
+        prev_pdf = float(0.0)
+        prev_delta = int(1)  # the camera ray is not MIS-weighted
 
         for depth in range(max_depth):
             # `depth` surface interactions precede this ray, so it is segment depth + 1 of the path.
             hit = scene_intersect(shapes, meshes, sdf, ro, rd, cone)
             if hit.t >= T_MISS:
-                weight = 1.0
+                weight = float(1.0)
                 if prev_delta == 0:
                     weight = power_heuristic(prev_pdf, env_pdf(env, rd))
                 radiance += wp.cw_mul(throughput, env_radiance(env, rd)) * weight

@@ -23,9 +23,7 @@ class Progress:
         bar = "#" * int(frac * 30)
         of = f"/{self.total}" if self.total else ""
         spp_rate = done / max(seconds, 1e-9)
-        sys.stderr.write(
-            f"\r[{bar:<30}] {done}{of} spp  {seconds:6.1f} s {rate:6.2f} M paths/s {spp_rate:6.1f} spp/s"
-        )
+        sys.stderr.write(f"\r[{bar:<30}] {done}{of} spp  {seconds:6.1f} s {rate:6.2f} M paths/s {spp_rate:6.1f} spp/s")
         sys.stderr.flush()
         self._shown = True
 
