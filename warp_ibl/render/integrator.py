@@ -18,7 +18,7 @@ import warp as wp
 from ..geometry.hit import T_MISS, Hit, miss, offset_origin
 from ..geometry.meshes import MeshesData
 from ..geometry.shapes import ShapesData, intersect_shapes, occluded_shapes
-from ..lights.envmap import EnvData, env_pdf, env_radiance, env_sample
+from ..lights.envmap import EnvData, env_eval, env_sample
 from ..materials.bsdf import bsdf_eval, bsdf_has_smooth_lobe, bsdf_pdf, bsdf_sample
 from ..materials.preview_surface import MaterialRecord
 from ..materials.textures import TextureData, make_surface_at
@@ -197,10 +197,11 @@ def _build_trace_kernel(features: Features, mesh_funcs, sdf_geometry):
             # `depth` surface interactions precede this ray, so it is segment depth + 1 of the path.
             hit = scene_intersect(shapes, meshes, sdf, ro, rd, cone)
             if hit.t >= T_MISS:
+                seen = env_eval(env, rd)  # radiance and NEE pdf from one texel lookup
                 weight = float(1.0)
                 if prev_delta == 0:
-                    weight = power_heuristic(prev_pdf, env_pdf(env, rd))
-                radiance += wp.cw_mul(throughput, env_radiance(env, rd)) * weight
+                    weight = power_heuristic(prev_pdf, seen.pdf)
+                radiance += wp.cw_mul(throughput, seen.radiance) * weight
                 break
 
             p = ro + rd * hit.t
