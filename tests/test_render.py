@@ -1,6 +1,5 @@
 """End-to-end renderer tests: camera model, dome orientation, furnace, determinism, hard environments."""
 
-from __future__ import annotations
 
 import numpy as np
 import pytest

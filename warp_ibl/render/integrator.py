@@ -18,7 +18,7 @@ import warp as wp
 from ..geometry.hit import T_MISS, Hit, miss, offset_origin
 from ..geometry.meshes import MeshesData
 from ..geometry.shapes import ShapesData, intersect_shapes, occluded_shapes
-from ..lights.envmap import EnvData, env_eval, env_sample
+from ..lights.envmap import EnvData, EnvSample, env_eval, env_radiance, env_sample
 from ..materials.bsdf import bsdf_eval, bsdf_has_smooth_lobe, bsdf_pdf, bsdf_sample
 from ..materials.preview_surface import MaterialRecord
 from ..materials.textures import TextureData, make_surface_at
@@ -49,6 +49,19 @@ class Features:
     has_instances: bool
     has_textures: bool
     sdf_key: str | None  # topology key of the generated SDF code, None without SDF solids
+    strategy: str = "mis"  # "mis": NEE + BSDF sampling, power heuristic; "nee": NEE only; "bsdf": BSDF only
+    env_sampling: str = "importance"  # NEE directions from the env CDFs, or "uniform" over the sphere
+    sampler: str = "independent"  # or "lowdiscrepancy": R2 sequence, per-pixel random shift, first bounce
+
+
+STRATEGIES = ("mis", "nee", "bsdf")
+ENV_SAMPLINGS = ("importance", "uniform")
+SAMPLERS = ("independent", "lowdiscrepancy")
+
+# The R2 sequence (Roberts 2018): x_n = frac(shift + n * (1/g, 1/g^2)), g the plastic number.
+R2_A1 = wp.constant(0.7548776662466927)
+R2_A2 = wp.constant(0.5698402909980532)
+INV_4PI = wp.constant(0.07957747154594767)
 
 
 @wp.func
@@ -66,6 +79,23 @@ def max_component(v: wp.vec3) -> float:
 
 
 @wp.func
+def r2_point(shift: wp.vec2, n: int) -> wp.vec2:
+    """Point n of the R2 low-discrepancy sequence, toroidally shifted (Cranley-Patterson rotation)."""
+    fn = float(n)
+    x = shift[0] + fn * R2_A1
+    y = shift[1] + fn * R2_A2
+    return wp.vec2(x - wp.floor(x), y - wp.floor(y))
+
+
+@wp.func
+def uniform_sphere(u: wp.vec2) -> wp.vec3:
+    z = 1.0 - 2.0 * u[0]
+    r = wp.sqrt(wp.max(0.0, 1.0 - z * z))
+    phi = 2.0 * wp.pi * u[1]
+    return wp.vec3(r * wp.cos(phi), z, r * wp.sin(phi))
+
+
+@wp.func
 def camera_ray_direction(cam: CameraData, fx: float, fy: float) -> wp.vec3:
     """Direction through film coordinates (fx, fy) in [0, 1]^2, fy = 0 at the top row."""
     x = cam.window_min[0] + cam.window_size[0] * fx
@@ -73,12 +103,20 @@ def camera_ray_direction(cam: CameraData, fx: float, fy: float) -> wp.vec3:
     return wp.normalize(cam.world_from_camera * wp.vec3(x, y, -1.0))
 
 
-def _sdf_funcs(sdf_geometry):
-    """The SDF intersect/occluded funcs and data type, or placeholders for a scene without SDFs."""
-    from ..geometry.sdf import SdfData
+@wp.struct
+class NoSdfData:
+    """Stands in for the SDF data in the kernel signature of scenes without SDF solids."""
 
+    unused: int
+
+
+def _sdf_funcs(sdf_geometry):
+    """The SDF intersect/occluded funcs and data type, or empty ones for a scene without SDFs."""
     if sdf_geometry is not None:
+        from ..geometry.sdf import SdfData
+
         return sdf_geometry.intersect, sdf_geometry.occluded, SdfData
+    SdfData = NoSdfData
 
     @wp.func
     def no_sdf_intersect(data: SdfData, ro: wp.vec3, rd: wp.vec3, t_max: float, cone: float) -> Hit:
@@ -113,6 +151,18 @@ def make_trace_kernel(features: Features, mesh_funcs, sdf_geometry):
 
 
 def _build_trace_kernel(features: Features, mesh_funcs, sdf_geometry):
+    if features.strategy not in STRATEGIES:
+        raise ValueError(f"strategy must be one of {STRATEGIES}, got {features.strategy!r}")
+    if features.env_sampling not in ENV_SAMPLINGS:
+        raise ValueError(f"env_sampling must be one of {ENV_SAMPLINGS}, got {features.env_sampling!r}")
+    if features.sampler not in SAMPLERS:
+        raise ValueError(f"sampler must be one of {SAMPLERS}, got {features.sampler!r}")
+    use_nee = features.strategy != "bsdf"
+    use_mis = features.strategy == "mis"
+    # Without NEE, BSDF-sampled rays that escape carry the whole estimate; without MIS, NEE owns direct
+    # light after non-delta bounces and escaped BSDF rays only count after delta bounces (or the camera).
+    env_importance = features.env_sampling == "importance"
+    low_discrepancy = features.sampler == "lowdiscrepancy"
     has_shapes = features.has_shapes
     has_meshes = mesh_funcs is not None
     has_sdf = sdf_geometry is not None
@@ -157,6 +207,29 @@ def _build_trace_kernel(features: Features, mesh_funcs, sdf_geometry):
                 return True
         return False
 
+    @wp.func
+    def light_sample(env: EnvData, u: wp.vec2) -> EnvSample:
+        if wp.static(env_importance):
+            return env_sample(env, u)
+        ls = EnvSample()
+        ls.direction = uniform_sphere(u)
+        ls.radiance = env_radiance(env, ls.direction)
+        ls.pdf = INV_4PI
+        return ls
+
+    @wp.func
+    def escaped_weight(prev_delta: int, prev_pdf: float, light_pdf: float) -> float:
+        """Weight of environment light found by a BSDF-sampled ray (the camera ray counts as delta)."""
+        if prev_delta != 0:
+            return 1.0
+        if wp.static(not use_nee):
+            return 1.0
+        if wp.static(use_mis):
+            if wp.static(env_importance):
+                return power_heuristic(prev_pdf, light_pdf)
+            return power_heuristic(prev_pdf, INV_4PI)
+        return 0.0
+
     @wp.kernel(enable_backward=False, module="unique")
     def trace_pass(
         cam: CameraData,
@@ -170,7 +243,9 @@ def _build_trace_kernel(features: Features, mesh_funcs, sdf_geometry):
         height: int,
         row_start: int,
         row_step: int,
+        seed: int,
         pass_seed: int,
+        sample_index: int,
         max_depth: int,
         accum: wp.array2d(dtype=wp.vec3),
         nonfinite: wp.array(dtype=int),
@@ -179,11 +254,22 @@ def _build_trace_kernel(features: Features, mesh_funcs, sdf_geometry):
         y = row_start + ty * row_step
         if y >= height:
             return
-        rng = wp.rand_init(pass_seed, y * width + x)
+        pixel = y * width + x
+        rng = wp.rand_init(pass_seed, pixel)
 
-        # Anti-aliasing: a fresh uniform jitter inside the pixel each pass (box filter).
-        fx = (float(x) + wp.randf(rng)) / float(width)
-        fy = (float(y) + wp.randf(rng)) / float(height)
+        # Anti-aliasing: a fresh jitter inside the pixel each pass (box filter).
+        jitter = wp.vec2(wp.randf(rng), wp.randf(rng))
+        # Low-discrepancy dimensions for the pixel and the first bounce: the per-pixel shifts stay fixed
+        # over passes (seeded without the pass index), the sequence index is the pass.
+        ld_light = wp.vec2(0.0)
+        ld_bsdf = wp.vec2(0.0)
+        if wp.static(low_discrepancy):
+            shifts = wp.rand_init(seed, pixel)
+            jitter = r2_point(wp.vec2(wp.randf(shifts), wp.randf(shifts)), sample_index)
+            ld_light = r2_point(wp.vec2(wp.randf(shifts), wp.randf(shifts)), sample_index)
+            ld_bsdf = r2_point(wp.vec2(wp.randf(shifts), wp.randf(shifts)), sample_index)
+        fx = (float(x) + jitter[0]) / float(width)
+        fy = (float(y) + jitter[1]) / float(height)
         ro = cam.origin
         rd = camera_ray_direction(cam, fx, fy)
         cone = cam.pixel_cone
@@ -198,10 +284,7 @@ def _build_trace_kernel(features: Features, mesh_funcs, sdf_geometry):
             hit = scene_intersect(shapes, meshes, sdf, ro, rd, cone)
             if hit.t >= T_MISS:
                 seen = env_eval(env, rd)  # radiance and NEE pdf from one texel lookup
-                weight = float(1.0)
-                if prev_delta == 0:
-                    weight = power_heuristic(prev_pdf, seen.pdf)
-                radiance += wp.cw_mul(throughput, seen.radiance) * weight
+                radiance += wp.cw_mul(throughput, seen.radiance) * escaped_weight(prev_delta, prev_pdf, seen.pdf)
                 break
 
             p = ro + rd * hit.t
@@ -211,9 +294,16 @@ def _build_trace_kernel(features: Features, mesh_funcs, sdf_geometry):
             if depth + 1 >= max_depth:
                 break
 
+            u_light = wp.vec2(wp.randf(rng), wp.randf(rng))
+            u_bsdf = wp.vec3(wp.randf(rng), wp.randf(rng), wp.randf(rng))
+            if wp.static(low_discrepancy):
+                if depth == 0:
+                    u_light = ld_light
+                    u_bsdf = wp.vec3(ld_bsdf[0], ld_bsdf[1], u_bsdf[2])
+
             # Next-event estimation towards the environment.
-            if bsdf_has_smooth_lobe(surface) != 0:
-                light = env_sample(env, wp.vec2(wp.randf(rng), wp.randf(rng)))
+            if wp.static(use_nee) and bsdf_has_smooth_lobe(surface) != 0:
+                light = light_sample(env, u_light)
                 if light.pdf > 0.0:
                     f = bsdf_eval(surface, hit.normal, wo, light.direction)
                     # The light must leave on the side the BSDF scatters to, judged by the true
@@ -221,11 +311,13 @@ def _build_trace_kernel(features: Features, mesh_funcs, sdf_geometry):
                     if max_component(f) > 0.0:
                         shadow_origin = offset_origin(p, hit.geo_normal, light.direction)
                         if not scene_occluded(shapes, meshes, sdf, shadow_origin, light.direction, cone):
-                            weight = power_heuristic(light.pdf, bsdf_pdf(surface, hit.normal, wo, light.direction))
+                            weight = float(1.0)
+                            if wp.static(use_mis):
+                                weight = power_heuristic(light.pdf, bsdf_pdf(surface, hit.normal, wo, light.direction))
                             radiance += wp.cw_mul(wp.cw_mul(throughput, f), light.radiance) * (weight / light.pdf)
 
             # Continue the path by sampling the BSDF.
-            bs = bsdf_sample(surface, hit.normal, wo, wp.vec3(wp.randf(rng), wp.randf(rng), wp.randf(rng)))
+            bs = bsdf_sample(surface, hit.normal, wo, u_bsdf)
             if bs.valid == 0:
                 break
             throughput = wp.cw_mul(throughput, bs.weight)

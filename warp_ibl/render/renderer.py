@@ -11,7 +11,7 @@ from __future__ import annotations
 import os
 import time
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -37,6 +37,9 @@ class RenderSettings:
     device: str = "cpu"
     threads: int | None = None  # CPU worker threads; default os.cpu_count()
     progress: bool = False
+    strategy: str = "mis"  # light-transport variant, see warp_ibl.render.integrator.Features
+    env_sampling: str = "importance"
+    sampler: str = "independent"
 
 
 @dataclass
@@ -98,7 +101,7 @@ class PreparedScene:
         from ..materials.preview_surface import build_material_array
         from ..materials.textures import upload_textures
         from .framing import default_camera
-        from .integrator import Features, make_trace_kernel
+        from .integrator import Features
 
         self.scene = scene
         self.device = device
@@ -123,39 +126,46 @@ class PreparedScene:
         if sdf_geometry is not None:
             self.sdf = sdf_geometry.data
         else:
-            from ..geometry.sdf import SdfData
+            from .integrator import NoSdfData
 
-            self.sdf = SdfData()
+            self.sdf = NoSdfData()
 
         self.camera = scene.camera or default_camera(scene, mesh_geometry, sdf_geometry)
-        features = Features(
+        self.features = Features(
             has_shapes=bool(scene.shapes),
             has_world_mesh=bool(mesh_geometry and mesh_geometry.has_world_mesh),
             has_instances=bool(mesh_geometry and mesh_geometry.has_instances),
             has_textures=bool(scene.textures),
             sdf_key=sdf_geometry.key if sdf_geometry else None,
         )
-        mesh_funcs = (mesh_geometry.intersect, mesh_geometry.occluded) if mesh_geometry else None
-        self.trace_kernel, self.coverage_kernel = make_trace_kernel(features, mesh_funcs, sdf_geometry)
-        self.features = features
+        self._mesh_funcs = (mesh_geometry.intersect, mesh_geometry.occluded) if mesh_geometry else None
 
-    def compile(self) -> float:
-        """Load the kernels' module on the main thread (worker threads must not compile). Returns seconds."""
+    def kernels(self, strategy: str = "mis", env_sampling: str = "importance", sampler: str = "independent"):
+        """(trace, coverage) kernels for this scene and these integrator options (built once, then cached)."""
+        from .integrator import make_trace_kernel
+
+        features = replace(self.features, strategy=strategy, env_sampling=env_sampling, sampler=sampler)
+        return make_trace_kernel(features, self._mesh_funcs, self.sdf_geometry)
+
+    def compile(self, settings: RenderSettings | None = None) -> float:
+        """Load the trace kernel's module on the main thread (workers must not compile). Returns seconds."""
+        s = settings or RenderSettings()
         t0 = time.perf_counter()
-        wp.load_module(self.trace_kernel.module, device=self.device)
+        wp.load_module(self.kernels(s.strategy, s.env_sampling, s.sampler)[0].module, device=self.device)
         return time.perf_counter() - t0
 
-    def trace_inputs(self, width, height, row_start, row_step, pass_seed, max_depth, accum, nonfinite, cam):
+    def trace_inputs(self, cam, width, height, row_start, row_step, seed, sample_index, max_depth, accum, nonfinite):
         return [
             cam, self.env, self.materials, self.textures, self.shapes, self.meshes, self.sdf,
-            width, height, row_start, row_step, pass_seed, max_depth, accum, nonfinite,
+            width, height, row_start, row_step, seed & 0x7FFFFFFF, _hash32(seed, sample_index), sample_index,
+            max_depth, accum, nonfinite,
         ]  # fmt: skip
 
     def coverage(self, width: int, height: int, camera: Camera | None = None) -> np.ndarray:
         cam = camera_data(camera or self.camera, width, height)
         mask = wp.zeros((height, width), dtype=wp.int32, device=self.device)
         wp.launch(
-            self.coverage_kernel, dim=(height, width),
+            self.kernels()[1], dim=(height, width),
             inputs=[cam, self.shapes, self.meshes, self.sdf, width, height, mask], device=self.device,
         )  # fmt: skip
         return mask.numpy().astype(bool)
@@ -193,7 +203,8 @@ def render_prepared(prepared: PreparedScene, settings: RenderSettings, camera: C
         raise ValueError("give spp or time_limit")
     if settings.max_depth < 1:
         raise ValueError("max_depth must be at least 1")
-    prepared.compile()
+    prepared.compile(settings)
+    trace_kernel = prepared.kernels(settings.strategy, settings.env_sampling, settings.sampler)[0]
     cam = camera_data(camera or prepared.camera, width, height)
     accum = wp.zeros((height, width), dtype=wp.vec3, device=device)
     nonfinite = wp.zeros(1, dtype=int, device=device)
@@ -204,10 +215,9 @@ def render_prepared(prepared: PreparedScene, settings: RenderSettings, camera: C
     def launch_rows(row_start: int, pass_index: int):
         rows = (height - row_start + threads - 1) // threads
         inputs = prepared.trace_inputs(
-            width, height, row_start, threads, _hash32(settings.seed, pass_index), settings.max_depth, accum,
-            nonfinite, cam,
-        )  # fmt: skip
-        wp.launch(prepared.trace_kernel, dim=(rows, width), inputs=inputs, device=device)
+            cam, width, height, row_start, threads, settings.seed, pass_index, settings.max_depth, accum, nonfinite
+        )
+        wp.launch(trace_kernel, dim=(rows, width), inputs=inputs, device=device)
 
     def run_passes(first: int, count: int):
         if threads == 1:
@@ -273,12 +283,17 @@ def render(
     threads: int | None = None,
     environment=None,
     progress: bool = False,
+    strategy: str = "mis",
+    env_sampling: str = "importance",
+    sampler: str = "independent",
     return_result: bool = False,
 ):
     """Render a USD stage (path or ``Usd.Stage``), a ``Scene``, or the default scene (None).
 
     Returns the linear float32 (H, W, 3) image, or the full ``RenderResult`` with ``return_result``.
     ``environment`` (an ``Environment`` or an image path) replaces the stage's dome light.
+    ``strategy`` ("mis", "nee", "bsdf"), ``env_sampling`` ("importance", "uniform") and ``sampler``
+    ("independent", "lowdiscrepancy") pick the integrator variant (see warp_ibl.render.integrator).
     """
     scene = _as_scene(stage_or_path)
     if environment is not None:
@@ -286,7 +301,9 @@ def render(
 
         scene.environment = load_environment(environment) if isinstance(environment, (str, Path)) else environment
     prepared = PreparedScene(scene, device)
-    settings = RenderSettings(width, height, spp, time_limit, max_depth, seed, device, threads, progress)
+    settings = RenderSettings(
+        width, height, spp, time_limit, max_depth, seed, device, threads, progress, strategy, env_sampling, sampler
+    )
     result = render_prepared(prepared, settings)
     return result if return_result else result.image
 
