@@ -62,6 +62,15 @@ def floor(stage, path, size):
     return mesh
 
 
+def ground_plane(stage, path, size):
+    """An implicit UsdGeom.Plane (Y normal): exact and cheaper to trace than a two-triangle mesh."""
+    plane = UsdGeom.Plane.Define(stage, path)
+    plane.CreateAxisAttr(UsdGeom.Tokens.y)
+    plane.CreateWidthAttr(size)
+    plane.CreateLengthAttr(size)
+    return plane
+
+
 def sphere(stage, path, center, radius):
     s = UsdGeom.Sphere.Define(stage, path)
     s.CreateRadiusAttr(radius)
@@ -93,7 +102,7 @@ def make_race():
     grey = preview_material(stage, "/World/Looks/GreyDiffuse", diffuse=(0.5, 0.5, 0.5), specular_color=(0, 0, 0))
     for name, x, mat in (("Gold", -1.2, gold), ("Glass", 0.0, glass), ("Red", 1.2, red)):
         bind(sphere(stage, f"/World/{name}", (x, 0.6, 0), 0.6), mat)
-    bind(floor(stage, "/World/Floor", 20.0), grey)
+    bind(ground_plane(stage, "/World/Floor", 20.0), grey)
     stage.GetRootLayer().Save()
 
 

@@ -48,6 +48,12 @@ def add_render_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--env", metavar="FILE", help="lat-long EXR/HDR environment that replaces the stage's dome light")
     p.add_argument("--exposure", type=float, default=0.0, help="exposure (stops) of the PNG preview only")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--strategy", choices=["mis", "nee", "bsdf"], default="mis",
+                   help="light sampling: NEE + BSDF with MIS (default), NEE only, or BSDF sampling only")  # fmt: skip
+    p.add_argument("--env-sampling", choices=["importance", "uniform"], default="importance",
+                   help="how NEE picks environment directions (default: importance, from the map's CDFs)")  # fmt: skip
+    p.add_argument("--sampler", choices=["independent", "lowdiscrepancy"], default="independent",
+                   help="random numbers: independent PCG, or R2 low-discrepancy (pixel and first bounce)")  # fmt: skip
 
 
 def run_render(args: argparse.Namespace) -> int:
@@ -82,6 +88,9 @@ def run_render(args: argparse.Namespace) -> int:
         device=args.device,
         threads=args.threads,
         progress=not args.quiet and sys.stderr.isatty(),
+        strategy=args.strategy,
+        env_sampling=args.env_sampling,
+        sampler=args.sampler,
     )
     result = render_prepared(prepared, settings)
     out = Path(args.output) if args.output else Path(scene_path.stem + ".exr")
