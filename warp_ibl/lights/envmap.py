@@ -1,0 +1,439 @@
+"""Importance-sampled lat-long environment maps (USD DomeLight convention).
+
+Convention (USD spec, dome local frame): +Y is the top pole; u = 0 at -Z, u = 0.25 at +X, u = 0.5 at
++Z; v = 0 is the top image row. For a direction d::
+
+    u = 0.5 - atan2(d.x, d.z) / (2 pi)   (wrapped to [0, 1))
+    v = acos(d.y) / pi = 0.5 - asin(d.y) / pi   (theta = pi v, measured from +Y)
+
+Pixel (row i, column j) covers u in [j/W, (j+1)/W) and v in [i/H, (i+1)/H); radiance is the nearest
+texel's value (piecewise constant over the sphere), times the dome's ``scale``.
+
+Sampling. Texel (i, j) is chosen with probability proportional to luminance * sin(theta at the row
+centre), which is exactly proportional to luminance * the texel's solid angle
+``Omega_i = (2 pi / W) (cos theta_i - cos theta_{i+1})`` (since cos a - cos b = 2 sin((a+b)/2) sin((b-a)/2)).
+Inside the texel the direction is uniform in (phi, cos theta), i.e. uniform in solid angle, so the
+solid-angle pdf is piecewise constant, ``p_omega = pmf_ij / Omega_i``, the same shape as the radiance
+lookup: L / p is exactly constant inside every texel (zero variance for a one-texel sun). In (u, v)
+terms this is ``p_omega = p_uv / (2 pi^2 sin theta)`` with p_uv the density of the sampler over the
+unit square; the seed's "multiply by sin theta, divide by 4 pi r^2" is wrong (see NOTES.md). Pole rows
+have Omega_i > 0, so nothing divides by sin(theta) -> 0.
+
+CDFs are built on the host in float64 and uploaded as float32. The per-texel pdf table is computed
+from the *rounded* float32 CDFs, so it is the probability the device sampler really has of choosing
+each texel (a texel whose bin rounds to zero width gets pdf 0 and is never chosen: MIS then leaves
+it to BSDF sampling, without bias). Bins are inverted with "largest i with cdf[i] <= u", so a
+zero-width bin is never chosen. An all-black map falls back to weights sin(theta_c), which makes the
+pdf 1 / (4 pi) everywhere.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import warp as wp
+
+from ..scene.description import Environment
+
+LUMINANCE = (0.2126, 0.7152, 0.0722)  # Rec.709 / sRGB primaries
+
+INV_TWO_PI = wp.constant(1.0 / (2.0 * math.pi))
+INV_PI = wp.constant(1.0 / math.pi)
+TWO_PI = wp.constant(2.0 * math.pi)
+U_MAX = wp.constant(0.99999994)  # largest float32 below 1
+
+
+# --------------------------------------------------------------------------------------------
+# Host side: tables in NumPy
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass
+class EnvTables:
+    """Everything the device needs to light with and sample an environment, as NumPy arrays.
+
+    ``radiance`` is the sanitized image times the dome's scale; ``pdf`` the solid-angle pdf of
+    ``env_sample`` per texel (float32, from the rounded CDFs); ``marginal_cdf`` picks a row,
+    ``conditional_cdf[i]`` a column in row i (both float32, first entry 0, last 1);
+    ``cos_edges[i] = cos(pi i / H)`` bounds row i. ``world_from_dome`` is the orthonormal rotation.
+    ``radiance_integral`` is the integral of the radiance over the sphere per channel (the map's
+    "power": sum of texel value x texel solid angle), ``uniform`` tells the all-black fallback.
+    """
+
+    name: str
+    radiance: np.ndarray  # (H, W, 3) float32
+    pdf: np.ndarray  # (H, W) float32
+    marginal_cdf: np.ndarray  # (H + 1,) float32
+    conditional_cdf: np.ndarray  # (H, W + 1) float32
+    cos_edges: np.ndarray  # (H + 1,) float32
+    world_from_dome: np.ndarray  # (3, 3) float64, orthogonal
+    texel_solid_angle: np.ndarray  # (H,) float64, solid angle of one texel in each row
+    radiance_integral: np.ndarray  # (3,) float64
+    uniform: bool = False
+    warnings: list[str] = field(default_factory=list)
+
+    @property
+    def height(self) -> int:
+        return self.radiance.shape[0]
+
+    @property
+    def width(self) -> int:
+        return self.radiance.shape[1]
+
+
+def rotation_part(m: np.ndarray) -> np.ndarray:
+    """The orthogonal factor of a 4x4 (or 3x3) matrix's linear part (polar decomposition).
+
+    Scale and shear of the dome's transform do not change directions' meaning; a reflection is kept
+    (a mirrored dome shows a mirrored sky). A singular matrix gives the identity.
+    """
+    a = np.asarray(m, dtype=np.float64)[:3, :3]
+    if not np.all(np.isfinite(a)):
+        return np.eye(3)
+    u, s, vt = np.linalg.svd(a)
+    if s[-1] <= 1e-12 * max(s[0], 1e-300):
+        return np.eye(3)
+    return u @ vt
+
+
+def _cdf_from_weights(w: np.ndarray) -> np.ndarray:
+    """Normalized CDFs along the last axis (float64, leading 0, trailing exactly 1).
+
+    A row whose weights are all zero gets a uniform CDF (it is never chosen by the marginal, but stays
+    finite)."""
+    n = w.shape[-1]
+    c = np.concatenate([np.zeros(w.shape[:-1] + (1,)), np.cumsum(w, axis=-1)], axis=-1)
+    total = c[..., -1:]
+    uniform = np.broadcast_to(np.arange(n + 1, dtype=np.float64) / n, c.shape)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        c = np.where(total > 0.0, c / np.where(total > 0.0, total, 1.0), uniform)
+    c[..., -1] = 1.0
+    return c
+
+
+def _sanitize(image: np.ndarray, name: str, warnings: list[str]) -> np.ndarray:
+    """(H, W, 3) float64 with NaN/Inf/negative values set to 0 (counted in a warning)."""
+    img = np.asarray(image, dtype=np.float64)
+    if img.ndim == 2:
+        img = img[..., None]
+    if img.ndim != 3 or img.shape[0] == 0 or img.shape[1] == 0 or img.shape[2] == 0:
+        warnings.append(f"environment '{name}': image of shape {np.shape(image)} is not (H, W, C); using black")
+        return np.zeros((1, 1, 3))
+    if img.shape[2] == 1:
+        img = np.repeat(img, 3, axis=2)
+    elif img.shape[2] == 2:
+        img = np.concatenate([img, img[..., :1]], axis=2)
+    img = np.array(img[..., :3])
+    finite = np.isfinite(img)
+    bad = ~finite | (img < 0.0)
+    n_bad = int(bad.any(axis=2).sum())
+    if n_bad:
+        n_nonfinite = int((~finite).any(axis=2).sum())
+        negative = finite & (img < 0.0)
+        most_negative = float(img[negative].min()) if negative.any() else 0.0
+        img[bad] = 0.0
+        # Real HDRIs often hold tiny negatives (compression ringing): say how big they were.
+        warnings.append(
+            f"environment '{name}': {n_bad} texel(s) with NaN, Inf or negative values were set to 0 "
+            f"({n_nonfinite} NaN/Inf, {n_bad - n_nonfinite} only negative, most negative {most_negative:.3g})"
+        )
+    return img
+
+
+def build_env_tables(env: Environment) -> EnvTables:
+    """Sanitize the map, apply the dome's scale, and build the sampling tables (NumPy only)."""
+    warnings: list[str] = []
+    name = env.name
+    img = _sanitize(env.image, name, warnings)
+    scale = np.asarray(env.scale, dtype=np.float64).reshape(-1)
+    if scale.size == 1:
+        scale = np.repeat(scale, 3)
+    scale = scale[:3]
+    if not np.all(np.isfinite(scale)) or np.any(scale < 0.0):
+        warnings.append(f"environment '{name}': scale {tuple(scale)} is not finite and non-negative; clamped")
+        scale = np.where(np.isfinite(scale), np.maximum(scale, 0.0), 0.0)
+    f32_max = float(np.finfo(np.float32).max)
+    radiance = np.minimum(img * scale, f32_max)
+    h, w = radiance.shape[:2]
+
+    # Row edges and texel solid angles, exact in float64.
+    theta_edges = np.pi * np.arange(h + 1) / h
+    cos_edges = np.cos(theta_edges)
+    cos_edges[0], cos_edges[-1] = 1.0, -1.0
+    omega_row = (2.0 * np.pi / w) * (cos_edges[:-1] - cos_edges[1:])
+    sin_centre = np.sin(np.pi * (np.arange(h) + 0.5) / h)
+
+    lum = radiance @ np.asarray(LUMINANCE)
+    weights = lum * sin_centre[:, None]  # proportional to luminance x texel solid angle
+    uniform = not weights.sum() > 0.0
+    if uniform:
+        weights = np.broadcast_to(sin_centre[:, None], (h, w)).copy()
+
+    cond64 = _cdf_from_weights(weights)
+    marg64 = _cdf_from_weights(weights.sum(axis=1))
+    cond32 = cond64.astype(np.float32)
+    marg32 = marg64.astype(np.float32)
+    # The probabilities the float32 sampler really has (see module docstring).
+    p_row = np.diff(marg32.astype(np.float64))
+    p_col = np.diff(cond32.astype(np.float64), axis=1)
+    pmf = p_row[:, None] * p_col
+    pdf = (pmf / omega_row[:, None]).astype(np.float32)
+
+    radiance_integral = (radiance * omega_row[:, None, None]).sum(axis=(0, 1))
+    return EnvTables(
+        name=name,
+        radiance=np.ascontiguousarray(radiance, dtype=np.float32),
+        pdf=np.ascontiguousarray(pdf),
+        marginal_cdf=marg32,
+        conditional_cdf=np.ascontiguousarray(cond32),
+        cos_edges=cos_edges.astype(np.float32),
+        world_from_dome=rotation_part(env.world_from_dome),
+        texel_solid_angle=omega_row,
+        radiance_integral=radiance_integral,
+        uniform=uniform,
+        warnings=warnings,
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# Device side
+# --------------------------------------------------------------------------------------------
+
+
+@wp.struct
+class EnvData:
+    """Device copy of ``EnvTables`` (see there). CDFs are flattened: row i of the conditional CDF
+    starts at ``i * (width + 1)``."""
+
+    radiance: wp.array2d(dtype=wp.vec3)
+    pdf: wp.array2d(dtype=float)
+    marginal_cdf: wp.array(dtype=float)
+    conditional_cdf: wp.array(dtype=float)
+    cos_edges: wp.array(dtype=float)
+    width: int
+    height: int
+    world_from_dome: wp.mat33
+    dome_from_world: wp.mat33
+
+
+@wp.struct
+class EnvSample:
+    """A sampled world direction with the radiance arriving from it and its solid-angle pdf."""
+
+    direction: wp.vec3
+    radiance: wp.vec3
+    pdf: float
+
+
+def upload_env(tables: EnvTables, device=None) -> EnvData:
+    """Copy the tables to ``device`` (None: Warp's default device)."""
+    d = EnvData()
+    d.radiance = wp.array(tables.radiance, dtype=wp.vec3, device=device)
+    d.pdf = wp.array(tables.pdf, dtype=float, device=device)
+    d.marginal_cdf = wp.array(tables.marginal_cdf, dtype=float, device=device)
+    d.conditional_cdf = wp.array(tables.conditional_cdf.ravel(), dtype=float, device=device)
+    d.cos_edges = wp.array(tables.cos_edges, dtype=float, device=device)
+    d.width = tables.width
+    d.height = tables.height
+    r = tables.world_from_dome.astype(np.float32)
+    d.world_from_dome = wp.mat33(*r.ravel().tolist())
+    d.dome_from_world = wp.mat33(*r.T.ravel().tolist())
+    return d
+
+
+@wp.func
+def _find_bin(cdf: wp.array(dtype=float), offset: int, n: int, u: float) -> int:
+    """Largest i in [0, n) with cdf[offset + i] <= u (cdf[offset] = 0 <= u): zero-width bins are skipped."""
+    lo = int(0)
+    hi = n - 1
+    while lo < hi:
+        mid = (lo + hi + 1) // 2
+        if cdf[offset + mid] <= u:
+            lo = mid
+        else:
+            hi = mid - 1
+    return lo
+
+
+@wp.func
+def env_texel(env: EnvData, d: wp.vec3) -> wp.vec2i:
+    """(row, column) of the texel seen in world direction d (any length; the zero vector is finite)."""
+    local = env.dome_from_world * d
+    # u in [0, 1]: atan2 returns [-pi, pi]; u = 1 (from atan2 = -pi) wraps to column 0 via the clamp below.
+    u = 0.5 - wp.atan2(local[0], local[2]) * INV_TWO_PI
+    len_d = wp.length(local)
+    cos_t = float(1.0)
+    if len_d > 0.0:
+        cos_t = wp.clamp(local[1] / len_d, -1.0, 1.0)
+    v = wp.acos(cos_t) * INV_PI
+    j = int(u * float(env.width))
+    if j >= env.width:
+        j = j - env.width
+    j = wp.clamp(j, 0, env.width - 1)
+    i = wp.clamp(int(v * float(env.height)), 0, env.height - 1)
+    return wp.vec2i(i, j)
+
+
+@wp.func
+def env_radiance(env: EnvData, d: wp.vec3) -> wp.vec3:
+    """Radiance arriving from world direction d (nearest texel, dome scale included)."""
+    ij = env_texel(env, d)
+    return env.radiance[ij[0], ij[1]]
+
+
+@wp.func
+def env_pdf(env: EnvData, d: wp.vec3) -> float:
+    """Solid-angle pdf of ``env_sample`` producing world direction d."""
+    ij = env_texel(env, d)
+    return env.pdf[ij[0], ij[1]]
+
+
+@wp.func
+def env_eval(env: EnvData, d: wp.vec3) -> EnvSample:
+    """Radiance and pdf for direction d with one texel lookup (for a ray that escaped: MIS needs both)."""
+    ij = env_texel(env, d)
+    s = EnvSample()
+    s.direction = d
+    s.radiance = env.radiance[ij[0], ij[1]]
+    s.pdf = env.pdf[ij[0], ij[1]]
+    return s
+
+
+@wp.func
+def env_sample(env: EnvData, u: wp.vec2) -> EnvSample:
+    """Sample a world direction with pdf proportional to the texel luminance (u uniform in [0, 1)^2).
+
+    u.x picks the row and, through what is left of it, cos theta inside the row; u.y the column and
+    phi. The returned radiance and pdf are the chosen texel's (the same values env_radiance/env_pdf
+    give for the direction, except for float rounding exactly on a texel edge).
+    """
+    w = env.width
+    h = env.height
+    ux = wp.clamp(u[0], 0.0, U_MAX)
+    uy = wp.clamp(u[1], 0.0, U_MAX)
+
+    i = _find_bin(env.marginal_cdf, 0, h, ux)
+    c0 = env.marginal_cdf[i]
+    c1 = env.marginal_cdf[i + 1]
+    tv = float(0.5)
+    if c1 > c0:
+        tv = wp.clamp((ux - c0) / (c1 - c0), 0.0, 1.0)
+
+    row = i * (w + 1)
+    j = _find_bin(env.conditional_cdf, row, w, uy)
+    d0 = env.conditional_cdf[row + j]
+    d1 = env.conditional_cdf[row + j + 1]
+    tu = float(0.5)
+    if d1 > d0:
+        tu = wp.clamp((uy - d0) / (d1 - d0), 0.0, 1.0)
+
+    # Uniform in solid angle inside the texel: cos theta linear between the row's edges.
+    cos_t = wp.lerp(env.cos_edges[i], env.cos_edges[i + 1], tv)
+    sin_t = wp.sqrt(wp.max(1.0 - cos_t * cos_t, 0.0))
+    phi = TWO_PI * (float(j) + tu) / float(w)
+    # Inverse of u = 0.5 - atan2(x, z) / (2 pi): atan2(x, z) = pi - phi, so x = sin(phi), z = -cos(phi).
+    local = wp.vec3(sin_t * wp.sin(phi), cos_t, -sin_t * wp.cos(phi))
+
+    s = EnvSample()
+    s.direction = env.world_from_dome * local
+    s.radiance = env.radiance[i, j]
+    s.pdf = env.pdf[i, j]
+    return s
+
+
+# --------------------------------------------------------------------------------------------
+# Batch helpers (tests, benchmarks, other modules)
+# --------------------------------------------------------------------------------------------
+
+
+@wp.kernel(enable_backward=False)
+def _sample_kernel(
+    env: EnvData,
+    u: wp.array(dtype=wp.vec2),
+    dirs: wp.array(dtype=wp.vec3),
+    radiance: wp.array(dtype=wp.vec3),
+    pdf: wp.array(dtype=float),
+):
+    k = wp.tid()
+    s = env_sample(env, u[k])
+    dirs[k] = s.direction
+    radiance[k] = s.radiance
+    pdf[k] = s.pdf
+
+
+@wp.kernel(enable_backward=False)
+def _eval_kernel(
+    env: EnvData,
+    dirs: wp.array(dtype=wp.vec3),
+    radiance: wp.array(dtype=wp.vec3),
+    pdf: wp.array(dtype=float),
+):
+    k = wp.tid()
+    s = env_eval(env, dirs[k])
+    radiance[k] = s.radiance
+    pdf[k] = s.pdf
+
+
+def _as_data(env) -> EnvData:
+    if isinstance(env, EnvTables):
+        return _upload_cpu_cached(env)
+    if isinstance(env, Environment):
+        return _upload_cpu_cached(build_env_tables(env))
+    if isinstance(env, EnvData.cls):  # a wp.struct is not a Python type; its instances are of .cls
+        return env
+    raise TypeError(f"expected EnvTables, EnvData or Environment, got {type(env).__name__}")
+
+
+_last_upload: list = []  # (tables, data): re-uploading the same tables for every batch call is wasteful
+
+
+def _upload_cpu_cached(tables: EnvTables) -> EnvData:
+    if _last_upload and _last_upload[0][0] is tables:
+        return _last_upload[0][1]
+    data = upload_env(tables, "cpu")
+    _last_upload[:] = [(tables, data)]
+    return data
+
+
+def _device_of(data: EnvData):
+    return data.radiance.device
+
+
+def sample_env(env, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Run ``env_sample`` on n points u (n, 2) in [0, 1)^2: (dirs (n, 3), radiance (n, 3), pdf (n,))."""
+    data = _as_data(env)
+    dev = _device_of(data)
+    u = np.ascontiguousarray(u, dtype=np.float32).reshape(-1, 2)
+    n = len(u)
+    u_wp = wp.array(u, dtype=wp.vec2, device=dev)
+    dirs = wp.empty(n, dtype=wp.vec3, device=dev)
+    rad = wp.empty(n, dtype=wp.vec3, device=dev)
+    pdf = wp.empty(n, dtype=float, device=dev)
+    if n:
+        wp.launch(_sample_kernel, dim=n, inputs=[data, u_wp], outputs=[dirs, rad, pdf], device=dev)
+    return dirs.numpy().reshape(n, 3), rad.numpy().reshape(n, 3), pdf.numpy()
+
+
+def _eval_numpy(env, dirs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    data = _as_data(env)
+    dev = _device_of(data)
+    dirs = np.ascontiguousarray(dirs, dtype=np.float32).reshape(-1, 3)
+    n = len(dirs)
+    d_wp = wp.array(dirs, dtype=wp.vec3, device=dev)
+    rad = wp.empty(n, dtype=wp.vec3, device=dev)
+    pdf = wp.empty(n, dtype=float, device=dev)
+    if n:
+        wp.launch(_eval_kernel, dim=n, inputs=[data, d_wp], outputs=[rad, pdf], device=dev)
+    return rad.numpy().reshape(n, 3), pdf.numpy()
+
+
+def env_pdf_numpy(env, dirs: np.ndarray) -> np.ndarray:
+    """``env_pdf`` for world directions dirs (n, 3): (n,) float32."""
+    return _eval_numpy(env, dirs)[1]
+
+
+def env_radiance_numpy(env, dirs: np.ndarray) -> np.ndarray:
+    """``env_radiance`` for world directions dirs (n, 3): (n, 3) float32."""
+    return _eval_numpy(env, dirs)[0]
