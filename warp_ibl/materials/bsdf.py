@@ -1,0 +1,560 @@
+"""BSDFs for a UsdPreviewSurface-style material: opaque metal/dielectric-coated diffuse, and glass.
+
+Conventions (the integrator codes against these):
+- All vectors are world-space unit vectors. ``wo`` points from the surface towards the previous
+  path vertex (where the light goes), ``wi`` towards the light.
+- ``n`` is the shading normal in the geometry's outward orientation, not face-forwarded. The glass
+  BSDF reads the side of ``wo`` (sign of dot(wo, n)) to know whether the ray is inside; the opaque
+  BSDF flips ``n`` to wo's side itself and reflects only.
+- Returned ``f`` values already include |cos(n, wi)|. A sample's ``weight`` is f |cos| / pdf.
+- Radiance transport (camera paths): refraction scales f by 1 / eta^2, with eta = n_wi_side / n_wo_side,
+  so f(wo, wi) / n_wo^2 = f(wi, wo) / n_wi^2 (generalised reciprocity, Veach 1997, 5.2).
+- Delta lobes (alpha < ALPHA_DELTA: mirror metal, smooth coat, smooth glass) are never returned by
+  ``bsdf_eval``/``bsdf_pdf``; only ``bsdf_sample`` produces them, marked ``delta = 1``. For a delta
+  sample ``pdf`` holds the discrete probability of choosing that lobe (not a density: do not use it
+  for MIS). For smooth samples ``pdf`` is the solid-angle density of the whole mixture, the same
+  number ``bsdf_pdf`` returns.
+
+The opaque model (UsdPreviewSurface): f = metallic * f_conductor + (1 - metallic) * (f_coat + f_diffuse).
+Conductor: GGX with Schlick F0 = base colour. Coat: GGX with Schlick F0 = ((ior-1)/(ior+1))^2, or the
+specular colour in the specular workflow (where metallic is ignored). Diffuse: the Ashikhmin-Shirley
+coupled diffuse, base * (1 - F0) * 28/(23 pi) * (1 - (1 - cos_o/2)^5) (1 - (1 - cos_i/2)^5): symmetric
+in (wo, wi), and with the Schlick coat its albedo never pushes the total past 1.
+"""
+
+import numpy as np
+import warp as wp
+
+from .sampling import (
+    INV_PI,
+    cosine_hemisphere_pdf,
+    fresnel_dielectric,
+    fresnel_schlick,
+    ggx_d,
+    ggx_g1,
+    ggx_g2,
+    ggx_g2_over_cos,
+    ggx_reflect_pdf,
+    ggx_vndf_pdf,
+    luminance,
+    make_frame,
+    reflect_about,
+    reflect_local,
+    refract_about,
+    safe_normalize,
+    sample_cosine_hemisphere,
+    sample_ggx_vndf,
+    to_local,
+    to_world,
+)
+
+# GGX alpha below which a lobe is a perfect (delta) mirror or refraction. D peaks at 1/(pi alpha^2):
+# at 1e-3 that is 3e5, still well inside float32, and visually indistinguishable from a mirror.
+ALPHA_DELTA = wp.constant(1.0e-3)
+# Keep the two opaque lobes' selection probabilities inside [P_MIN, 1 - P_MIN] whenever both exist, so
+# a lobe whose expected weight estimate is ~0 at this wo (but not elsewhere) is still sampled.
+P_MIN = wp.constant(0.05)
+# 28 / (23 pi): normalises the Ashikhmin-Shirley diffuse so its albedo is base * (1 - F0) at most.
+AS_DIFFUSE_NORM = wp.constant(28.0 / (23.0 * 3.14159265358979323846))
+
+
+@wp.struct
+class SurfaceParams:
+    """Material parameters at one surface point (after textures)."""
+
+    base_color: wp.vec3  # diffuse albedo, or conductor F0 when metallic
+    metallic: float
+    alpha: float  # GGX alpha = roughness^2; < ALPHA_DELTA means a delta lobe
+    ior: float  # interior index of refraction (exterior is 1)
+    specular_color: wp.vec3  # coat F0 in the specular workflow
+    use_specular_workflow: int
+    dielectric: int  # 1: glass (clear: reflection and transmission untinted)
+    emission: wp.vec3
+
+
+@wp.struct
+class BsdfSample:
+    wi: wp.vec3
+    weight: wp.vec3  # f |cos| / pdf
+    pdf: float  # solid-angle pdf of the mixture, or the discrete lobe probability when delta
+    delta: int
+    valid: int
+
+
+@wp.func
+def invalid_sample() -> BsdfSample:
+    r = BsdfSample()
+    r.wi = wp.vec3(0.0, 0.0, 1.0)
+    r.weight = wp.vec3(0.0)
+    r.pdf = 0.0
+    r.delta = 0
+    r.valid = 0
+    return r
+
+
+@wp.func
+def is_delta(s: SurfaceParams) -> int:
+    if s.alpha < ALPHA_DELTA:
+        return 1
+    return 0
+
+
+# ---------------------------------------------------------------------------------------------
+# Opaque: conductor + dielectric-coated diffuse (local frame, wo.z > 0)
+# ---------------------------------------------------------------------------------------------
+
+
+@wp.func
+def effective_metallic(s: SurfaceParams) -> float:
+    """The specular workflow ignores metallic (UsdPreviewSurface spec)."""
+    if s.use_specular_workflow != 0:
+        return 0.0
+    return wp.clamp(s.metallic, 0.0, 1.0)
+
+
+@wp.func
+def coat_f0(s: SurfaceParams) -> wp.vec3:
+    """Normal-incidence reflectance of the dielectric coat."""
+    if s.use_specular_workflow != 0:
+        return wp.vec3(
+            wp.clamp(s.specular_color[0], 0.0, 1.0),
+            wp.clamp(s.specular_color[1], 0.0, 1.0),
+            wp.clamp(s.specular_color[2], 0.0, 1.0),
+        )
+    r = (s.ior - 1.0) / wp.max(s.ior + 1.0, 1.0e-6)
+    return wp.vec3(r * r)
+
+
+@wp.func
+def coat_f90(f0: wp.vec3) -> float:
+    """Grazing reflectance of the coat: saturate(50 max(F0)) (Filament's convention), so a black
+    specularColor means no coat at all (F = 0 at every angle) and F0 >= 0.02 gives the usual F90 = 1."""
+    return wp.clamp(50.0 * wp.max(f0[0], wp.max(f0[1], f0[2])), 0.0, 1.0)
+
+
+@wp.func
+def clamp01(c: wp.vec3) -> wp.vec3:
+    return wp.vec3(wp.clamp(c[0], 0.0, 1.0), wp.clamp(c[1], 0.0, 1.0), wp.clamp(c[2], 0.0, 1.0))
+
+
+@wp.func
+def as_diffuse_factor(cos_theta: float) -> float:
+    """1 - (1 - cos/2)^5: the Ashikhmin-Shirley diffuse's angular factor."""
+    m = 1.0 - 0.5 * wp.clamp(cos_theta, 0.0, 1.0)
+    m2 = m * m
+    return 1.0 - m2 * m2 * m
+
+
+@wp.func
+def opaque_diffuse_albedo(s: SurfaceParams) -> wp.vec3:
+    """Diffuse colour after metallic and the coat: (1 - metallic) base (1 - F0)."""
+    return (1.0 - effective_metallic(s)) * wp.cw_mul(clamp01(s.base_color), wp.vec3(1.0) - coat_f0(s))
+
+
+@wp.func
+def opaque_specular_reflectance(s: SurfaceParams, cos_theta: float) -> wp.vec3:
+    """Fresnel of the specular lobes at one angle: metallic F_conductor + (1 - metallic) F_coat."""
+    m = effective_metallic(s)
+    f0 = coat_f0(s)
+    f90 = coat_f90(f0)
+    # Schlick with a general F90: F0 + (F90 - F0) (1 - cos)^5; fresnel_schlick(0) is the (1 - cos)^5 weight.
+    coat = f0 + (wp.vec3(f90) - f0) * fresnel_schlick(wp.vec3(0.0), cos_theta)[0]
+    return m * fresnel_schlick(clamp01(s.base_color), cos_theta) + (1.0 - m) * coat
+
+
+@wp.func
+def opaque_spec_probability(s: SurfaceParams, cos_o: float) -> float:
+    """Probability of sampling the GGX (or mirror) lobe rather than the diffuse one; depends on wo only."""
+    w_diff = luminance(opaque_diffuse_albedo(s))
+    if w_diff <= 0.0:
+        return 1.0
+    t = coat_f90(coat_f0(s))
+    w_diff = w_diff * (t * as_diffuse_factor(cos_o) + (1.0 - t))
+    w_spec = luminance(opaque_specular_reflectance(s, cos_o))
+    p = w_spec / wp.max(w_spec + w_diff, 1.0e-12)
+    return wp.clamp(p, P_MIN, 1.0 - P_MIN)
+
+
+@wp.func
+def opaque_eval_local(s: SurfaceParams, wo: wp.vec3, wi: wp.vec3) -> wp.vec3:
+    """f |cos_i| of the non-delta lobes; 0 unless both directions are above the surface."""
+    if wo[2] <= 0.0 or wi[2] <= 0.0:
+        return wp.vec3(0.0)
+    f = wp.vec3(0.0)
+    if is_delta(s) == 0:
+        h = wp.normalize(wo + wi)  # never zero: both directions are above the surface
+        voh = wp.dot(wo, h)
+        # F D G2 / (4 cos_o cos_i) * cos_i
+        common = 0.25 * ggx_d(h, s.alpha) * ggx_g2_over_cos(wo, wi, s.alpha) * wi[2]
+        f = opaque_specular_reflectance(s, voh) * common
+    # Coupled diffuse: Ashikhmin-Shirley's shape under a full coat, blending to Lambert as the coat
+    # vanishes (F90 -> 0), so a material without a coat is exactly Lambertian (white furnace).
+    t = coat_f90(coat_f0(s))
+    shaped = AS_DIFFUSE_NORM * as_diffuse_factor(wo[2]) * as_diffuse_factor(wi[2])
+    diffuse = (t * shaped + (1.0 - t) * INV_PI) * wi[2]
+    return f + opaque_diffuse_albedo(s) * diffuse
+
+
+@wp.func
+def opaque_pdf_local(s: SurfaceParams, wo: wp.vec3, wi: wp.vec3) -> float:
+    if wo[2] <= 0.0 or wi[2] <= 0.0:
+        return 0.0
+    p_spec = opaque_spec_probability(s, wo[2])
+    pdf = (1.0 - p_spec) * cosine_hemisphere_pdf(wi[2])
+    if is_delta(s) == 0:
+        h = wp.normalize(wo + wi)
+        pdf = pdf + p_spec * ggx_reflect_pdf(wo, h, s.alpha)
+    return pdf
+
+
+@wp.func
+def opaque_sample_local(s: SurfaceParams, wo: wp.vec3, u: wp.vec3) -> BsdfSample:
+    r = invalid_sample()
+    p_spec = opaque_spec_probability(s, wo[2])
+    u2 = wp.vec2(u[1], u[2])
+    wi = wp.vec3(0.0)
+    if u[0] < p_spec:
+        if is_delta(s) == 1:
+            r.wi = reflect_local(wo)
+            r.weight = opaque_specular_reflectance(s, wo[2]) / p_spec
+            r.pdf = p_spec
+            r.delta = 1
+            r.valid = 1
+            return r
+        h = sample_ggx_vndf(wo, s.alpha, u2)
+        wi = reflect_about(wo, h)
+    else:
+        wi = sample_cosine_hemisphere(u2)
+    if wi[2] <= 0.0:
+        return r
+    pdf = opaque_pdf_local(s, wo, wi)
+    if pdf <= 0.0:
+        return r
+    r.wi = wi
+    r.weight = opaque_eval_local(s, wo, wi) / pdf
+    r.pdf = pdf
+    r.valid = 1
+    return r
+
+
+# ---------------------------------------------------------------------------------------------
+# Dielectric (glass): local frame with wo.z > 0; eta = n(wi's side if refracted) / n(wo's side)
+# ---------------------------------------------------------------------------------------------
+
+
+@wp.func
+def dielectric_eval_local(s: SurfaceParams, wo: wp.vec3, wi: wp.vec3, eta: float) -> wp.vec3:
+    """f |cos_i| of rough glass (Walter et al. 2007 with height-correlated G2); 0 for smooth glass."""
+    if is_delta(s) == 1 or wo[2] <= 0.0:
+        return wp.vec3(0.0)
+    a = s.alpha
+    if wi[2] > 0.0:
+        h = wp.normalize(wo + wi)
+        F = fresnel_dielectric(wp.dot(wo, h), eta)
+        return wp.vec3(F * 0.25 * ggx_d(h, a) * ggx_g2_over_cos(wo, wi, a) * wi[2])
+    if wi[2] < 0.0:
+        # Generalised half vector; |wo + eta wi| = eta (wi.h + wo.h / eta) is the Jacobian's denominator.
+        ht = wo + eta * wi
+        l2 = wp.dot(ht, ht)
+        if l2 < 1.0e-12:
+            return wp.vec3(0.0)
+        h = ht / wp.sqrt(l2)
+        if h[2] < 0.0:
+            h = -h
+        voh = wp.dot(wo, h)
+        vih = wp.dot(wi, h)
+        if voh <= 0.0 or vih >= 0.0:
+            return wp.vec3(0.0)  # facet seen from the wrong side by one of the directions
+        F = fresnel_dielectric(voh, eta)
+        # (1-F) D G2 |wi.h| |wo.h| / (cos_o cos_i (wi.h + wo.h/eta)^2) / eta^2 * cos_i; the eta^2 cancel.
+        val = (1.0 - F) * ggx_d(h, a) * ggx_g2_over_cos(wo, wi, a) * (-vih) * voh * (-wi[2]) / l2
+        return wp.vec3(val)
+    return wp.vec3(0.0)
+
+
+@wp.func
+def dielectric_pdf_local(s: SurfaceParams, wo: wp.vec3, wi: wp.vec3, eta: float) -> float:
+    if is_delta(s) == 1 or wo[2] <= 0.0:
+        return 0.0
+    a = s.alpha
+    if wi[2] > 0.0:
+        h = wp.normalize(wo + wi)
+        return fresnel_dielectric(wp.dot(wo, h), eta) * ggx_reflect_pdf(wo, h, a)
+    if wi[2] < 0.0:
+        ht = wo + eta * wi
+        l2 = wp.dot(ht, ht)
+        if l2 < 1.0e-12:
+            return 0.0
+        h = ht / wp.sqrt(l2)
+        if h[2] < 0.0:
+            h = -h
+        voh = wp.dot(wo, h)
+        vih = wp.dot(wi, h)
+        if voh <= 0.0 or vih >= 0.0:
+            return 0.0
+        F = fresnel_dielectric(voh, eta)
+        # d(omega_h) / d(omega_i) = |wi.h| / (wi.h + wo.h/eta)^2 = eta^2 |wi.h| / |wo + eta wi|^2
+        return (1.0 - F) * ggx_vndf_pdf(wo, h, a) * (-vih) * eta * eta / l2
+    return 0.0
+
+
+@wp.func
+def dielectric_sample_local(s: SurfaceParams, wo: wp.vec3, u: wp.vec3, eta: float) -> BsdfSample:
+    r = invalid_sample()
+    if wo[2] <= 0.0:
+        return r
+    if is_delta(s) == 1:
+        F = fresnel_dielectric(wo[2], eta)
+        r.delta = 1
+        r.valid = 1
+        if u[0] < F:
+            r.wi = reflect_local(wo)
+            r.weight = wp.vec3(1.0)
+            r.pdf = F
+        else:
+            wt = refract_about(wo, wp.vec3(0.0, 0.0, 1.0), eta)
+            if wt[2] >= 0.0:
+                return invalid_sample()  # unreachable: F = 1 under total internal reflection
+            r.wi = safe_normalize(wt, wp.vec3(0.0, 0.0, -1.0))
+            r.weight = wp.vec3(1.0 / (eta * eta))  # radiance is compressed into the denser side
+            r.pdf = 1.0 - F
+        return r
+    a = s.alpha
+    h = sample_ggx_vndf(wo, a, wp.vec2(u[1], u[2]))
+    voh = wp.dot(wo, h)
+    if voh <= 0.0:
+        return r
+    F = fresnel_dielectric(voh, eta)
+    wi = wp.vec3(0.0)
+    scale = 1.0
+    if u[0] < F:
+        wi = reflect_about(wo, h)
+        if wi[2] <= 0.0:
+            return r
+    else:
+        wt = refract_about(wo, h, eta)
+        if wt[2] >= 0.0:
+            return r  # below-horizon refraction through a steep facet (or TIR, where F = 1)
+        wi = safe_normalize(wt, wp.vec3(0.0, 0.0, -1.0))
+        scale = 1.0 / (eta * eta)
+    pdf = dielectric_pdf_local(s, wo, wi, eta)
+    if pdf <= 0.0:
+        return r
+    # f |cos| / pdf = G2(wo, wi) / G1(wo) (times 1/eta^2 when refracted): no cancellation error.
+    g = ggx_g2(wo, wi, a) / wp.max(ggx_g1(wo, a), 1.0e-30)
+    r.wi = wi
+    r.weight = wp.vec3(g * scale)
+    r.pdf = pdf
+    r.valid = 1
+    return r
+
+
+# ---------------------------------------------------------------------------------------------
+# Public API (world space)
+# ---------------------------------------------------------------------------------------------
+
+
+@wp.func
+def dielectric_eta(s: SurfaceParams, cos_o: float) -> float:
+    """n(other side) / n(wo's side): ior outside, 1/ior inside. ior is kept away from 1 (no interface)."""
+    ior = wp.max(s.ior, 1.0001)
+    if cos_o > 0.0:
+        return ior
+    return 1.0 / ior
+
+
+@wp.func
+def side_normal(n: wp.vec3, cos_o: float) -> wp.vec3:
+    if cos_o < 0.0:
+        return -n
+    return n
+
+
+@wp.func
+def bsdf_eval(s: SurfaceParams, n: wp.vec3, wo: wp.vec3, wi: wp.vec3) -> wp.vec3:
+    """f(wo, wi) |cos(n, wi)| of the non-delta lobes."""
+    cos_o = wp.dot(wo, n)
+    if cos_o == 0.0:
+        return wp.vec3(0.0)
+    frame = make_frame(side_normal(n, cos_o))
+    wo_l = to_local(frame, wo)
+    wi_l = to_local(frame, wi)
+    if s.dielectric != 0:
+        return dielectric_eval_local(s, wo_l, wi_l, dielectric_eta(s, cos_o))
+    return opaque_eval_local(s, wo_l, wi_l)
+
+
+@wp.func
+def bsdf_pdf(s: SurfaceParams, n: wp.vec3, wo: wp.vec3, wi: wp.vec3) -> float:
+    """Solid-angle density with which bsdf_sample produces wi (non-delta lobes only)."""
+    cos_o = wp.dot(wo, n)
+    if cos_o == 0.0:
+        return 0.0
+    frame = make_frame(side_normal(n, cos_o))
+    wo_l = to_local(frame, wo)
+    wi_l = to_local(frame, wi)
+    if s.dielectric != 0:
+        return dielectric_pdf_local(s, wo_l, wi_l, dielectric_eta(s, cos_o))
+    return opaque_pdf_local(s, wo_l, wi_l)
+
+
+@wp.func
+def bsdf_sample(s: SurfaceParams, n: wp.vec3, wo: wp.vec3, u: wp.vec3) -> BsdfSample:
+    """Sample wi given wo; u is uniform in [0, 1)^3 (u.x picks the lobe, u.yz the direction)."""
+    cos_o = wp.dot(wo, n)
+    if cos_o == 0.0:
+        return invalid_sample()
+    frame = make_frame(side_normal(n, cos_o))
+    wo_l = to_local(frame, wo)
+    r = BsdfSample()
+    if s.dielectric != 0:
+        r = dielectric_sample_local(s, wo_l, u, dielectric_eta(s, cos_o))
+    else:
+        r = opaque_sample_local(s, wo_l, u)
+    if r.valid != 0:
+        r.wi = safe_normalize(to_world(frame, r.wi), side_normal(n, cos_o))
+    return r
+
+
+@wp.func
+def bsdf_has_smooth_lobe(s: SurfaceParams) -> int:
+    """1 when some lobe is non-delta (light sampling with NEE can help), 0 for pure mirrors/smooth glass."""
+    if is_delta(s) == 0:
+        return 1
+    if s.dielectric != 0:
+        return 0
+    if luminance(opaque_diffuse_albedo(s)) > 0.0:
+        return 1
+    return 0
+
+
+# ---------------------------------------------------------------------------------------------
+# Host-side helpers (tests, tools): NumPy in, NumPy out, one kernel each
+# ---------------------------------------------------------------------------------------------
+
+
+def make_surface_params(
+    base_color=(0.8, 0.8, 0.8),
+    metallic: float = 0.0,
+    alpha: float = 0.25,
+    ior: float = 1.5,
+    specular_color=(0.0, 0.0, 0.0),
+    use_specular_workflow: bool = False,
+    dielectric: bool = False,
+    emission=(0.0, 0.0, 0.0),
+) -> SurfaceParams:
+    """A SurfaceParams from Python numbers (alpha is GGX alpha, not roughness)."""
+    s = SurfaceParams()
+    s.base_color = wp.vec3(*base_color)
+    s.metallic = float(metallic)
+    s.alpha = float(alpha)
+    s.ior = float(ior)
+    s.specular_color = wp.vec3(*specular_color)
+    s.use_specular_workflow = int(bool(use_specular_workflow))
+    s.dielectric = int(bool(dielectric))
+    s.emission = wp.vec3(*emission)
+    return s
+
+
+@wp.kernel(enable_backward=False)
+def _sample_kernel(
+    s: SurfaceParams,
+    n: wp.array(dtype=wp.vec3),
+    wo: wp.array(dtype=wp.vec3),
+    u: wp.array(dtype=wp.vec3),
+    wi_out: wp.array(dtype=wp.vec3),
+    weight_out: wp.array(dtype=wp.vec3),
+    pdf_out: wp.array(dtype=float),
+    flags_out: wp.array(dtype=wp.vec2i),
+):
+    i = wp.tid()
+    r = bsdf_sample(s, n[i], wo[i], u[i])
+    wi_out[i] = r.wi
+    weight_out[i] = r.weight
+    pdf_out[i] = r.pdf
+    flags_out[i] = wp.vec2i(r.valid, r.delta)
+
+
+@wp.kernel(enable_backward=False)
+def _eval_pdf_kernel(
+    s: SurfaceParams,
+    n: wp.array(dtype=wp.vec3),
+    wo: wp.array(dtype=wp.vec3),
+    wi: wp.array(dtype=wp.vec3),
+    f_out: wp.array(dtype=wp.vec3),
+    pdf_out: wp.array(dtype=float),
+):
+    i = wp.tid()
+    f_out[i] = bsdf_eval(s, n[i], wo[i], wi[i])
+    pdf_out[i] = bsdf_pdf(s, n[i], wo[i], wi[i])
+
+
+def _broadcast_vec3(count: int, *arrays) -> list[np.ndarray]:
+    out = []
+    for a in arrays:
+        a = np.asarray(a, dtype=np.float32)
+        out.append(np.ascontiguousarray(np.broadcast_to(a, (count, 3))))
+    return out
+
+
+def sample_batch(s: SurfaceParams, n, wo, u, device="cpu") -> dict:
+    """bsdf_sample for each row of u (m, 3); n and wo broadcast to (m, 3).
+
+    Returns a dict of NumPy arrays: wi (m, 3), weight (m, 3), pdf (m,), valid (m,) bool, delta (m,) bool.
+    """
+    u = np.asarray(u, dtype=np.float32).reshape(-1, 3)
+    m = len(u)
+    n, wo = _broadcast_vec3(m, n, wo)
+    args = [wp.array(a, dtype=wp.vec3, device=device) for a in (n, wo, u)]
+    wi_out = wp.empty(m, dtype=wp.vec3, device=device)
+    weight_out = wp.empty(m, dtype=wp.vec3, device=device)
+    pdf_out = wp.empty(m, dtype=float, device=device)
+    flags_out = wp.empty(m, dtype=wp.vec2i, device=device)
+    wp.launch(_sample_kernel, dim=m, inputs=[s, *args, wi_out, weight_out, pdf_out, flags_out], device=device)
+    flags = flags_out.numpy()
+    return {
+        "wi": wi_out.numpy(),
+        "weight": weight_out.numpy(),
+        "pdf": pdf_out.numpy(),
+        "valid": flags[:, 0] != 0,
+        "delta": flags[:, 1] != 0,
+    }
+
+
+def eval_pdf_batch(s: SurfaceParams, n, wo, wi, device="cpu") -> tuple[np.ndarray, np.ndarray]:
+    """bsdf_eval (m, 3) and bsdf_pdf (m,) for each row of wi (m, 3); n and wo broadcast to (m, 3)."""
+    wi = np.asarray(wi, dtype=np.float32).reshape(-1, 3)
+    m = len(wi)
+    n, wo = _broadcast_vec3(m, n, wo)
+    args = [wp.array(a, dtype=wp.vec3, device=device) for a in (n, wo, wi)]
+    f_out = wp.empty(m, dtype=wp.vec3, device=device)
+    pdf_out = wp.empty(m, dtype=float, device=device)
+    wp.launch(_eval_pdf_kernel, dim=m, inputs=[s, *args, f_out, pdf_out], device=device)
+    return f_out.numpy(), pdf_out.numpy()
+
+
+def eval_batch(s: SurfaceParams, n, wo, wi, device="cpu") -> np.ndarray:
+    """bsdf_eval (f |cos_i|) for each row of wi; see eval_pdf_batch."""
+    return eval_pdf_batch(s, n, wo, wi, device)[0]
+
+
+def pdf_batch(s: SurfaceParams, n, wo, wi, device="cpu") -> np.ndarray:
+    """bsdf_pdf for each row of wi; see eval_pdf_batch."""
+    return eval_pdf_batch(s, n, wo, wi, device)[1]
+
+
+__all__ = [
+    "ALPHA_DELTA",
+    "BsdfSample",
+    "SurfaceParams",
+    "bsdf_eval",
+    "bsdf_has_smooth_lobe",
+    "bsdf_pdf",
+    "bsdf_sample",
+    "eval_batch",
+    "eval_pdf_batch",
+    "make_surface_params",
+    "pdf_batch",
+    "sample_batch",
+    "INV_PI",
+]

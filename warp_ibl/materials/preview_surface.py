@@ -1,0 +1,120 @@
+"""UsdPreviewSurface -> BSDF parameters: the material table the kernels index.
+
+Mapping (see docs/readme_materials.md):
+- GGX alpha = roughness^2. Below ALPHA_DELTA (roughness < ~0.032) the lobe is a perfect mirror /
+  smooth refraction (delta); that threshold is also the smallest alpha a rough lobe ever gets.
+- opacity < 1 turns the material into clear glass (a dielectric with the material's ior and
+  roughness; transmission is not tinted by diffuseColor, and opacity's value is not a blend weight).
+- useSpecularWorkflow: the coat's F0 is specularColor and metallic is ignored; otherwise the coat's
+  F0 is ((ior - 1) / (ior + 1))^2 and metallic blends in a conductor with F0 = diffuseColor.
+- emissiveColor is emitted radiance.
+"""
+
+from __future__ import annotations
+
+import warp as wp
+
+from ..scene.description import Material
+from .bsdf import ALPHA_DELTA, SurfaceParams
+
+ALPHA_DELTA_HOST = 1.0e-3
+assert abs(ALPHA_DELTA_HOST - float(ALPHA_DELTA)) < 1e-12
+IOR_MIN = 1.0001  # an ior of exactly 1 is no interface at all; keep the Fresnel maths defined
+IOR_MAX = 4.0
+
+
+@wp.struct
+class MaterialRecord:
+    """One row of the material table: SurfaceParams numbers plus texture bindings (-1 = none)."""
+
+    base_color: wp.vec3
+    metallic: float
+    alpha: float
+    ior: float
+    specular_color: wp.vec3
+    use_specular_workflow: int
+    dielectric: int
+    emission: wp.vec3
+    diffuse_texture: int
+    roughness_texture: int
+    roughness_channel: int
+    metallic_texture: int
+    metallic_channel: int
+
+
+@wp.func
+def roughness_to_alpha(roughness: float) -> float:
+    """GGX alpha = roughness^2; 0 (a delta lobe) below ALPHA_DELTA."""
+    r = wp.clamp(roughness, 0.0, 1.0)
+    a = r * r
+    if a < ALPHA_DELTA:
+        return 0.0
+    return a
+
+
+def roughness_to_alpha_host(roughness: float) -> float:
+    """Host twin of roughness_to_alpha."""
+    r = min(max(float(roughness), 0.0), 1.0)
+    a = r * r
+    return 0.0 if a < ALPHA_DELTA_HOST else a
+
+
+@wp.func
+def record_to_params(m: MaterialRecord) -> SurfaceParams:
+    """The untextured SurfaceParams of a material row."""
+    s = SurfaceParams()
+    s.base_color = m.base_color
+    s.metallic = m.metallic
+    s.alpha = m.alpha
+    s.ior = m.ior
+    s.specular_color = m.specular_color
+    s.use_specular_workflow = m.use_specular_workflow
+    s.dielectric = m.dielectric
+    s.emission = m.emission
+    return s
+
+
+def _clamp01(x: float) -> float:
+    return min(max(float(x), 0.0), 1.0)
+
+
+def _vec3_clamped(c, lo=0.0, hi=1.0e30) -> wp.vec3:
+    vals = [float(v) for v in c]
+    vals = [0.0 if not (v == v) else min(max(v, lo), hi) for v in vals]  # NaN -> 0
+    return wp.vec3(*vals)
+
+
+def material_to_record(mat: Material) -> MaterialRecord:
+    """Map one UsdPreviewSurface description to a table row (see the module docstring)."""
+    r = MaterialRecord()
+    r.base_color = _vec3_clamped(mat.diffuse_color, 0.0, 1.0)
+    r.metallic = _clamp01(mat.metallic)
+    r.alpha = roughness_to_alpha_host(mat.roughness)
+    r.ior = min(max(float(mat.ior), IOR_MIN), IOR_MAX)
+    r.specular_color = _vec3_clamped(mat.specular_color, 0.0, 1.0)
+    r.use_specular_workflow = int(bool(mat.use_specular_workflow))
+    r.dielectric = int(float(mat.opacity) < 1.0)
+    r.emission = _vec3_clamped(mat.emissive_color)
+    r.diffuse_texture = int(mat.diffuse_texture)
+    r.roughness_texture = int(mat.roughness_texture)
+    r.roughness_channel = min(max(int(mat.roughness_channel), 0), 3)
+    r.metallic_texture = int(mat.metallic_texture)
+    r.metallic_channel = min(max(int(mat.metallic_channel), 0), 3)
+    return r
+
+
+def surface_params_from_material(mat: Material) -> SurfaceParams:
+    """The untextured SurfaceParams of a Material, built on the host (tests, tools)."""
+    r = material_to_record(mat)
+    s = SurfaceParams()
+    for name in ("base_color", "metallic", "alpha", "ior", "specular_color", "use_specular_workflow"):
+        setattr(s, name, getattr(r, name))
+    s.dielectric = r.dielectric
+    s.emission = r.emission
+    return s
+
+
+def build_material_array(materials: list[Material], device=None) -> wp.array:
+    """The material table, one MaterialRecord per Material (a default grey one if the list is empty)."""
+    mats = list(materials) if materials else [Material()]
+    return wp.array([material_to_record(m) for m in mats], dtype=MaterialRecord, device=device)
