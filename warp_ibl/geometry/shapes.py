@@ -1,0 +1,505 @@
+"""Analytic ray intersection for USD's implicit gprims: sphere, cube, cylinder, cone, capsule, plane.
+
+Each shape is solved in a *canonical* local frame: the USD ``axis`` is folded into the shape's matrix at
+upload time, so cylinder, cone and capsule always run along local +z and a plane always has normal +z
+(width along local x, length along local y). The world ray is moved into that frame with the full affine
+inverse and its direction is **not** renormalized, so the ray parameter t is the same in both frames.
+Normals go back to the world with the inverse transpose, which keeps them outward under non-uniform and
+mirroring scales.
+
+Robustness:
+- Before solving, the local origin is moved along the ray to its point of closest approach to the shape's
+  centre (t_shift). Quadratics are then built from numbers of the shape's size, not of the camera distance,
+  so a shape 1e4 units away keeps its precision (no catastrophic cancellation in b^2 - ac).
+- Quadratics use the stable form q = -(b + sign(b) sqrt(disc)), roots q/a and c/q, which also covers the
+  degenerate a = 0 case (a ray parallel to a cone's side) without a division by zero.
+- Every candidate is accepted with ``t > t_lo and t < t_hi``, which rejects NaN as well.
+- All shapes but the plane are convex, so the nearest valid root over the surface pieces (side, caps,
+  hemispheres) is the exact first crossing, also for rays that start inside (they get the far side).
+
+Scenes hold few implicit shapes, so ``intersect_shapes`` loops over all of them linearly (no BVH).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import warp as wp
+
+from warp_ibl.geometry.hit import T_MISS, Hit, miss
+from warp_ibl.scene.description import Shape
+
+SPHERE = wp.constant(0)
+CUBE = wp.constant(1)
+CYLINDER = wp.constant(2)
+CONE = wp.constant(3)
+CAPSULE = wp.constant(4)
+PLANE = wp.constant(5)
+
+KIND_IDS = {"sphere": 0, "cube": 1, "cylinder": 2, "cone": 3, "capsule": 4, "plane": 5}
+
+# Columns are the images of the canonical x, y, z axes in the shape's USD object frame (proper rotations).
+# Spine shapes: canonical z -> the USD axis. Plane: canonical x -> width axis, y -> length axis, z -> normal
+# (USD: width along x for axis Z/Y and along z for axis X; length along y for Z/X and along z for Y).
+_SPINE_FRAMES = {
+    "Z": np.eye(3),
+    "X": np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]),  # x'->Y, y'->Z, z'->X
+    "Y": np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]]),  # x'->Z, y'->X, z'->Y
+}
+_PLANE_FRAMES = {
+    "Z": np.eye(3),
+    "Y": np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]]),  # x'->X, y'->-Z, z'->Y
+    "X": np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]]),  # x'->-Z, y'->Y, z'->X
+}
+
+_INV_TWO_PI = 1.0 / (2.0 * math.pi)
+_INV_PI = 1.0 / math.pi
+# Directions this small (squared length) cannot define a ray.
+_TINY = 1.0e-30
+
+
+@wp.struct
+class ShapesData:
+    """Implicit shapes on the device, one row per shape.
+
+    ``local_from_world`` maps world points into the shape's canonical frame; ``normal_to_world`` is the
+    inverse transpose of the upper 3x3 of world_from_local (canonical normal -> world normal, unnormalized).
+    ``params`` per kind: sphere (r), cube (half size), cylinder/cone/capsule (r, half height), plane
+    (half width, half length).
+    """
+
+    kind: wp.array(dtype=wp.int32)
+    local_from_world: wp.array(dtype=wp.mat44d)  # float64: see intersect_one
+    normal_to_world: wp.array(dtype=wp.mat33)
+    params: wp.array(dtype=wp.vec4)
+    material: wp.array(dtype=wp.int32)
+
+
+# ----------------------------------------------------------------------------------------------- host side
+
+
+def _canonical_frame(shape: Shape) -> np.ndarray:
+    axis = str(shape.axis).upper()
+    if axis not in _SPINE_FRAMES:
+        raise ValueError(f"shape {shape.name!r}: axis must be X, Y or Z, got {shape.axis!r}")
+    frames = _PLANE_FRAMES if shape.kind == "plane" else _SPINE_FRAMES
+    r = np.eye(4)
+    r[:3, :3] = frames[axis]
+    return r
+
+
+def _params(shape: Shape) -> tuple[float, float, float, float]:
+    k = shape.kind
+    if k == "sphere":
+        return (max(float(shape.radius), 0.0), 0.0, 0.0, 0.0)
+    if k == "cube":
+        return (0.5 * abs(float(shape.size)), 0.0, 0.0, 0.0)
+    if k in ("cylinder", "cone", "capsule"):
+        return (max(float(shape.radius), 0.0), 0.5 * max(float(shape.height), 0.0), 0.0, 0.0)
+    if k == "plane":
+        return (0.5 * abs(float(shape.width)), 0.5 * abs(float(shape.length)), 0.0, 0.0)
+    raise ValueError(f"shape {shape.name!r}: unknown kind {k!r}")
+
+
+def _canonical_bounds(kind: str, p: tuple[float, float, float, float]) -> tuple[np.ndarray, np.ndarray]:
+    """The shape's AABB in its canonical frame."""
+    if kind == "sphere":
+        h = np.array([p[0], p[0], p[0]])
+    elif kind == "cube":
+        h = np.array([p[0], p[0], p[0]])
+    elif kind in ("cylinder", "cone"):
+        h = np.array([p[0], p[0], p[1]])
+    elif kind == "capsule":
+        h = np.array([p[0], p[0], p[1] + p[0]])
+    else:  # plane
+        h = np.array([p[0], p[1], 0.0])
+    return -h, h
+
+
+def _world_from_canonical(shape: Shape) -> np.ndarray:
+    m = np.asarray(shape.world_from_object, dtype=np.float64).reshape(4, 4)
+    return m @ _canonical_frame(shape)
+
+
+def _invertible(m: np.ndarray) -> bool:
+    """False for singular or non-finite transforms (a zero scale: the shape has no area and is skipped)."""
+    if not np.all(np.isfinite(m)):
+        return False
+    a = m[:3, :3]
+    scale = np.max(np.abs(a))
+    return bool(scale > 0.0 and abs(np.linalg.det(a / scale)) > 1.0e-12)
+
+
+def shapes_bounds(shapes: list[Shape]) -> tuple[np.ndarray, np.ndarray]:
+    """World AABB (lo, hi) of all shapes, float64 (tight for spheres, else the transformed local box).
+
+    Empty input gives lo = +inf, hi = -inf.
+    """
+    lo = np.full(3, np.inf)
+    hi = np.full(3, -np.inf)
+    for s in shapes:
+        m = _world_from_canonical(s)
+        if not _invertible(m):
+            continue
+        prm = _params(s)
+        if s.kind == "sphere":
+            # tight: the half extent of an affine image of a ball along world axis i is r * |row i of A|
+            half = prm[0] * np.linalg.norm(m[:3, :3], axis=1)
+            lo = np.minimum(lo, m[:3, 3] - half)
+            hi = np.maximum(hi, m[:3, 3] + half)
+            continue
+        blo, bhi = _canonical_bounds(s.kind, prm)
+        corners = np.array(
+            [[x, y, z, 1.0] for x in (blo[0], bhi[0]) for y in (blo[1], bhi[1]) for z in (blo[2], bhi[2])]
+        )
+        w = (m @ corners.T).T[:, :3]
+        lo = np.minimum(lo, w.min(axis=0))
+        hi = np.maximum(hi, w.max(axis=0))
+    return lo, hi
+
+
+def upload_shapes(shapes: list[Shape], device=None) -> ShapesData:
+    """Pack shapes into a ShapesData on ``device``. Shapes with singular transforms are left out."""
+    kinds, l_f_w, n_t_w, params, mats = [], [], [], [], []
+    for s in shapes:
+        if s.kind not in KIND_IDS:
+            raise ValueError(f"shape {s.name!r}: unknown kind {s.kind!r} (expected one of {sorted(KIND_IDS)})")
+        m = _world_from_canonical(s)
+        if not _invertible(m):
+            continue
+        inv = np.linalg.inv(m)
+        kinds.append(KIND_IDS[s.kind])
+        l_f_w.append(inv)
+        n_t_w.append(inv[:3, :3].T)  # (A^-1)^T: canonical normal -> world normal
+        params.append(_params(s))
+        mats.append(int(s.material))
+    n = len(kinds)
+    data = ShapesData()
+    data.kind = wp.array(np.array(kinds, dtype=np.int32).reshape(n), dtype=wp.int32, device=device)
+    data.local_from_world = wp.array(np.array(l_f_w, dtype=np.float64).reshape(n, 4, 4), dtype=wp.mat44d, device=device)
+    data.normal_to_world = wp.array(np.array(n_t_w, dtype=np.float32).reshape(n, 3, 3), dtype=wp.mat33, device=device)
+    data.params = wp.array(np.array(params, dtype=np.float32).reshape(n, 4), dtype=wp.vec4, device=device)
+    data.material = wp.array(np.array(mats, dtype=np.int32).reshape(n), dtype=wp.int32, device=device)
+    return data
+
+
+# ------------------------------------------------------------------------------------------- device side
+
+
+@wp.func
+def local_hit(t: float, n: wp.vec3, uv: wp.vec2) -> Hit:
+    """A candidate in the canonical frame: normal unnormalized; material = 1 flags "found" (set later)."""
+    h = Hit()
+    h.t = t
+    h.normal = n
+    h.geo_normal = n
+    h.uv = uv
+    h.material = 1
+    return h
+
+
+@wp.func
+def no_hit(t_hi: float) -> Hit:
+    """The running best before any candidate: t = t_hi, material = -1 flags "nothing found"."""
+    h = local_hit(t_hi, wp.vec3(0.0, 0.0, 1.0), wp.vec2(0.0, 0.0))
+    h.material = -1
+    return h
+
+
+@wp.func
+def quadratic_roots(a: float, b: float, c: float) -> wp.vec2:
+    """Real roots (ascending) of a t^2 + 2 b t + c = 0 in the stable form; T_MISS where none.
+
+    q = -(b + sign(b) sqrt(b^2 - ac)) avoids subtracting nearly equal numbers; the roots are q/a and c/q,
+    so a = 0 (a linear equation) gives its one root c/q without dividing by zero.
+    """
+    disc = b * b - a * c
+    r0 = T_MISS
+    r1 = T_MISS
+    if disc >= 0.0:
+        sq = wp.sqrt(disc)
+        q = -(b + wp.where(b >= 0.0, sq, -sq))
+        if a != 0.0:
+            r0 = q / a
+        if q != 0.0:
+            r1 = c / q
+    return wp.vec2(wp.min(r0, r1), wp.max(r0, r1))
+
+
+@wp.func
+def azimuth_u(x: float, y: float) -> float:
+    """Azimuth of (x, y) mapped to [0, 1]."""
+    return 0.5 + wp.atan2(y, x) * _INV_TWO_PI
+
+
+@wp.func
+def disk_uv(p: wp.vec3, r: float) -> wp.vec2:
+    s = 0.5 / wp.max(r, 1.0e-30)
+    return wp.vec2(0.5 + p[0] * s, 0.5 + p[1] * s)
+
+
+@wp.func
+def hit_sphere_at(o: wp.vec3, d: wp.vec3, center: wp.vec3, r: float) -> wp.vec2:
+    """Both roots of |o + t d - center| = r (ascending), T_MISS where none."""
+    oc = o - center
+    return quadratic_roots(wp.dot(d, d), wp.dot(oc, d), wp.dot(oc, oc) - r * r)
+
+
+@wp.func
+def intersect_sphere(o: wp.vec3, d: wp.vec3, prm: wp.vec4, t_lo: float, t_hi: float) -> Hit:
+    """Sphere of radius prm[0] at the origin; uv: u = azimuth about +y (from +z towards +x), v = latitude."""
+    best = no_hit(t_hi)
+    r = prm[0]
+    roots = hit_sphere_at(o, d, wp.vec3(0.0, 0.0, 0.0), r)
+    for k in range(2):
+        t = roots[k]
+        if t > t_lo and t < best.t:
+            p = o + t * d
+            rr = wp.max(wp.length(p), 1.0e-30)
+            uv = wp.vec2(
+                0.5 + wp.atan2(p[0], p[2]) * _INV_TWO_PI, 0.5 + wp.asin(wp.clamp(p[1] / rr, -1.0, 1.0)) * _INV_PI
+            )
+            best = local_hit(t, p, uv)
+    return best
+
+
+@wp.func
+def intersect_cube(o: wp.vec3, d: wp.vec3, prm: wp.vec4, t_lo: float, t_hi: float) -> Hit:
+    """Axis-aligned cube of half size prm[0] (slab method); uv: planar on each face."""
+    best = no_hit(t_hi)
+    b = prm[0]
+    t_near = -T_MISS
+    t_far = T_MISS
+    ax_near = int(0)
+    ax_far = int(0)
+    inside = bool(True)
+    for i in range(3):
+        if d[i] != 0.0:
+            inv = 1.0 / d[i]
+            t0 = (-b - o[i]) * inv
+            t1 = (b - o[i]) * inv
+            lo = wp.min(t0, t1)
+            hi = wp.max(t0, t1)
+            if lo > t_near:
+                t_near = lo
+                ax_near = i
+            if hi < t_far:
+                t_far = hi
+                ax_far = i
+        elif wp.abs(o[i]) > b:
+            inside = False  # parallel to this slab and outside it
+    if inside and t_near <= t_far:
+        t = t_near
+        ax = ax_near
+        s = float(-1.0)  # entering: the face looks against the ray
+        if not (t_near > t_lo):
+            t = t_far
+            ax = ax_far
+            s = 1.0  # leaving from inside: the face looks along the ray
+        if t > t_lo and t < t_hi:
+            n = wp.vec3(0.0, 0.0, 0.0)
+            n[ax] = wp.where(d[ax] >= 0.0, s, -s)
+            p = o + t * d
+            a1 = (ax + 1) % 3
+            a2 = (ax + 2) % 3
+            inv2b = 0.5 / wp.max(b, 1.0e-30)
+            best = local_hit(t, n, wp.vec2(0.5 + p[a1] * inv2b, 0.5 + p[a2] * inv2b))
+    return best
+
+
+@wp.func
+def intersect_tube(best: Hit, o: wp.vec3, d: wp.vec3, r: float, hh: float, v0: float, vs: float, t_lo: float) -> Hit:
+    """The side of a z-aligned cylinder of radius r for |z| <= hh; v = v0 + z * vs."""
+    roots = quadratic_roots(d[0] * d[0] + d[1] * d[1], o[0] * d[0] + o[1] * d[1], o[0] * o[0] + o[1] * o[1] - r * r)
+    for k in range(2):
+        t = roots[k]
+        if t > t_lo and t < best.t:
+            p = o + t * d
+            if wp.abs(p[2]) <= hh:
+                best = local_hit(t, wp.vec3(p[0], p[1], 0.0), wp.vec2(azimuth_u(p[0], p[1]), v0 + p[2] * vs))
+    return best
+
+
+@wp.func
+def intersect_cap(best: Hit, o: wp.vec3, d: wp.vec3, z: float, nz: float, r: float, t_lo: float) -> Hit:
+    """The disk of radius r in the plane z, facing nz (+1 or -1)."""
+    if d[2] != 0.0:
+        t = (z - o[2]) / d[2]
+        if t > t_lo and t < best.t:
+            p = o + t * d
+            if p[0] * p[0] + p[1] * p[1] <= r * r:
+                best = local_hit(t, wp.vec3(0.0, 0.0, nz), disk_uv(p, r))
+    return best
+
+
+@wp.func
+def intersect_cylinder(o: wp.vec3, d: wp.vec3, prm: wp.vec4, t_lo: float, t_hi: float) -> Hit:
+    """Capped cylinder: radius prm[0], z in [-prm[1], prm[1]]. uv: (azimuth, height) on the side, planar caps."""
+    best = no_hit(t_hi)
+    r = prm[0]
+    hh = prm[1]
+    best = intersect_tube(best, o, d, r, hh, 0.5, 0.5 / wp.max(hh, 1.0e-30), t_lo)
+    best = intersect_cap(best, o, d, hh, 1.0, r, t_lo)
+    best = intersect_cap(best, o, d, -hh, -1.0, r, t_lo)
+    return best
+
+
+@wp.func
+def intersect_cone(o: wp.vec3, d: wp.vec3, prm: wp.vec4, t_lo: float, t_hi: float) -> Hit:
+    """USD cone: apex at z = +hh, base disk of radius r at z = -hh (hh = prm[1], r = prm[0]).
+
+    Side: x^2 + y^2 = k^2 (hh - z)^2 with k = r / (2 hh), restricted to |z| <= hh (which drops the mirrored
+    nappe above the apex). Its gradient (x, y, k^2 (hh - z)) is the outward normal; it vanishes only at the
+    apex, where the world-space normalization falls back to the axis.
+    """
+    best = no_hit(t_hi)
+    r = prm[0]
+    hh = prm[1]
+    if hh > 0.0:
+        k2 = (r / (2.0 * hh)) * (r / (2.0 * hh))
+        w = hh - o[2]  # distance below the apex along the axis
+        a = d[0] * d[0] + d[1] * d[1] - k2 * d[2] * d[2]
+        b = o[0] * d[0] + o[1] * d[1] + k2 * w * d[2]
+        c = o[0] * o[0] + o[1] * o[1] - k2 * w * w
+        roots = quadratic_roots(a, b, c)
+        for i in range(2):
+            t = roots[i]
+            if t > t_lo and t < best.t:
+                p = o + t * d
+                if wp.abs(p[2]) <= hh:
+                    n = wp.vec3(p[0], p[1], k2 * (hh - p[2]))
+                    best = local_hit(t, n, wp.vec2(azimuth_u(p[0], p[1]), 0.5 + p[2] * (0.5 / hh)))
+    best = intersect_cap(best, o, d, -hh, -1.0, r, t_lo)
+    return best
+
+
+@wp.func
+def intersect_capsule(o: wp.vec3, d: wp.vec3, prm: wp.vec4, t_lo: float, t_hi: float) -> Hit:
+    """Capsule: a cylinder (radius r = prm[0], |z| <= hh = prm[1]) closed by hemispheres centred at z = +-hh.
+
+    uv: u = azimuth, v runs from the bottom pole (0) to the top pole (1) along the axis.
+    """
+    best = no_hit(t_hi)
+    r = prm[0]
+    hh = prm[1]
+    vs = 0.5 / wp.max(hh + r, 1.0e-30)
+    best = intersect_tube(best, o, d, r, hh, 0.5, vs, t_lo)
+    for s in range(2):
+        sz = wp.where(s == 0, hh, -hh)
+        c = wp.vec3(0.0, 0.0, sz)
+        roots = hit_sphere_at(o, d, c, r)
+        for i in range(2):
+            t = roots[i]
+            if t > t_lo and t < best.t:
+                p = o + t * d
+                # only the hemisphere beyond the cylinder part belongs to the surface
+                if (s == 0 and p[2] >= hh) or (s == 1 and p[2] <= -hh):
+                    best = local_hit(t, p - c, wp.vec2(azimuth_u(p[0], p[1]), 0.5 + p[2] * vs))
+    return best
+
+
+@wp.func
+def intersect_plane(o: wp.vec3, d: wp.vec3, prm: wp.vec4, t_lo: float, t_hi: float) -> Hit:
+    """Rectangle |x| <= prm[0], |y| <= prm[1] in z = 0 with normal +z, hit from both sides; planar uv."""
+    best = no_hit(t_hi)
+    if d[2] != 0.0:
+        t = -o[2] / d[2]
+        if t > t_lo and t < t_hi:
+            p = o + t * d
+            if wp.abs(p[0]) <= prm[0] and wp.abs(p[1]) <= prm[1]:
+                uv = wp.vec2(0.5 + 0.5 * p[0] / wp.max(prm[0], 1.0e-30), 0.5 + 0.5 * p[1] / wp.max(prm[1], 1.0e-30))
+                best = local_hit(t, wp.vec3(0.0, 0.0, 1.0), uv)
+    return best
+
+
+@wp.func
+def intersect_canonical(kind: int, o: wp.vec3, d: wp.vec3, prm: wp.vec4, t_lo: float, t_hi: float) -> Hit:
+    """Dispatch on the shape kind; the hit is in the canonical frame (t_hi when nothing was found)."""
+    if kind == SPHERE:
+        return intersect_sphere(o, d, prm, t_lo, t_hi)
+    if kind == CUBE:
+        return intersect_cube(o, d, prm, t_lo, t_hi)
+    if kind == CYLINDER:
+        return intersect_cylinder(o, d, prm, t_lo, t_hi)
+    if kind == CONE:
+        return intersect_cone(o, d, prm, t_lo, t_hi)
+    if kind == CAPSULE:
+        return intersect_capsule(o, d, prm, t_lo, t_hi)
+    return intersect_plane(o, d, prm, t_lo, t_hi)
+
+
+@wp.func
+def intersect_one(data: ShapesData, i: int, ro: wp.vec3, rd: wp.vec3, t_max: float) -> Hit:
+    """Shape i in its canonical frame; returns t in the world ray's units (T_MISS when missed).
+
+    The origin is first slid along the ray to its closest approach to the shape's centre (t_shift), so
+    the solvers see O(shape size) coordinates; candidates then have to lie in (-t_shift, t_max - t_shift).
+    This prologue runs in float64 (~30 flops): in float32 the slid origin would inherit the rounding of
+    the far coordinates (1e-3 at 1e4 units), which tilts normals near the silhouette of a distant shape.
+    """
+    m = data.local_from_world[i]
+    o64 = wp.transform_point(m, wp.vec3d(ro))
+    d64 = wp.transform_vector(m, wp.vec3d(rd))
+    dd = wp.dot(d64, d64)
+    h = no_hit(T_MISS)
+    if dd > wp.float64(_TINY):
+        t_shift = -wp.dot(o64, d64) / dd
+        o_s = wp.vec3(o64 + t_shift * d64)
+        ts = float(t_shift)
+        h = intersect_canonical(data.kind[i], o_s, wp.vec3(d64), data.params[i], -ts, t_max - ts)
+        t = float(wp.float64(h.t) + t_shift)
+        # re-check in the caller's units: the shift's rounding must not let t reach 0 or t_max
+        if h.material < 0 or not (t > 0.0 and t < t_max):
+            t = T_MISS
+        h.t = t
+    return h
+
+
+@wp.func
+def normal_to_world_safe(nm: wp.mat33, n: wp.vec3, fallback: wp.vec3) -> wp.vec3:
+    """Unit world normal from a canonical-frame normal; ``fallback`` where it has no direction (cone apex)."""
+    w = nm * n
+    len2 = wp.dot(w, w)
+    if len2 > 1.0e-30 and len2 < 1.0e30:
+        return w / wp.sqrt(len2)
+    w2 = nm * fallback
+    len2 = wp.dot(w2, w2)
+    if len2 > 1.0e-30 and len2 < 1.0e30:
+        return w2 / wp.sqrt(len2)
+    return wp.vec3(0.0, 1.0, 0.0)
+
+
+@wp.func
+def intersect_shapes(data: ShapesData, ro: wp.vec3, rd: wp.vec3, t_max: float) -> Hit:
+    """Nearest implicit-shape hit with 0 < t < t_max (a linear loop over the shapes); miss() otherwise."""
+    best = miss()
+    best_t = t_max
+    best_i = int(-1)
+    best_n = wp.vec3(0.0, 0.0, 1.0)
+    best_uv = wp.vec2(0.0, 0.0)
+    for i in range(data.kind.shape[0]):
+        h = intersect_one(data, i, ro, rd, best_t)
+        if h.t < best_t:  # NaN never passes
+            best_t = h.t
+            best_i = i
+            best_n = h.normal
+            best_uv = h.uv
+    if best_i >= 0:
+        n = normal_to_world_safe(data.normal_to_world[best_i], best_n, wp.vec3(0.0, 0.0, 1.0))
+        best.t = best_t
+        best.normal = n
+        best.geo_normal = n
+        best.uv = best_uv
+        best.material = data.material[best_i]
+    return best
+
+
+@wp.func
+def occluded_shapes(data: ShapesData, ro: wp.vec3, rd: wp.vec3, t_max: float) -> bool:
+    """True if any shape is hit with 0 < t < t_max (stops at the first one found)."""
+    for i in range(data.kind.shape[0]):
+        h = intersect_one(data, i, ro, rd, t_max)
+        if h.t < t_max:
+            return True
+    return False
