@@ -1,0 +1,433 @@
+"""UsdShade materials (UsdPreviewSurface + UsdUVTexture + UsdPrimvarReader) -> ``Material`` / ``Texture``.
+
+One ``Material`` per USD material (deduplicated by prim path; a material whose inputs read a gprim primvar,
+like the Teapot's ``displayColor`` reader, gets one ``Material`` per distinct value read). Texture files
+are read once. Unauthored inputs take their defaults from the Sdr node definition of UsdPreviewSurface /
+UsdUVTexture, so they follow the spec (openusd.org/release/spec_usdpreviewsurface.html).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import astuple
+from functools import cache
+
+import numpy as np
+from pxr import Sdf, Sdr, Usd, UsdGeom, UsdShade
+
+from .description import Material, Scene, Texture
+from .errors import SceneError
+from .images import read_image
+
+_DEFAULT_TIME = Usd.TimeCode.Default()
+
+# Fallbacks if the Sdr registry has no UsdPreviewSurface/UsdUVTexture node (the spec's defaults).
+_SPEC_DEFAULTS = {
+    "UsdPreviewSurface": {
+        "diffuseColor": (0.18, 0.18, 0.18),
+        "emissiveColor": (0.0, 0.0, 0.0),
+        "useSpecularWorkflow": 0,
+        "specularColor": (0.0, 0.0, 0.0),
+        "metallic": 0.0,
+        "roughness": 0.5,
+        "ior": 1.5,
+        "opacity": 1.0,
+    },
+    "UsdUVTexture": {
+        "fallback": (0.0, 0.0, 0.0, 1.0),
+        "scale": (1.0, 1.0, 1.0, 1.0),
+        "bias": (0.0, 0.0, 0.0, 0.0),
+        "sourceColorSpace": "auto",
+    },
+}
+
+# UsdPreviewSurface inputs a path tracer legitimately ignores (it computes occlusion itself) and those
+# the Material contract cannot express (reported once per kind when authored).
+_SILENT_INPUTS = {"occlusion", "opacityMode"}
+_UNSUPPORTED_INPUTS = ("normal", "displacement", "clearcoat", "clearcoatRoughness", "opacityThreshold")
+_CHANNELS = {"r": 0, "g": 1, "b": 2, "a": 3}
+_PRIMVAR_READERS = (
+    "UsdPrimvarReader_float",
+    "UsdPrimvarReader_float2",
+    "UsdPrimvarReader_float3",
+    "UsdPrimvarReader_float4",
+    "UsdPrimvarReader_int",
+    "UsdPrimvarReader_normal",
+    "UsdPrimvarReader_point",
+    "UsdPrimvarReader_vector",
+)
+
+
+@cache
+def _sdr_default(node_id: str, name: str):
+    """Default of an input of a shader node, from Sdr (falls back to the spec table)."""
+    node = Sdr.Registry().GetShaderNodeByIdentifier(node_id)
+    inp = node.GetShaderInput(name) if node else None
+    value = inp.GetDefaultValue() if inp else None
+    if value is None:
+        value = _SPEC_DEFAULTS.get(node_id, {}).get(name)
+    return value
+
+
+def attribute_file(attr: Usd.Attribute, time=_DEFAULT_TIME) -> str:
+    """The file of the strongest opinion on ``attr`` (for error messages), else the prim's, else the stage's."""
+    try:
+        stack = attr.GetPropertyStack(time)
+        if stack:
+            layer = stack[0].layer
+            return layer.realPath or layer.identifier
+        return prim_file(attr.GetPrim())
+    except Exception:
+        return ""
+
+
+def prim_file(prim: Usd.Prim) -> str:
+    stack = prim.GetPrimStack()
+    if stack:
+        return stack[0].layer.realPath or stack[0].layer.identifier
+    return prim.GetStage().GetRootLayer().identifier
+
+
+def asset_file(attr: Usd.Attribute, value: Sdf.AssetPath, time=_DEFAULT_TIME) -> tuple[str, str]:
+    """(resolved path or "", the path as authored made absolute against the authoring layer) of an asset value."""
+    resolved = value.resolvedPath or ""
+    authored = value.path
+    layer_file = attribute_file(attr, time)
+    try:
+        stack = attr.GetPropertyStack(time)
+        if stack and authored:
+            authored = stack[0].layer.ComputeAbsolutePath(authored)
+    except Exception:
+        pass
+    return resolved, authored or layer_file
+
+
+def _finite_tuple(value, n: int, where: tuple[str, str, str]) -> tuple[float, ...]:
+    """A value (scalar or Gf vector) as an n-tuple of floats; NaN/Inf -> SceneError."""
+    if isinstance(value, bool | int | float):
+        vals = (float(value),) * n
+    else:
+        vals = tuple(float(x) for x in value)
+        if len(vals) == 1:
+            vals = vals * n
+        vals = (vals + (1.0,) * n)[:n]
+    if not all(math.isfinite(v) for v in vals):
+        raise SceneError(f"value {vals} is not finite", file=where[0], prim=where[1], attribute=where[2])
+    return vals
+
+
+class MaterialReader:
+    """Turns bound USD materials into indices into ``scene.materials`` (creating them once).
+
+    ``warn(kind, prim_path)`` collects warnings by kind (the loader reports each kind once).
+    """
+
+    def __init__(self, scene: Scene, warn: Callable[[str, str], None], time=_DEFAULT_TIME):
+        self.scene = scene
+        self.warn = warn
+        self.time = time
+        self._static: dict[str, int] = {}  # material path -> index (material reads no gprim primvar)
+        self._varying: set[str] = set()  # material paths whose values depend on the gprim
+        self._by_value: dict[tuple, int] = {}  # (path, astuple(material)) -> index
+        self._display: dict[tuple, int] = {}  # displayColor -> index (gprims without material)
+        self._textures: dict[tuple, int] = {}  # (file, linearize, scale, bias) -> texture index
+        self._images: dict[tuple, np.ndarray] = {}  # (file, linearize) -> decoded image (read once)
+        self._uv_names: dict[str, str | None] = {}
+        self._unusable: set[str] = set()  # materials without a UsdPreviewSurface
+        self._means: dict[int, np.ndarray] = {}  # texture index -> per-channel mean
+
+    # ---- binding -------------------------------------------------------------------------------------------
+    @staticmethod
+    def bound_material(prim: Usd.Prim) -> UsdShade.Material | None:
+        """The material bound to ``prim`` (``full`` purpose, falling back to all-purpose; inherited bindings)."""
+        material, _rel = UsdShade.MaterialBindingAPI(prim).ComputeBoundMaterial(UsdShade.Tokens.full)
+        return material if material and material.GetPrim().IsValid() else None
+
+    def index_for(self, gprim: Usd.Prim, material: UsdShade.Material | None = None) -> int:
+        """Index into ``scene.materials`` for a gprim: its bound (or the given) material, else displayColor."""
+        if material is None:
+            material = self.bound_material(gprim)
+        if material is None:
+            return self._display_color_material(gprim)
+        path = str(material.GetPath())
+        if path in self._static:
+            return self._static[path]
+        if path in self._unusable or self._surface(material) is None:
+            self._unusable.add(path)  # like Hydra: a material we cannot read falls back to displayColor
+            return self._display_color_material(gprim)
+        mat, reads_primvars = self._build(material, gprim)
+        if not reads_primvars:
+            index = self.scene.add_material(mat)
+            self._static[path] = index
+            return index
+        key = (path, astuple(mat))
+        if key not in self._by_value:
+            self._by_value[key] = self.scene.add_material(mat)
+        return self._by_value[key]
+
+    def uv_primvar(self, material: UsdShade.Material | None) -> str | None:
+        """The primvar name the material's textures read their st from (None when it uses no texture)."""
+        if material is None:
+            return None
+        path = str(material.GetPath())
+        if path not in self._uv_names:
+            self._uv_names[path] = None
+            shader = self._surface(material, warn=False)
+            if shader is not None:
+                for name in ("diffuseColor", "roughness", "metallic"):
+                    src = self._source(shader, name)
+                    if src[0] == "output" and src[1].GetShaderId() == "UsdUVTexture":
+                        self._uv_names[path] = self._st_varname(src[1])
+                        break
+        return self._uv_names[path]
+
+    # ---- displayColor fallback ------------------------------------------------------------------------------
+    def _primvar_first(self, gprim: Usd.Prim, name: str):
+        """First value of a gprim primvar (the constant value when constant), or None."""
+        pv = UsdGeom.PrimvarsAPI(gprim).GetPrimvar(name)
+        if not pv or not pv.HasAuthoredValue():
+            return None
+        values = pv.ComputeFlattened(self.time)
+        if values is None or len(values) == 0:
+            return None
+        if pv.GetInterpolation() != UsdGeom.Tokens.constant and len(values) > 1:
+            self.warn(f"varying primvars:{name} read as a constant (first value) by the material", str(gprim.GetPath()))
+        return values[0]
+
+    def _display_color_material(self, gprim: Usd.Prim) -> int:
+        value = self._primvar_first(gprim, "displayColor")
+        if value is None:
+            return 0  # Scene.materials[0]: the default grey
+        attr = gprim.GetAttribute("primvars:displayColor")
+        color = _finite_tuple(value, 3, (attribute_file(attr, self.time), str(gprim.GetPath()), attr.GetName()))
+        color = tuple(max(c, 0.0) for c in color)
+        if color not in self._display:
+            self._display[color] = self.scene.add_material(Material(name=f"displayColor{color}", diffuse_color=color))
+        return self._display[color]
+
+    # ---- network traversal ----------------------------------------------------------------------------------
+    def _surface(self, material: UsdShade.Material, warn: bool = True) -> UsdShade.Shader | None:
+        shader, _name, _type = material.ComputeSurfaceSource()
+        if shader and shader.GetPrim().IsValid():
+            shader_id = shader.GetShaderId()
+            if shader_id == "UsdPreviewSurface":
+                return shader
+            if warn:
+                self.warn(
+                    f"unsupported surface shader {shader_id or '(no info:id)'} (default material used)",
+                    str(material.GetPath()),
+                )
+            return None
+        if warn:
+            contexts = [o.GetBaseName() for o in material.GetSurfaceOutputs()]
+            what = ", ".join(contexts) or "none"
+            self.warn(
+                f"material without a UsdPreviewSurface surface (outputs: {what}; default material used)",
+                str(material.GetPath()),
+            )
+        return None
+
+    def _source(self, shader: UsdShade.Shader, name: str):
+        """Where an input's value comes from: ("output", shader, output name) or ("value", v, attr) or ("none",)."""
+        inp = shader.GetInput(name)
+        if not inp:
+            return ("none",)
+        attrs = inp.GetValueProducingAttributes(False)
+        if not attrs:
+            return ("none",)
+        attr = attrs[0]
+        base, kind = UsdShade.Utils.GetBaseNameAndType(attr.GetName())
+        if kind == UsdShade.AttributeType.Output:
+            return ("output", UsdShade.Shader(attr.GetPrim()), str(base))
+        value = attr.Get(self.time)
+        if value is None:
+            return ("none",)
+        return ("value", value, attr)
+
+    def _value(self, shader: UsdShade.Shader, node_id: str, name: str):
+        """Authored (or connected-interface) value of an input, else its Sdr default."""
+        src = self._source(shader, name)
+        if src[0] == "value":
+            return src[1]
+        return _sdr_default(node_id, name)
+
+    def _st_varname(self, texture: UsdShade.Shader) -> str:
+        src = self._source(texture, "st")
+        if src[0] == "output":
+            node = src[1]
+            if node.GetShaderId() == "UsdTransform2d":
+                self.warn("UsdTransform2d ignored (texture coordinates used untransformed)", str(node.GetPath()))
+                src = self._source(node, "in")
+                if src[0] != "output":
+                    return "st"
+                node = src[1]
+            if node.GetShaderId() in _PRIMVAR_READERS:
+                name = self._value(node, node.GetShaderId(), "varname")
+                if name:
+                    return str(name)
+        return "st"
+
+    # ---- textures -------------------------------------------------------------------------------------------
+    def _image(self, path: str, color_space: str) -> tuple[np.ndarray, bool]:
+        """Decoded image (at least 3 channels) for a file and a sourceColorSpace; read once per decode."""
+        if color_space == "sRGB":
+            linearize = True
+        elif color_space == "raw":
+            linearize = False
+        else:  # auto
+            linearize = _is_integer_color_file(path)
+        key = (path, linearize)
+        if key not in self._images:
+            img = read_image(path, linearize=linearize)
+            c = img.shape[2]
+            if c == 1:
+                img = np.repeat(img, 3, axis=2)
+            elif c == 2:  # luminance + alpha
+                img = np.concatenate([np.repeat(img[..., :1], 3, axis=2), img[..., 1:2]], axis=2)
+            elif c > 4:
+                img = img[..., :4]
+            self._images[key] = np.ascontiguousarray(img, dtype=np.float32)
+        return self._images[key], linearize
+
+    def _texture(self, tex: UsdShade.Shader, output: str, n: int, input_where: str):
+        """A UsdUVTexture feeding an n-channel input.
+
+        Returns (texture index or -1, channel, constant): the constant is the texture mean (the value used
+        where a mesh has no UVs) or, when the file is missing, the texture's fallback.
+        """
+        tex_path = str(tex.GetPath())
+        scale = _finite_tuple(self._value(tex, "UsdUVTexture", "scale"), 4, ("", tex_path, "inputs:scale"))
+        bias = _finite_tuple(self._value(tex, "UsdUVTexture", "bias"), 4, ("", tex_path, "inputs:bias"))
+        fallback = _finite_tuple(self._value(tex, "UsdUVTexture", "fallback"), 4, ("", tex_path, "inputs:fallback"))
+        channel = _CHANNELS.get(output, 0)
+        if n == 3 and output != "rgb":
+            self.warn(f"colour input {input_where} connected to a single texture channel: rgb used", tex_path)
+            channel = 0
+        if n == 1 and output == "rgb":
+            self.warn(f"scalar input {input_where} connected to a texture's rgb: its r channel used", tex_path)
+        file_attr = tex.GetInput("file")
+        value = file_attr.Get(self.time) if file_attr else None
+        resolved, authored = ("", "")
+        if isinstance(value, Sdf.AssetPath) and value.path:
+            resolved, authored = asset_file(file_attr.GetAttr(), value, self.time)
+        const = fallback[:3] if n == 3 else (fallback[channel],)
+        udim = resolved == "" and isinstance(value, Sdf.AssetPath) and "<UDIM>" in value.path
+        if not resolved or udim:
+            what = "UDIM textures unsupported" if udim else "texture file not found"
+            self.warn(f"{what} (UsdUVTexture fallback used)", f"{tex_path} ({authored or 'no file'})")
+            return -1, channel, const
+        color_space = str(self._value(tex, "UsdUVTexture", "sourceColorSpace") or "auto")
+        img, linearize = self._image(resolved, color_space)
+        if channel >= img.shape[2]:  # alpha of an RGB file: 1
+            alpha = scale[3] * 1.0 + bias[3]
+            return -1, 0, (alpha,)
+        key = (resolved, linearize, scale, bias)
+        if key not in self._textures:
+            c = img.shape[2]
+            s = np.asarray(scale[:c], np.float32)
+            b = np.asarray(bias[:c], np.float32)
+            baked = img if (np.all(s == 1) and np.all(b == 0)) else np.ascontiguousarray(img * s + b, np.float32)
+            self.scene.textures.append(Texture(image=baked, name=resolved))
+            self._textures[key] = len(self.scene.textures) - 1
+        index = self._textures[key]
+        if index not in self._means:
+            baked = self.scene.textures[index].image
+            self._means[index] = baked.reshape(-1, baked.shape[2]).mean(axis=0, dtype=np.float64)
+        mean = self._means[index]
+        const = tuple(float(x) for x in mean[:3]) if n == 3 else (float(mean[channel]),)
+        return self._textures[key], channel, const
+
+    # ---- one material ---------------------------------------------------------------------------------------
+    def _build(self, material: UsdShade.Material, gprim: Usd.Prim) -> tuple[Material, bool]:
+        """The ``Material`` for a USD material; also whether it read a primvar of ``gprim``."""
+        mat_path = str(material.GetPath())
+        shader = self._surface(material)
+        if shader is None:
+            return Material(name=mat_path), False
+        reads_primvars = False
+        shader_path = str(shader.GetPath())
+        out = {"name": mat_path}
+
+        def read(name: str, n: int, texture_field: str | None = None, channel_field: str | None = None):
+            nonlocal reads_primvars
+            src = self._source(shader, name)
+            attr_name = f"inputs:{name}"
+            if src[0] == "value":
+                where = (attribute_file(src[2], self.time), str(src[2].GetPrim().GetPath()), src[2].GetName())
+                return _finite_tuple(src[1], n, where)
+            if src[0] == "output":
+                node = src[1]
+                node_id = node.GetShaderId()
+                if node_id == "UsdUVTexture":
+                    index, channel, const = self._texture(node, src[2], n, attr_name)
+                    if texture_field is None:
+                        if index >= 0:
+                            self.warn(f"texture on {attr_name} unsupported (its mean value used)", shader_path)
+                        return const
+                    out[texture_field] = index
+                    if channel_field is not None:
+                        out[channel_field] = channel
+                    return const
+                if node_id in _PRIMVAR_READERS:
+                    varname = str(self._value(node, node_id, "varname") or "")
+                    reads_primvars = True
+                    value = self._primvar_first(gprim, varname) if varname else None
+                    if value is None:
+                        value = self._value(node, node_id, "fallback")
+                    if value is None:
+                        value = _sdr_default("UsdPreviewSurface", name)
+                    where = (prim_file(gprim), str(gprim.GetPath()), f"primvars:{varname}")
+                    return _finite_tuple(value, n, where)
+                self.warn(
+                    f"shader {node_id or '(no info:id)'} feeding UsdPreviewSurface unsupported (default used)",
+                    str(node.GetPath()),
+                )
+            return _finite_tuple(_sdr_default("UsdPreviewSurface", name), n, ("", shader_path, attr_name))
+
+        def clamp(name: str, v: float, lo: float, hi: float) -> float:
+            if not lo <= v <= hi:
+                self.warn(f"inputs:{name} outside [{lo}, {hi}] clamped", shader_path)
+            return min(max(v, lo), hi)
+
+        diffuse = read("diffuseColor", 3, "diffuse_texture")
+        out["diffuse_color"] = tuple(clamp("diffuseColor", c, 0.0, 1.0) for c in diffuse)
+        out["metallic"] = clamp("metallic", read("metallic", 1, "metallic_texture", "metallic_channel")[0], 0.0, 1.0)
+        out["roughness"] = clamp(
+            "roughness", read("roughness", 1, "roughness_texture", "roughness_channel")[0], 0.0, 1.0
+        )
+        out["use_specular_workflow"] = bool(round(read("useSpecularWorkflow", 1)[0]))
+        out["specular_color"] = tuple(clamp("specularColor", c, 0.0, 1.0) for c in read("specularColor", 3))
+        ior = read("ior", 1)[0]
+        if ior <= 0.0:
+            raise SceneError(
+                f"ior must be positive, got {ior}",
+                file=prim_file(shader.GetPrim()),
+                prim=shader_path,
+                attribute="inputs:ior",
+            )
+        out["ior"] = ior
+        out["opacity"] = clamp("opacity", read("opacity", 1)[0], 0.0, 1.0)
+        out["emissive_color"] = tuple(max(c, 0.0) for c in read("emissiveColor", 3))
+        for name in _UNSUPPORTED_INPUTS:
+            inp = shader.GetInput(name)
+            if inp and (inp.HasConnectedSource() or inp.GetAttr().HasAuthoredValue()):
+                default = _sdr_default("UsdPreviewSurface", name)
+                if inp.HasConnectedSource() or inp.Get(self.time) != default:
+                    self.warn(f"UsdPreviewSurface inputs:{name} unsupported (ignored)", shader_path)
+        return Material(**out), reads_primvars
+
+
+def _is_integer_color_file(path: str) -> bool:
+    """True when an image file stores 8-bit RGB(A) pixels: what sourceColorSpace 'auto' decodes as sRGB
+    (as Hydra's Hio does; float, 16-bit and single-channel files are taken as raw)."""
+    import OpenImageIO as oiio
+
+    inp = oiio.ImageInput.open(path)
+    if inp is None:
+        return True  # read_image will report the problem
+    try:
+        spec = inp.spec()
+        return spec.format.basetype == oiio.UINT8 and spec.nchannels >= 3
+    finally:
+        inp.close()
