@@ -586,7 +586,8 @@ class _Loader:
         world = self._world(self._matrix(prim, None))
         return Camera(world_from_camera=world, name=str(prim.GetPath()), **values)
 
-    def _environment(self, prim: Usd.Prim) -> Environment:
+    def _environment(self, prim: Usd.Prim) -> Environment | None:
+        """The first dome light as an Environment; None (default sky, with a warning) if its texture is missing."""
         light = UsdLux.LightAPI(prim)
         path = str(prim.GetPath())
         intensity = light.GetIntensityAttr().Get(self.time)
@@ -610,12 +611,15 @@ class _Loader:
         if isinstance(value, Sdf.AssetPath) and value.path:
             resolved, authored = asset_file(file_attr, value, self.time)
             if not resolved:
-                raise SceneError(
-                    f"DomeLight texture {value.path!r} not found (looked for {authored})",
-                    file=attribute_file(file_attr, self.time),
-                    prim=path,
-                    attribute="inputs:texture:file",
+                # Like a missing texture elsewhere, this warns and the render goes on: the stage is lit by
+                # the default environment (the bundled race scene relies on it outside the workspace).
+                layer = attribute_file(file_attr, self.time)
+                self.warnings.add(
+                    f"DomeLight texture {value.path!r} not found (looked for {authored}, authored in {layer}, "
+                    "attribute inputs:texture:file): lit by the default environment instead",
+                    path,
                 )
+                return None
             image = read_image(resolved)
             if image.shape[2] == 1:
                 image = np.repeat(image, 3, axis=2)
