@@ -18,9 +18,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from warp_ibl.scene.usd_loader import load_scene  # noqa: E402
-
 from warp_ibl.render.renderer import PreparedScene, RenderSettings, render_prepared  # noqa: E402
+from warp_ibl.scene.usd_loader import load_scene  # noqa: E402
 
 
 def main() -> int:

@@ -1,0 +1,49 @@
+"""Compile the scene kernels for CUDA ahead of time (NVRTC; no GPU needed) to check they are valid CUDA.
+
+    python scripts/check_cuda_compile.py [SCENE ...] [--arch 90]
+
+Each scene's path-tracing and coverage kernels are compiled for the given SM architecture to PTX. This
+catches CPU-only constructs before a GPU run; running the kernels still needs a GPU (``--device cuda:0``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import warp as wp
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from warp_ibl.render.renderer import PreparedScene  # noqa: E402
+from warp_ibl.scene.usd_loader import load_scene  # noqa: E402
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("scenes", nargs="*", default=[str(p) for p in sorted((ROOT / "usd_scenes").glob("*.usda"))])
+    ap.add_argument("--arch", type=int, default=90)
+    args = ap.parse_args()
+    failures = 0
+    with tempfile.TemporaryDirectory() as out:
+        for path in args.scenes:
+            prepared = PreparedScene(load_scene(path), "cpu")
+            for kernel in prepared.kernels():
+                t0 = time.perf_counter()
+                try:
+                    wp.compile_aot_module(kernel.module, arch=args.arch, module_dir=out, use_ptx=True)
+                    status = "ok"
+                except Exception as exc:  # report every scene, then fail
+                    status = f"FAILED: {exc}"
+                    failures += 1
+                seconds = time.perf_counter() - t0
+                print(f"{Path(path).name:<22} {kernel.key:<44} sm_{args.arch} {seconds:6.1f} s  {status}")
+    return 1 if failures else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
