@@ -1,6 +1,5 @@
 """End-to-end renderer tests: camera model, dome orientation, furnace, determinism, hard environments."""
 
-
 import numpy as np
 import pytest
 import warp as wp
@@ -182,3 +181,26 @@ def test_shared_hdris_render_finite(hdri_dir, name):
     assert result.nonfinite_samples == 0
     assert np.isfinite(result.image).all()
     assert result.image.min() >= 0.0
+
+
+def test_shared_teapot_renders_with_its_texture(shared_dir):
+    """The Fancy Teapot (payload + modelVariant + UsdUVTexture) renders, and its texture shows: the same
+    render with each texture replaced by its mean colour differs on the teapot."""
+    import dataclasses
+
+    from warp_ibl.scene import load_scene
+
+    stage = Usd.Stage.Open(str(shared_dir / "usd_assets/Teapot/Teapot.usd"))
+    stage.GetPrimAtPath("/Teapot").GetVariantSet("modelVariant").SetVariantSelection("Fancy")
+    scene = load_scene(stage)
+    assert scene.textures and any(m.diffuse_texture >= 0 for m in scene.materials)
+    textured = render_scene(scene, spp=4, size=48, max_depth=3)
+    assert textured.nonfinite_samples == 0
+    flat = dataclasses.replace(scene, materials=[dataclasses.replace(m, diffuse_texture=-1) for m in scene.materials])
+    untextured = render_scene(flat, spp=4, size=48, max_depth=3)
+    covered = PreparedScene(scene, "cpu").coverage(48, 48)
+    assert covered.mean() > 0.1  # the default camera frames the teapot
+    diff = np.abs(textured.image - untextured.image).mean(axis=2)
+    assert diff[covered].mean() > 0.01
+    # Same seed, same paths: the background is untouched except edge pixels whose jittered samples hit it.
+    assert np.median(diff[~covered]) < 1e-6
