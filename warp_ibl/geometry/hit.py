@@ -37,11 +37,12 @@ def offset_origin(p: wp.vec3, geo_normal: wp.vec3, direction: wp.vec3) -> wp.vec
     """Move a surface point off the surface, to the side ``direction`` leaves through.
 
     Warp's mesh queries have no t_min, so a secondary ray must start clear of the surface. The offset
-    scales with the point's magnitude (float32 spacing grows with it) so geometry far from the
-    origin does not self-intersect.
+    is 1e-4 near the origin and grows with the point's magnitude (float32 spacing grows with it, ~6e-8
+    |p|): 2e-6 |p| is ~30 float32 steps, so geometry far from the origin neither self-intersects nor
+    loses thin parts (at 1e4 units the offset is 0.02).
     """
-    scale = wp.max(wp.max(wp.abs(p[0]), wp.abs(p[1])), wp.max(wp.abs(p[2]), 1.0))
-    eps = 1.0e-4 * scale
+    scale = wp.max(wp.max(wp.abs(p[0]), wp.abs(p[1])), wp.abs(p[2]))
+    eps = 1.0e-4 + 2.0e-6 * scale
     if wp.dot(direction, geo_normal) < 0.0:
         eps = -eps
     return p + geo_normal * eps

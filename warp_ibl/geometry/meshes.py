@@ -87,7 +87,11 @@ def _unit_rows(v: np.ndarray) -> np.ndarray:
 
 
 def _clean(mesh: TriangleMesh) -> dict:
-    """Validated float64 copies of the mesh's arrays; triangles with non-finite vertices are dropped."""
+    """Validated float64 copies of the mesh's arrays plus object-space winding normals ("gn").
+
+    Triangles with non-finite vertices are dropped, then vertices no triangle uses (so that the points
+    give the bounds).
+    """
     pts = np.asarray(mesh.points, dtype=np.float64).reshape(-1, 3)
     tri = np.asarray(mesh.triangles, dtype=np.int64).reshape(-1, 3)
     n_tri = len(tri)
@@ -111,7 +115,12 @@ def _clean(mesh: TriangleMesh) -> dict:
             raise ValueError(f"mesh {mesh.name!r}: triangle_materials has {len(mat)} rows, expected {n_tri}")
     keep = np.all(np.isfinite(pts[tri]), axis=(1, 2)) if n_tri else np.zeros(0, dtype=bool)
     ck = np.repeat(keep, 3)
-    return {"points": pts, "tri": tri[keep], "cn": _unit_rows(cn[ck]), "uv": uv[ck], "mat": mat[keep]}
+    tri, cn = tri[keep], _unit_rows(cn[ck])
+    used = np.unique(tri)
+    remap = np.full(len(pts), -1, dtype=np.int64)
+    remap[used] = np.arange(len(used))
+    pts, tri = pts[used], remap[tri]
+    return {"points": pts, "tri": tri, "cn": cn, "uv": uv[ck], "mat": mat[keep], "gn": _geo_normals(pts, tri, cn)}
 
 
 def _geo_normals(pts: np.ndarray, tri: np.ndarray, cn: np.ndarray) -> np.ndarray:
@@ -201,11 +210,7 @@ def build_meshes(scene: Scene, device=None, instance_threshold: int = 2) -> Mesh
             continue
         if len(places) >= instance_threshold:
             if mi not in obj_ids:
-                used = np.unique(c["tri"])
-                remap = np.full(len(c["points"]), -1, dtype=np.int64)
-                remap[used] = np.arange(len(used))
-                pts = c["points"][used]
-                tri = remap[c["tri"]]
+                pts, tri = c["points"], c["tri"]
                 wm = wp.Mesh(
                     points=wp.array(pts.astype(np.float32), dtype=wp.vec3, device=device),
                     indices=wp.array(tri.astype(np.int32).reshape(-1), dtype=wp.int32, device=device),
@@ -214,7 +219,7 @@ def build_meshes(scene: Scene, device=None, instance_threshold: int = 2) -> Mesh
                 obj_ids[mi] = wm.id
                 obj_offset[mi] = tri_base
                 tri_base += len(tri)
-                obj_gn.append(_geo_normals(pts, tri, c["cn"]))
+                obj_gn.append(c["gn"])
                 obj_cn.append(c["cn"])
                 obj_uv.append(c["uv"])
                 obj_mat.append(c["mat"])
@@ -239,6 +244,8 @@ def build_meshes(scene: Scene, device=None, instance_threshold: int = 2) -> Mesh
         else:
             for m, mat in places:
                 a = m[:3, :3]
+                if abs(np.linalg.det(a)) <= 1.0e-300:
+                    continue  # flattened, as on the instanced path
                 tri = c["tri"]
                 cn = c["cn"].reshape(-1, 3, 3)
                 uv = c["uv"].reshape(-1, 3, 2)
@@ -253,14 +260,15 @@ def build_meshes(scene: Scene, device=None, instance_threshold: int = 2) -> Mesh
                 cn = cn.reshape(-1, 3) @ ntw.T
                 w_pts.append(pts)
                 w_tri.append(tri + base)
-                w_gn.append(_geo_normals(pts, tri, cn))
+                # an affine map turns the winding normal n into det(A) A^-T n; the winding flip above
+                # cancels the sign of det(A)
+                w_gn.append(_unit_rows(c["gn"] @ ntw.T))
                 w_cn.append(cn)
                 w_uv.append(uv.reshape(-1, 2))
                 w_mat.append(np.where(c["mat"] >= 0, c["mat"], mat))
                 base += len(pts)
-                used = pts[np.unique(tri)]
-                lo = np.minimum(lo, used.min(axis=0))
-                hi = np.maximum(hi, used.max(axis=0))
+                lo = np.minimum(lo, pts.min(axis=0))
+                hi = np.maximum(hi, pts.max(axis=0))
 
     data = MeshesData()
     has_world = bool(w_tri)
