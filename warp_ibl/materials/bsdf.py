@@ -18,8 +18,9 @@ Conventions (the integrator codes against these):
 The opaque model (UsdPreviewSurface): f = metallic * f_conductor + (1 - metallic) * (f_coat + f_diffuse).
 Conductor: GGX with Schlick F0 = base colour. Coat: GGX with Schlick F0 = ((ior-1)/(ior+1))^2, or the
 specular colour in the specular workflow (where metallic is ignored). Diffuse: the Ashikhmin-Shirley
-coupled diffuse, base * (1 - F0) * 28/(23 pi) * (1 - (1 - cos_o/2)^5) (1 - (1 - cos_i/2)^5): symmetric
-in (wo, wi), and with the Schlick coat its albedo never pushes the total past 1.
+coupled diffuse, base * (1 - F0) * 28/(23 pi) * (1 - (1 - cos_o/2)^5) (1 - (1 - cos_i/2)^5), blended
+to Lambert as the coat's F90 = saturate(50 max F0) goes to 0: symmetric in (wo, wi), and with the
+Schlick coat its albedo never pushes the total past 1. ``bsdf_eval_pdf`` gives f and pdf in one pass.
 """
 
 import numpy as np
@@ -33,9 +34,7 @@ from .sampling import (
     ggx_d,
     ggx_g1,
     ggx_g2,
-    ggx_g2_over_cos,
-    ggx_reflect_pdf,
-    ggx_vndf_pdf,
+    ggx_lambda_root,
     luminance,
     make_frame,
     reflect_about,
@@ -168,7 +167,10 @@ def opaque_spec_probability(s: SurfaceParams, cos_o: float) -> float:
     w_diff = luminance(opaque_diffuse_albedo(s))
     if w_diff <= 0.0:
         return 1.0
-    t = coat_f90(coat_f0(s))
+    f0 = coat_f0(s)
+    if effective_metallic(s) <= 0.0 and wp.max(f0[0], wp.max(f0[1], f0[2])) <= 0.0:
+        return 0.0  # no conductor and no coat (F0 = F90 = 0): the specular lobes are identically zero
+    t = coat_f90(f0)
     w_diff = w_diff * (t * as_diffuse_factor(cos_o) + (1.0 - t))
     w_spec = luminance(opaque_specular_reflectance(s, cos_o))
     p = w_spec / wp.max(w_spec + w_diff, 1.0e-12)
@@ -176,35 +178,28 @@ def opaque_spec_probability(s: SurfaceParams, cos_o: float) -> float:
 
 
 @wp.func
-def opaque_eval_local(s: SurfaceParams, wo: wp.vec3, wi: wp.vec3) -> wp.vec3:
-    """f |cos_i| of the non-delta lobes; 0 unless both directions are above the surface."""
+def opaque_eval_pdf_local(s: SurfaceParams, wo: wp.vec3, wi: wp.vec3):
+    """(f |cos_i|, pdf) of the non-delta lobes, sharing the half vector; 0 unless both are above the surface."""
     if wo[2] <= 0.0 or wi[2] <= 0.0:
-        return wp.vec3(0.0)
-    f = wp.vec3(0.0)
-    if is_delta(s) == 0:
-        h = wp.normalize(wo + wi)  # never zero: both directions are above the surface
-        voh = wp.dot(wo, h)
-        # F D G2 / (4 cos_o cos_i) * cos_i
-        common = 0.25 * ggx_d(h, s.alpha) * ggx_g2_over_cos(wo, wi, s.alpha) * wi[2]
-        f = opaque_specular_reflectance(s, voh) * common
+        return wp.vec3(0.0), 0.0
+    p_spec = opaque_spec_probability(s, wo[2])
     # Coupled diffuse: Ashikhmin-Shirley's shape under a full coat, blending to Lambert as the coat
     # vanishes (F90 -> 0), so a material without a coat is exactly Lambertian (white furnace).
     t = coat_f90(coat_f0(s))
     shaped = AS_DIFFUSE_NORM * as_diffuse_factor(wo[2]) * as_diffuse_factor(wi[2])
-    diffuse = (t * shaped + (1.0 - t) * INV_PI) * wi[2]
-    return f + opaque_diffuse_albedo(s) * diffuse
-
-
-@wp.func
-def opaque_pdf_local(s: SurfaceParams, wo: wp.vec3, wi: wp.vec3) -> float:
-    if wo[2] <= 0.0 or wi[2] <= 0.0:
-        return 0.0
-    p_spec = opaque_spec_probability(s, wo[2])
+    f = opaque_diffuse_albedo(s) * ((t * shaped + (1.0 - t) * INV_PI) * wi[2])
     pdf = (1.0 - p_spec) * cosine_hemisphere_pdf(wi[2])
     if is_delta(s) == 0:
-        h = wp.normalize(wo + wi)
-        pdf = pdf + p_spec * ggx_reflect_pdf(wo, h, s.alpha)
-    return pdf
+        a = s.alpha
+        h = wp.normalize(wo + wi)  # never zero: both directions are above the surface
+        d = ggx_d(h, a)
+        root_o = ggx_lambda_root(wo, a)
+        # F D G2 / (4 cos_o cos_i) * cos_i, with G2 / (cos_o cos_i) = 2 / (cos_i root_o + cos_o root_i)
+        g2_over_cos = 2.0 / wp.max(wi[2] * root_o + wo[2] * ggx_lambda_root(wi, a), 1.0e-30)
+        f = f + opaque_specular_reflectance(s, wp.dot(wo, h)) * (0.25 * d * g2_over_cos * wi[2])
+        # VNDF reflection pdf D / (2 (cos_o + root_o)), see ggx_reflect_pdf
+        pdf = pdf + p_spec * d / wp.max(2.0 * (wo[2] + root_o), 1.0e-30)
+    return f, pdf
 
 
 @wp.func
@@ -227,11 +222,11 @@ def opaque_sample_local(s: SurfaceParams, wo: wp.vec3, u: wp.vec3) -> BsdfSample
         wi = sample_cosine_hemisphere(u2)
     if wi[2] <= 0.0:
         return r
-    pdf = opaque_pdf_local(s, wo, wi)
+    f, pdf = opaque_eval_pdf_local(s, wo, wi)
     if pdf <= 0.0:
         return r
     r.wi = wi
-    r.weight = opaque_eval_local(s, wo, wi) / pdf
+    r.weight = f / pdf
     r.pdf = pdf
     r.valid = 1
     return r
@@ -243,59 +238,44 @@ def opaque_sample_local(s: SurfaceParams, wo: wp.vec3, u: wp.vec3) -> BsdfSample
 
 
 @wp.func
-def dielectric_eval_local(s: SurfaceParams, wo: wp.vec3, wi: wp.vec3, eta: float) -> wp.vec3:
-    """f |cos_i| of rough glass (Walter et al. 2007 with height-correlated G2); 0 for smooth glass."""
+def dielectric_eval_pdf_local(s: SurfaceParams, wo: wp.vec3, wi: wp.vec3, eta: float):
+    """(f |cos_i|, pdf) of rough glass (Walter et al. 2007, height-correlated G2); 0 for smooth glass."""
     if is_delta(s) == 1 or wo[2] <= 0.0:
-        return wp.vec3(0.0)
+        return wp.vec3(0.0), 0.0
     a = s.alpha
     if wi[2] > 0.0:
         h = wp.normalize(wo + wi)
         F = fresnel_dielectric(wp.dot(wo, h), eta)
-        return wp.vec3(F * 0.25 * ggx_d(h, a) * ggx_g2_over_cos(wo, wi, a) * wi[2])
+        d = ggx_d(h, a)
+        root_o = ggx_lambda_root(wo, a)
+        g2_over_cos = 2.0 / wp.max(wi[2] * root_o + wo[2] * ggx_lambda_root(wi, a), 1.0e-30)
+        f = F * 0.25 * d * g2_over_cos * wi[2]
+        return wp.vec3(f), F * d / wp.max(2.0 * (wo[2] + root_o), 1.0e-30)
     if wi[2] < 0.0:
         # Generalised half vector; |wo + eta wi| = eta (wi.h + wo.h / eta) is the Jacobian's denominator.
         ht = wo + eta * wi
         l2 = wp.dot(ht, ht)
         if l2 < 1.0e-12:
-            return wp.vec3(0.0)
+            return wp.vec3(0.0), 0.0
         h = ht / wp.sqrt(l2)
         if h[2] < 0.0:
             h = -h
         voh = wp.dot(wo, h)
         vih = wp.dot(wi, h)
         if voh <= 0.0 or vih >= 0.0:
-            return wp.vec3(0.0)  # facet seen from the wrong side by one of the directions
+            return wp.vec3(0.0), 0.0  # facet seen from the wrong side by one of the directions
         F = fresnel_dielectric(voh, eta)
-        # (1-F) D G2 |wi.h| |wo.h| / (cos_o cos_i (wi.h + wo.h/eta)^2) / eta^2 * cos_i; the eta^2 cancel.
-        val = (1.0 - F) * ggx_d(h, a) * ggx_g2_over_cos(wo, wi, a) * (-vih) * voh * (-wi[2]) / l2
-        return wp.vec3(val)
-    return wp.vec3(0.0)
-
-
-@wp.func
-def dielectric_pdf_local(s: SurfaceParams, wo: wp.vec3, wi: wp.vec3, eta: float) -> float:
-    if is_delta(s) == 1 or wo[2] <= 0.0:
-        return 0.0
-    a = s.alpha
-    if wi[2] > 0.0:
-        h = wp.normalize(wo + wi)
-        return fresnel_dielectric(wp.dot(wo, h), eta) * ggx_reflect_pdf(wo, h, a)
-    if wi[2] < 0.0:
-        ht = wo + eta * wi
-        l2 = wp.dot(ht, ht)
-        if l2 < 1.0e-12:
-            return 0.0
-        h = ht / wp.sqrt(l2)
-        if h[2] < 0.0:
-            h = -h
-        voh = wp.dot(wo, h)
-        vih = wp.dot(wi, h)
-        if voh <= 0.0 or vih >= 0.0:
-            return 0.0
-        F = fresnel_dielectric(voh, eta)
-        # d(omega_h) / d(omega_i) = |wi.h| / (wi.h + wo.h/eta)^2 = eta^2 |wi.h| / |wo + eta wi|^2
-        return (1.0 - F) * ggx_vndf_pdf(wo, h, a) * (-vih) * eta * eta / l2
-    return 0.0
+        d = ggx_d(h, a)
+        root_o = ggx_lambda_root(wo, a)
+        ci = -wi[2]
+        g2_over_cos = 2.0 / wp.max(ci * root_o + wo[2] * ggx_lambda_root(wi, a), 1.0e-30)
+        # f = (1-F) D G2 |wi.h| |wo.h| / (cos_o cos_i (wi.h + wo.h/eta)^2) / eta^2; times cos_i. The eta^2 cancel.
+        f = (1.0 - F) * d * g2_over_cos * (-vih) * voh * ci / l2
+        # pdf = (1-F) VNDF(h) d(omega_h)/d(omega_i), VNDF = 2 voh D / (cos_o + root_o),
+        # d(omega_h)/d(omega_i) = |wi.h| / (wi.h + wo.h/eta)^2 = eta^2 |wi.h| / |wo + eta wi|^2
+        vndf = 2.0 * voh * d / wp.max(wo[2] + root_o, 1.0e-30)
+        return wp.vec3(f), (1.0 - F) * vndf * (-vih) * eta * eta / l2
+    return wp.vec3(0.0), 0.0
 
 
 @wp.func
@@ -337,7 +317,7 @@ def dielectric_sample_local(s: SurfaceParams, wo: wp.vec3, u: wp.vec3, eta: floa
             return r  # below-horizon refraction through a steep facet (or TIR, where F = 1)
         wi = safe_normalize(wt, wp.vec3(0.0, 0.0, -1.0))
         scale = 1.0 / (eta * eta)
-    pdf = dielectric_pdf_local(s, wo, wi, eta)
+    f, pdf = dielectric_eval_pdf_local(s, wo, wi, eta)
     if pdf <= 0.0:
         return r
     # f |cos| / pdf = G2(wo, wi) / G1(wo) (times 1/eta^2 when refracted): no cancellation error.
@@ -371,31 +351,31 @@ def side_normal(n: wp.vec3, cos_o: float) -> wp.vec3:
 
 
 @wp.func
-def bsdf_eval(s: SurfaceParams, n: wp.vec3, wo: wp.vec3, wi: wp.vec3) -> wp.vec3:
-    """f(wo, wi) |cos(n, wi)| of the non-delta lobes."""
+def bsdf_eval_pdf(s: SurfaceParams, n: wp.vec3, wo: wp.vec3, wi: wp.vec3):
+    """(bsdf_eval, bsdf_pdf) in one pass: one frame, one half vector. Use it for NEE + MIS."""
     cos_o = wp.dot(wo, n)
     if cos_o == 0.0:
-        return wp.vec3(0.0)
+        return wp.vec3(0.0), 0.0
     frame = make_frame(side_normal(n, cos_o))
     wo_l = to_local(frame, wo)
     wi_l = to_local(frame, wi)
     if s.dielectric != 0:
-        return dielectric_eval_local(s, wo_l, wi_l, dielectric_eta(s, cos_o))
-    return opaque_eval_local(s, wo_l, wi_l)
+        return dielectric_eval_pdf_local(s, wo_l, wi_l, dielectric_eta(s, cos_o))
+    return opaque_eval_pdf_local(s, wo_l, wi_l)
+
+
+@wp.func
+def bsdf_eval(s: SurfaceParams, n: wp.vec3, wo: wp.vec3, wi: wp.vec3) -> wp.vec3:
+    """f(wo, wi) |cos(n, wi)| of the non-delta lobes."""
+    f, pdf = bsdf_eval_pdf(s, n, wo, wi)
+    return f
 
 
 @wp.func
 def bsdf_pdf(s: SurfaceParams, n: wp.vec3, wo: wp.vec3, wi: wp.vec3) -> float:
     """Solid-angle density with which bsdf_sample produces wi (non-delta lobes only)."""
-    cos_o = wp.dot(wo, n)
-    if cos_o == 0.0:
-        return 0.0
-    frame = make_frame(side_normal(n, cos_o))
-    wo_l = to_local(frame, wo)
-    wi_l = to_local(frame, wi)
-    if s.dielectric != 0:
-        return dielectric_pdf_local(s, wo_l, wi_l, dielectric_eta(s, cos_o))
-    return opaque_pdf_local(s, wo_l, wi_l)
+    f, pdf = bsdf_eval_pdf(s, n, wo, wi)
+    return pdf
 
 
 @wp.func
@@ -485,8 +465,9 @@ def _eval_pdf_kernel(
     pdf_out: wp.array(dtype=float),
 ):
     i = wp.tid()
-    f_out[i] = bsdf_eval(s, n[i], wo[i], wi[i])
-    pdf_out[i] = bsdf_pdf(s, n[i], wo[i], wi[i])
+    f, pdf = bsdf_eval_pdf(s, n[i], wo[i], wi[i])
+    f_out[i] = f
+    pdf_out[i] = pdf
 
 
 def _broadcast_vec3(count: int, *arrays) -> list[np.ndarray]:
@@ -548,6 +529,7 @@ __all__ = [
     "BsdfSample",
     "SurfaceParams",
     "bsdf_eval",
+    "bsdf_eval_pdf",
     "bsdf_has_smooth_lobe",
     "bsdf_pdf",
     "bsdf_sample",

@@ -89,9 +89,9 @@ def wrap_coord(f: float, size: int) -> float:
     """f modulo size in [0, size): repeat wrap done in float so huge coordinates cannot overflow an int."""
     s = float(size)
     w = f - s * wp.floor(f / s)
-    if w >= s or w < 0.0:
-        w = 0.0  # rounding at the top edge, or a non-finite input
-    return w
+    if w >= 0.0 and w < s:
+        return w
+    return 0.0  # rounding at the top edge, or a non-finite input (NaN fails both comparisons)
 
 
 @wp.func
@@ -104,8 +104,8 @@ def texture_sample(tex: TextureData, index: int, uv: wp.vec2) -> wp.vec4:
     # Continuous texel coordinates with texel centres on integers + 0.5.
     fx = wrap_coord(uv[0] * float(w) - 0.5, w)
     fy = wrap_coord((1.0 - uv[1]) * float(h) - 0.5, h)
-    x0 = wp.min(int(fx), w - 1)
-    y0 = wp.min(int(fy), h - 1)
+    x0 = wp.clamp(int(fx), 0, w - 1)
+    y0 = wp.clamp(int(fy), 0, h - 1)
     tx = wp.clamp(fx - float(x0), 0.0, 1.0)
     ty = wp.clamp(fy - float(y0), 0.0, 1.0)
     x1 = x0 + 1

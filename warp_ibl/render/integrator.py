@@ -19,7 +19,7 @@ from ..geometry.hit import T_MISS, Hit, miss, offset_origin
 from ..geometry.meshes import MeshesData
 from ..geometry.shapes import ShapesData, intersect_shapes, occluded_shapes
 from ..lights.envmap import EnvData, EnvSample, env_eval, env_radiance, env_sample
-from ..materials.bsdf import bsdf_eval, bsdf_has_smooth_lobe, bsdf_pdf, bsdf_sample
+from ..materials.bsdf import bsdf_eval_pdf, bsdf_has_smooth_lobe, bsdf_sample
 from ..materials.preview_surface import MaterialRecord
 from ..materials.textures import TextureData, make_surface_at
 
@@ -299,13 +299,14 @@ def _build_trace_kernel(features: Features, mesh_funcs, sdf_geometry):
             if wp.static(low_discrepancy):
                 if depth == 0:
                     u_light = ld_light
-                    u_bsdf = wp.vec3(ld_bsdf[0], ld_bsdf[1], u_bsdf[2])
+                    # bsdf_sample picks the lobe with u.x and the direction with (u.y, u.z).
+                    u_bsdf = wp.vec3(u_bsdf[0], ld_bsdf[0], ld_bsdf[1])
 
             # Next-event estimation towards the environment.
             if wp.static(use_nee) and bsdf_has_smooth_lobe(surface) != 0:
                 light = light_sample(env, u_light)
                 if light.pdf > 0.0:
-                    f = bsdf_eval(surface, hit.normal, wo, light.direction)
+                    f, light_bsdf_pdf = bsdf_eval_pdf(surface, hit.normal, wo, light.direction)
                     # The light must leave on the side the BSDF scatters to, judged by the true
                     # surface (shading normals must not let light leak through).
                     if max_component(f) > 0.0:
@@ -313,7 +314,7 @@ def _build_trace_kernel(features: Features, mesh_funcs, sdf_geometry):
                         if not scene_occluded(shapes, meshes, sdf, shadow_origin, light.direction, cone):
                             weight = float(1.0)
                             if wp.static(use_mis):
-                                weight = power_heuristic(light.pdf, bsdf_pdf(surface, hit.normal, wo, light.direction))
+                                weight = power_heuristic(light.pdf, light_bsdf_pdf)
                             radiance += wp.cw_mul(wp.cw_mul(throughput, f), light.radiance) * (weight / light.pdf)
 
             # Continue the path by sampling the BSDF.
