@@ -57,7 +57,8 @@ class EnvTables:
     ``radiance`` is the sanitized image times the dome's scale; ``pdf`` the solid-angle pdf of
     ``env_sample`` per texel (float32, from the rounded CDFs); ``marginal_cdf`` picks a row,
     ``conditional_cdf[i]`` a column in row i (both float32, first entry 0, last 1);
-    ``cos_edges[i] = cos(pi i / H)`` bounds row i. ``world_from_dome`` is the orthonormal rotation.
+    ``cos_edges[i] = cos(pi i / H)`` bounds row i; the ``*_guide`` tables start each CDF inversion
+    near its answer (see ``cdf_guide``). ``world_from_dome`` is the orthonormal rotation.
     ``radiance_integral`` is the integral of the radiance over the sphere per channel (the map's
     "power": sum of texel value x texel solid angle), ``uniform`` tells the all-black fallback.
     """
@@ -68,6 +69,8 @@ class EnvTables:
     marginal_cdf: np.ndarray  # (H + 1,) float32
     conditional_cdf: np.ndarray  # (H, W + 1) float32
     cos_edges: np.ndarray  # (H + 1,) float32
+    marginal_guide: np.ndarray  # (H + 1,) int32, see cdf_guide
+    conditional_guide: np.ndarray  # (H, W + 1) int32
     world_from_dome: np.ndarray  # (3, 3) float64, orthogonal
     texel_solid_angle: np.ndarray  # (H,) float64, solid angle of one texel in each row
     radiance_integral: np.ndarray  # (3,) float64
@@ -142,6 +145,23 @@ def _sanitize(image: np.ndarray, name: str, warnings: list[str]) -> np.ndarray:
     return img
 
 
+def cdf_guide(cdf: np.ndarray) -> np.ndarray:
+    """Guide table of CDFs along the last axis: ``guide[..., k]`` = the largest bin i with
+    ``cdf[..., i] <= k / n`` (n bins, k = 0..n).
+
+    A sample u in [k/n, (k+1)/n) lies in a bin between ``guide[k]`` and ``guide[k + 1]``, so the
+    device searches a range of a bin or two instead of the whole CDF (a binary search over 1024
+    entries costs ~10 dependent, unpredictable loads). Built from the float32 CDF the device uses.
+    """
+    n = cdf.shape[-1] - 1
+    levels = (np.arange(n + 1, dtype=np.float64) / n).astype(np.float32)
+    flat = cdf.reshape(-1, n + 1)
+    guide = np.empty(flat.shape, dtype=np.int32)
+    for r in range(flat.shape[0]):
+        guide[r] = np.clip(np.searchsorted(flat[r], levels, side="right") - 1, 0, n - 1)
+    return guide.reshape(cdf.shape)
+
+
 def build_env_tables(env: Environment) -> EnvTables:
     """Sanitize the map, apply the dome's scale, and build the sampling tables (NumPy only)."""
     warnings: list[str] = []
@@ -189,6 +209,8 @@ def build_env_tables(env: Environment) -> EnvTables:
         marginal_cdf=marg32,
         conditional_cdf=np.ascontiguousarray(cond32),
         cos_edges=cos_edges.astype(np.float32),
+        marginal_guide=cdf_guide(marg32),
+        conditional_guide=np.ascontiguousarray(cdf_guide(cond32)),
         world_from_dome=rotation_part(env.world_from_dome),
         texel_solid_angle=omega_row,
         radiance_integral=radiance_integral,
@@ -207,11 +229,12 @@ class EnvData:
     """Device copy of ``EnvTables`` (see there). CDFs are flattened: row i of the conditional CDF
     starts at ``i * (width + 1)``."""
 
-    radiance: wp.array2d(dtype=wp.vec3)
-    pdf: wp.array2d(dtype=float)
+    texels: wp.array2d(dtype=wp.vec4)  # (radiance r, g, b, solid-angle pdf): one load per lookup
     marginal_cdf: wp.array(dtype=float)
     conditional_cdf: wp.array(dtype=float)
     cos_edges: wp.array(dtype=float)
+    marginal_guide: wp.array(dtype=wp.int32)
+    conditional_guide: wp.array(dtype=wp.int32)
     width: int
     height: int
     world_from_dome: wp.mat33
@@ -230,11 +253,13 @@ class EnvSample:
 def upload_env(tables: EnvTables, device=None) -> EnvData:
     """Copy the tables to ``device`` (None: Warp's default device)."""
     d = EnvData()
-    d.radiance = wp.array(tables.radiance, dtype=wp.vec3, device=device)
-    d.pdf = wp.array(tables.pdf, dtype=float, device=device)
+    texels = np.concatenate([tables.radiance, tables.pdf[..., None]], axis=2).astype(np.float32)
+    d.texels = wp.array(np.ascontiguousarray(texels), dtype=wp.vec4, device=device)
     d.marginal_cdf = wp.array(tables.marginal_cdf, dtype=float, device=device)
     d.conditional_cdf = wp.array(tables.conditional_cdf.ravel(), dtype=float, device=device)
     d.cos_edges = wp.array(tables.cos_edges, dtype=float, device=device)
+    d.marginal_guide = wp.array(tables.marginal_guide, dtype=wp.int32, device=device)
+    d.conditional_guide = wp.array(tables.conditional_guide.ravel(), dtype=wp.int32, device=device)
     d.width = tables.width
     d.height = tables.height
     r = tables.world_from_dome.astype(np.float32)
@@ -244,10 +269,15 @@ def upload_env(tables: EnvTables, device=None) -> EnvData:
 
 
 @wp.func
-def _find_bin(cdf: wp.array(dtype=float), offset: int, n: int, u: float) -> int:
-    """Largest i in [0, n) with cdf[offset + i] <= u (cdf[offset] = 0 <= u): zero-width bins are skipped."""
-    lo = int(0)
-    hi = n - 1
+def _find_bin(cdf: wp.array(dtype=float), guide: wp.array(dtype=wp.int32), offset: int, n: int, u: float) -> int:
+    """Largest i in [0, n) with cdf[offset + i] <= u (cdf[offset] = 0 <= u): zero-width bins are skipped.
+
+    The guide table (same row layout as the CDF) brackets the answer; the bracket is widened by one
+    slot on each side so float32 rounding of u * n can never put the answer outside it.
+    """
+    k = wp.clamp(int(u * float(n)), 0, n - 1)
+    lo = guide[offset + wp.max(k - 1, 0)]
+    hi = guide[offset + wp.min(k + 2, n)]
     while lo < hi:
         mid = (lo + hi + 1) // 2
         if cdf[offset + mid] <= u:
@@ -280,14 +310,15 @@ def env_texel(env: EnvData, d: wp.vec3) -> wp.vec2i:
 def env_radiance(env: EnvData, d: wp.vec3) -> wp.vec3:
     """Radiance arriving from world direction d (nearest texel, dome scale included)."""
     ij = env_texel(env, d)
-    return env.radiance[ij[0], ij[1]]
+    t = env.texels[ij[0], ij[1]]
+    return wp.vec3(t[0], t[1], t[2])
 
 
 @wp.func
 def env_pdf(env: EnvData, d: wp.vec3) -> float:
     """Solid-angle pdf of ``env_sample`` producing world direction d."""
     ij = env_texel(env, d)
-    return env.pdf[ij[0], ij[1]]
+    return env.texels[ij[0], ij[1]][3]
 
 
 @wp.func
@@ -296,8 +327,9 @@ def env_eval(env: EnvData, d: wp.vec3) -> EnvSample:
     ij = env_texel(env, d)
     s = EnvSample()
     s.direction = d
-    s.radiance = env.radiance[ij[0], ij[1]]
-    s.pdf = env.pdf[ij[0], ij[1]]
+    t = env.texels[ij[0], ij[1]]
+    s.radiance = wp.vec3(t[0], t[1], t[2])
+    s.pdf = t[3]
     return s
 
 
@@ -314,7 +346,7 @@ def env_sample(env: EnvData, u: wp.vec2) -> EnvSample:
     ux = wp.clamp(u[0], 0.0, U_MAX)
     uy = wp.clamp(u[1], 0.0, U_MAX)
 
-    i = _find_bin(env.marginal_cdf, 0, h, ux)
+    i = _find_bin(env.marginal_cdf, env.marginal_guide, 0, h, ux)
     c0 = env.marginal_cdf[i]
     c1 = env.marginal_cdf[i + 1]
     tv = float(0.5)
@@ -322,7 +354,7 @@ def env_sample(env: EnvData, u: wp.vec2) -> EnvSample:
         tv = wp.clamp((ux - c0) / (c1 - c0), 0.0, 1.0)
 
     row = i * (w + 1)
-    j = _find_bin(env.conditional_cdf, row, w, uy)
+    j = _find_bin(env.conditional_cdf, env.conditional_guide, row, w, uy)
     d0 = env.conditional_cdf[row + j]
     d1 = env.conditional_cdf[row + j + 1]
     tu = float(0.5)
@@ -338,8 +370,9 @@ def env_sample(env: EnvData, u: wp.vec2) -> EnvSample:
 
     s = EnvSample()
     s.direction = env.world_from_dome * local
-    s.radiance = env.radiance[i, j]
-    s.pdf = env.pdf[i, j]
+    t = env.texels[i, j]
+    s.radiance = wp.vec3(t[0], t[1], t[2])
+    s.pdf = t[3]
     return s
 
 
@@ -398,7 +431,7 @@ def _upload_cpu_cached(tables: EnvTables) -> EnvData:
 
 
 def _device_of(data: EnvData):
-    return data.radiance.device
+    return data.texels.device
 
 
 def sample_env(env, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
