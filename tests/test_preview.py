@@ -1,0 +1,527 @@
+"""The pyvista preview: offscreen screenshots, silhouettes vs the renderer, isosurfaces vs analytic
+surfaces, the sky background's orientation and the camera model.
+
+Offscreen rendering needs EGL (Debian ``libegl1 libgl1-mesa-dri``); a subprocess probes it once and
+every test that draws skips with the probe's message when it is impossible on this machine.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from warp_ibl.render.camera import look_at, primary_ray
+from warp_ibl.scene.description import (
+    Camera,
+    Environment,
+    Material,
+    MeshInstance,
+    Scene,
+    SdfNode,
+    SdfSolid,
+    Shape,
+    Texture,
+    TriangleMesh,
+)
+
+ROOT = Path(__file__).resolve().parents[1]
+SCENES = ROOT / "usd_scenes"
+
+_PROBE = """
+import os
+if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+    os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
+import pyvista as pv
+p = pv.Plotter(off_screen=True, window_size=(32, 24))
+p.add_mesh(pv.Sphere())
+img = p.screenshot(None, return_img=True)
+assert img.shape[:2] == (24, 32), img.shape
+print("ok")
+"""
+
+
+@pytest.fixture(scope="session")
+def offscreen():
+    """Skip (with the reason) where VTK cannot render offscreen; probed in a subprocess because a
+    missing GL driver can abort the process."""
+    env = dict(os.environ)
+    try:
+        r = subprocess.run([sys.executable, "-c", _PROBE], capture_output=True, text=True, timeout=120, env=env)
+    except subprocess.TimeoutExpired:
+        pytest.skip("offscreen rendering probe timed out")
+    if r.returncode != 0 or "ok" not in r.stdout:
+        tail = (r.stderr or r.stdout).strip().splitlines()[-3:]
+        pytest.skip(
+            "offscreen VTK rendering is impossible here (install libegl1 libgl1-mesa-dri, "
+            f"VTK_DEFAULT_OPENGL_WINDOW=vtkEGLRenderWindow): {' | '.join(tail)}"
+        )
+    from warp_ibl import preview as _  # noqa: F401  (sets the EGL window default before pyvista loads)
+
+    return True
+
+
+def iou(a: np.ndarray, b: np.ndarray) -> float:
+    union = np.logical_or(a, b).sum()
+    return float(np.logical_and(a, b).sum() / union) if union else 1.0
+
+
+def _translate(x, y, z) -> np.ndarray:
+    m = np.eye(4)
+    m[:3, 3] = (x, y, z)
+    return m
+
+
+def _sphere_solid(radius=0.7, center=(0.2, -0.1, 0.3)) -> SdfSolid:
+    return SdfSolid(root=SdfNode("sphere", params={"radius": radius}), world_from_object=_translate(*center), name="s")
+
+
+def _torus_solid(major=0.8, minor=0.25, axis=2) -> SdfSolid:
+    rot = np.eye(4)
+    rot[:3, :3] = [[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]]  # 90 deg about X, then moved
+    m = _translate(0.1, 0.2, -0.3) @ rot
+    node = SdfNode("torus", params={"major_radius": major, "minor_radius": minor, "axis": axis})
+    return SdfSolid(root=node, world_from_object=m, name="t")
+
+
+# --------------------------------------------------------------------------------------------
+# Pure functions (no rendering)
+# --------------------------------------------------------------------------------------------
+
+
+def test_dome_direction_follows_the_usd_spec():
+    from warp_ibl.preview import dome_direction
+
+    # u = 0 at -Z, 0.25 at +X, 0.5 at +Z, 0.75 at -X; v = 0 top pole (+Y), v = 1 bottom.
+    expect = {(0.0, 0.5): (0, 0, -1), (0.25, 0.5): (1, 0, 0), (0.5, 0.5): (0, 0, 1), (0.75, 0.5): (-1, 0, 0)}
+    for (u, v), d in expect.items():
+        np.testing.assert_allclose(dome_direction(u, v), d, atol=1e-12)
+    np.testing.assert_allclose(dome_direction(0.3, 0.0), (0, 1, 0), atol=1e-12)
+    np.testing.assert_allclose(dome_direction(0.3, 1.0), (0, -1, 0), atol=1e-12)
+    # Round trip through the lookup formula of the spec.
+    rng = np.random.default_rng(1)
+    u, v = rng.random(1000), rng.random(1000)
+    d = dome_direction(u, v)
+    u2 = (0.5 - np.arctan2(d[:, 0], d[:, 2]) / (2 * np.pi)) % 1.0
+    v2 = 0.5 - np.arcsin(np.clip(d[:, 1], -1, 1)) / np.pi
+    np.testing.assert_allclose(np.c_[u2, v2], np.c_[u, v], atol=1e-9)
+
+
+def _rotated_dome(image: np.ndarray) -> Environment:
+    m = np.eye(4)
+    a = np.radians(40.0)
+    ry = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+    b = np.radians(25.0)
+    rx = np.array([[1, 0, 0], [0, np.cos(b), -np.sin(b)], [0, np.sin(b), np.cos(b)]])
+    m[:3, :3] = 2.0 * (rx @ ry)  # a uniform scale must not change directions
+    m[:3, 3] = (5.0, -2.0, 1.0)  # nor a translation
+    return Environment(image=image, scale=(2.0, 1.0, 0.5), world_from_dome=m, name="rotated")
+
+
+def test_env_lookup_and_sun_direction_match_the_renderer():
+    """The preview's nearest-texel lookup and brightest direction agree with warp_ibl.lights.envmap
+    (the renderer's own lookup) under a rotated, scaled, translated dome."""
+    from warp_ibl.lights.envmap import build_env_tables, env_radiance_numpy
+    from warp_ibl.preview import brightest_direction, env_lookup
+
+    rng = np.random.default_rng(2)
+    img = rng.random((16, 32, 3)).astype(np.float32)
+    img[3, 21] = (500.0, 400.0, 300.0)  # the sun: one texel
+    env = _rotated_dome(img)
+    tables = build_env_tables(env)
+    d = rng.normal(size=(4000, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    ours = env_lookup(env, d)
+    theirs = env_radiance_numpy(tables, d)
+    # Directions on texel borders may round either way in float32: allow a handful of disagreements.
+    same = np.all(np.abs(ours - theirs) <= 1e-4 * np.maximum(1.0, np.abs(theirs)), axis=1)
+    assert same.mean() > 0.995, same.mean()
+    sun = brightest_direction(env)
+    assert abs(np.linalg.norm(sun) - 1.0) < 1e-9
+    np.testing.assert_allclose(env_radiance_numpy(tables, sun[None])[0], (1000.0, 400.0, 150.0), rtol=1e-5)
+
+
+def test_brightest_direction_of_a_black_or_broken_map():
+    from warp_ibl.preview import brightest_direction, env_background_image
+
+    assert brightest_direction(Environment(image=np.zeros((4, 8, 3), np.float32))) is None
+    img = np.full((4, 8, 3), np.nan, np.float32)
+    img[1, 2] = (1.0, 1.0, 1.0)
+    img[2, 5] = (-np.inf, np.inf, 0.0)
+    env = Environment(image=img)
+    d = brightest_direction(env)
+    assert d is not None and np.all(np.isfinite(d))
+    sky = env_background_image(env, width=64)
+    assert sky.shape == (32, 64, 3) and sky.dtype == np.uint8
+    sky = env_background_image(Environment(image=np.zeros((4, 8, 3), np.float32)), width=16)
+    assert np.all(sky == 0)
+
+
+def test_grid_adapts_to_the_bounds():
+    from warp_ibl.preview import grid_for_bounds
+
+    cube = grid_for_bounds((-1, -1, -1), (1, 1, 1), 64)
+    assert cube.dims[0] == cube.dims[1] == cube.dims[2]
+    np.testing.assert_allclose(cube.spacing, 2.0 / 64, rtol=1e-12)
+    flat = grid_for_bounds((-5, -1, -0.1), (5, 1, 0.1), 64)
+    cells = np.prod(np.array(flat.dims) - 1)
+    # About resolution^3 cells whatever the shape (plus the padding), so a flat solid gets finer cells.
+    assert 0.5 * 64**3 < cells < 3.0 * 64**3, flat.dims
+    assert flat.cell < 10.0 / 64 and flat.spacing[0] == flat.spacing[1]
+    assert flat.spacing[2] <= 0.2 / 8 + 1e-12  # the thin axis still has 8 cells across
+    for g, lo, hi in ((cube, -1, 1), (flat, (-5, -1, -0.1), (5, 1, 0.1))):
+        pts_lo = g.origin
+        pts_hi = g.origin + g.spacing * (np.array(g.dims) - 1)
+        assert np.all(pts_lo <= np.asarray(lo) - 1.5 * g.spacing)
+        assert np.all(pts_hi >= np.asarray(hi) + 1.5 * g.spacing)
+    degenerate = grid_for_bounds((0, 0, 0), (0, 0, 0), 32)
+    assert all(n >= 5 for n in degenerate.dims) and np.all(np.isfinite(degenerate.spacing))
+    # A thin slab keeps square cells in its plane and gets a finer axis across (>= 8 cells).
+    slab = grid_for_bounds((-100, -0.05, -100), (100, 0.05, 100), 64)
+    assert slab.spacing[1] <= 0.1 / 8 + 1e-12 and slab.spacing[0] == slab.spacing[2] > slab.spacing[1]
+    pts = grid_for_bounds((0, 0, 0), (1, 2, 3), 8).points()
+    assert pts.shape[0] == np.prod(grid_for_bounds((0, 0, 0), (1, 2, 3), 8).dims)
+    # VTK point order: x fastest.
+    assert pts[1, 0] > pts[0, 0] and pts[1, 1] == pts[0, 1]
+
+
+def test_narrow_band_sampling_gives_the_full_isosurface():
+    """Evaluating only near the surface (Lipschitz test on a coarse pass) changes no extracted vertex,
+    and evaluates far fewer points than the grid holds."""
+    from warp_ibl.preview import grid_for_bounds, isosurface, sample_field
+
+    centres = np.array([[-0.5, 0.0, 0.0], [0.6, 0.2, -0.1]])
+
+    def field(p):  # two spheres: a 1-Lipschitz distance
+        p = np.asarray(p, dtype=np.float64)
+        return np.min(np.linalg.norm(p[:, None, :] - centres[None], axis=2) - [0.4, 0.3], axis=1)
+
+    grid = grid_for_bounds((-1.0, -0.5, -0.5), (1.0, 0.6, 0.4), 48)
+    full = field(grid.points()).astype(np.float32)
+    band, counts = sample_field(field, grid)
+    assert np.all(np.sign(band) == np.sign(full))
+    a, b = isosurface(full, grid), isosurface(band, grid)
+    assert a.n_points > 1000 and a.n_points == b.n_points
+    np.testing.assert_allclose(np.asarray(a.points), np.asarray(b.points), atol=1e-6)
+    assert counts["evaluated"] < 0.5 * full.size, counts
+
+
+def test_base_color_uses_texture_mean_and_srgb():
+    from warp_ibl.preview import base_color
+
+    tex = np.zeros((2, 2, 3), np.float32)
+    tex[0, 0] = (1.0, 0.0, 0.0)
+    tex[1, 1] = (0.0, 1.0, 0.0)
+    sc = Scene(
+        materials=[Material(diffuse_color=(0.18, 0.18, 0.18)), Material(diffuse_texture=0)],
+        textures=[Texture(image=tex)],
+    )
+    np.testing.assert_allclose(base_color(sc, 0), [0.4613561] * 3, atol=1e-5)  # sRGB(0.18)
+    np.testing.assert_allclose(base_color(sc, 1), [0.5370987, 0.5370987, 0.0], atol=1e-5)  # sRGB(0.25)
+    assert base_color(sc, 7) == base_color(Scene(), 0)  # an out-of-range index: the default grey
+
+
+# --------------------------------------------------------------------------------------------
+# Isosurfaces of SDF solids vs analytic surfaces (the renderer's generated Warp field code)
+# --------------------------------------------------------------------------------------------
+
+
+def _distance_to_torus(p, major, minor):
+    q = np.hypot(p[:, 0], p[:, 1]) - major  # torus around local Z
+    return np.hypot(q, p[:, 2]) - minor
+
+
+@pytest.mark.parametrize("which", ["sphere", "torus"])
+def test_isosurface_within_one_cell_of_the_analytic_surface(which):
+    from scipy.spatial import cKDTree
+
+    from warp_ibl.preview import sdf_solid_polydata
+
+    stats: dict = {}
+    if which == "sphere":
+        solid = _sphere_solid()
+        surf = sdf_solid_polydata(solid, 48, stats)
+        c = solid.world_from_object[:3, 3]
+        p = np.asarray(surf.points, dtype=np.float64)
+        dist = np.abs(np.linalg.norm(p - c, axis=1) - 0.7)
+        rng = np.random.default_rng(3)
+        s = rng.normal(size=(3000, 3))
+        ref = c + 0.7 * s / np.linalg.norm(s, axis=1, keepdims=True)
+    else:
+        solid = _torus_solid()
+        surf = sdf_solid_polydata(solid, 48, stats)
+        inv = np.linalg.inv(solid.world_from_object)
+        p = np.asarray(surf.points, dtype=np.float64)
+        local = p @ inv[:3, :3].T + inv[:3, 3]
+        dist = np.abs(_distance_to_torus(local, 0.8, 0.25))
+        rng = np.random.default_rng(4)
+        a, b = rng.random(3000) * 2 * np.pi, rng.random(3000) * 2 * np.pi
+        loc = np.c_[(0.8 + 0.25 * np.cos(b)) * np.cos(a), (0.8 + 0.25 * np.cos(b)) * np.sin(a), 0.25 * np.sin(b)]
+        m = solid.world_from_object
+        ref = loc @ m[:3, :3].T + m[:3, 3]
+    h = stats["sdf"][0]["cell"]
+    assert surf.n_points > 500
+    assert float(dist.max()) < h, (dist.max(), h)
+    # And the other way: every part of the analytic surface was extracted (no holes, no missing parts).
+    gap, _ = cKDTree(p).query(ref)
+    assert float(gap.max()) < h, (gap.max(), h)
+    normals = np.asarray(surf.point_data["Normals"])
+    assert np.all(np.isfinite(normals)) and np.allclose(np.linalg.norm(normals, axis=1), 1.0, atol=1e-4)
+
+
+def test_unbounded_solid_is_clipped_to_the_scene():
+    """An SDF half-space (a floor) is drawn over a region around the bounded geometry, not over the
+    +-1e6 box its bounds report, and the framing bounds stay finite and small."""
+    from warp_ibl.preview import drawing_region, scene_bounds, sdf_solid_polydata
+
+    floor = SdfSolid(root=SdfNode("plane", params={"normal": (0.0, 1.0, 0.0), "offset": -0.5}), name="floor")
+    sc = Scene(sdf_solids=[_sphere_solid(), floor])
+    lo, hi = scene_bounds(sc)
+    assert np.all(np.isfinite(lo)) and np.all(hi - lo < 10.0), (lo, hi)
+    region = drawing_region(sc)
+    stats: dict = {}
+    surf = sdf_solid_polydata(floor, 32, stats, clip=region)
+    p = np.asarray(surf.points)
+    assert surf.n_points > 100
+    assert np.abs(p[:, 1] + 0.5).max() < stats["sdf"][0]["cell"]
+    assert p[:, 0].max() - p[:, 0].min() > 0.9 * (region[1][0] - region[0][0])
+
+
+# --------------------------------------------------------------------------------------------
+# Rendering (offscreen)
+# --------------------------------------------------------------------------------------------
+
+
+def _analytic_camera(width, height) -> Camera:
+    # Off-centre film (aperture offsets) and a non-default aspect: the camera model's hard parts.
+    return Camera(
+        world_from_camera=look_at((0.6, 1.3, 4.5), (0.0, 0.1, 0.0)),
+        focal_length=35.0,
+        horizontal_aperture=20.955,
+        vertical_aperture=15.2908,
+        horizontal_aperture_offset=1.5,
+        vertical_aperture_offset=-0.8,
+    )
+
+
+def test_from_camera_silhouette_matches_analytic_ray_casts(offscreen):
+    """The VTK camera is the renderer's pinhole (film window, offsets, conform): the preview's
+    silhouette of a sphere and a cube equals closed-form ray casts through primary_ray."""
+    from warp_ibl.preview import geometry_mask, preview
+
+    w, h = 160, 100
+    cam = _analytic_camera(w, h)
+    sphere_c, r = np.array([0.5, 0.2, -0.2]), 0.6
+    cube_c, half = np.array([-0.9, 0.0, 0.3]), 0.35
+    sc = Scene(
+        camera=cam,
+        shapes=[
+            Shape("sphere", world_from_object=_translate(*sphere_c), radius=r),
+            Shape("cube", world_from_object=_translate(*cube_c), size=2 * half),
+        ],
+    )
+    plotter = preview(sc, width=w, height=h, from_camera=True, off_screen=True)
+    try:
+        mask = geometry_mask(plotter)
+    finally:
+        plotter.close()
+    ref = np.zeros((h, w), bool)
+    for y in range(h):
+        for x in range(w):
+            o, d = primary_ray(cam, w, h, x + 0.5, y + 0.5)
+            oc = o - sphere_c
+            b, c = oc @ d, oc @ oc - r * r
+            hit = b * b - c > 0 and -b + np.sqrt(max(b * b - c, 0)) > 0
+            with np.errstate(divide="ignore", invalid="ignore"):
+                t0, t1 = (cube_c - half - o) / d, (cube_c + half - o) / d
+            tn, tf = np.nanmax(np.minimum(t0, t1)), np.nanmin(np.maximum(t0, t1))
+            ref[y, x] = hit or (tn <= tf and tf > 0)
+    assert ref.sum() > 1000
+    assert iou(mask, ref) > 0.97, iou(mask, ref)
+
+
+def test_from_camera_sdf_silhouette_matches_brute_force_field_sampling(offscreen):
+    """Independent of the renderer's sphere tracer: a pixel is covered when the field, sampled densely
+    along its primary ray, goes negative. The isosurface preview must agree (smooth CSG cavity, torus)."""
+    from warp_ibl.geometry.sdf import evaluate_field
+    from warp_ibl.preview import geometry_mask, preview
+
+    cavity = SdfNode(
+        "subtraction",
+        smoothness=0.1,
+        children=[
+            SdfNode("box", params={"size": (1.2, 1.2, 1.2), "rounding": 0.0}),
+            SdfNode("sphere", params={"radius": 0.75}, parent_from_local=_translate(0.3, 0.3, 0.3)),
+        ],
+    )
+    solids = [SdfSolid(root=cavity, world_from_object=_translate(-0.8, 0.0, 0.0), name="cavity"), _torus_solid()]
+    solids[1].world_from_object = _translate(1.0, 0.2, 0.0) @ solids[1].world_from_object
+    w, h = 96, 72
+    cam = Camera(world_from_camera=look_at((0.5, 1.4, 5.0), (0.1, 0.0, 0.0)), focal_length=35.0)
+    plotter = preview(Scene(camera=cam, sdf_solids=solids), width=w, height=h, from_camera=True, off_screen=True)
+    try:
+        mask = geometry_mask(plotter)
+    finally:
+        plotter.close()
+    rays = [primary_ray(cam, w, h, x + 0.5, y + 0.5) for y in range(h) for x in range(w)]
+    o = np.array([r[0] for r in rays])
+    d = np.array([r[1] for r in rays])
+    t = np.linspace(2.5, 8.0, 1400)  # step 0.004, far below the features (0.2) and the pixel (0.03)
+    truth = np.zeros(w * h, bool)
+    for solid in solids:
+        for i in range(0, w * h, 1024):
+            pts = (o[i : i + 1024, None, :] + t[None, :, None] * d[i : i + 1024, None, :]).reshape(-1, 3)
+            f = evaluate_field(solid, pts).reshape(-1, len(t))
+            truth[i : i + 1024] |= f.min(axis=1) < 0.0
+    truth = truth.reshape(h, w)
+    assert truth.sum() > 500
+    assert iou(mask, truth) > 0.95, iou(mask, truth)
+    # Disagreements are edge pixels in both directions, not a one-sided dilation or erosion.
+    assert (mask & ~truth).sum() < 0.04 * truth.sum() and (~mask & truth).sum() < 0.04 * truth.sum()
+
+
+def test_sky_background_matches_the_environment_lookup(offscreen):
+    """Background pixels of a from-camera preview show the tone-mapped environment in the direction of
+    the pixel's primary ray (rotated dome): the sky texture's orientation is the renderer's."""
+    from warp_ibl.preview import dome_direction, env_exposure, env_lookup, preview, preview_info
+    from warp_ibl.scene.images import tonemap
+
+    # A smooth map (colour = the dome-frame direction), so texture filtering barely matters.
+    H, W = 128, 256
+    v, u = np.meshgrid((np.arange(H) + 0.5) / H, (np.arange(W) + 0.5) / W, indexing="ij")
+    img = (0.5 + 0.5 * dome_direction(u, v)).astype(np.float32)
+    env = _rotated_dome(img)
+    w, h = 96, 64
+    cam = _analytic_camera(w, h)
+    sc = Scene(camera=cam, environment=env)
+    plotter = preview(sc, width=w, height=h, from_camera=True, off_screen=True)
+    try:
+        info = preview_info(plotter)
+        for a in info.overlay_actors[1:]:  # hide the sun marker, keep the sky
+            a.SetVisibility(False)
+        plotter.renderer.axes_widget.SetEnabled(False)
+        shot = plotter.screenshot(None, return_img=True)[..., :3].astype(np.float64)
+    finally:
+        plotter.close()
+    dirs = np.array([primary_ray(cam, w, h, x + 0.5, y + 0.5)[1] for y in range(h) for x in range(w)])
+    expect = tonemap(env_lookup(env, dirs).astype(np.float32), env_exposure(env)).reshape(h, w, 3) * 255.0
+    err = np.abs(shot - expect)
+    assert np.median(err) < 3.0, np.median(err)
+    assert np.percentile(err, 99) < 12.0, np.percentile(err, 99)
+    # A mirrored or quarter-turned sky would be far off.
+    assert np.abs(shot - expect[:, ::-1]).mean() > 5 * err.mean() + 5
+
+
+def test_instances_share_one_polydata_and_get_their_materials(offscreen):
+    from warp_ibl.preview import preview, preview_info
+
+    pts = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], np.float32)
+    tris = np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3], [0, 0, 1]], np.int32)  # one degenerate
+    normals = np.tile(np.float32([0, 0, 1]), (15, 1))
+    mesh = TriangleMesh("tet", pts, tris, normals, triangle_materials=np.array([1, -1, -1, 1, 1], np.int32))
+    mats = [Material(), Material(diffuse_color=(1, 0, 0)), Material(diffuse_color=(0, 0, 1))]
+    sc = Scene(
+        materials=mats,
+        meshes=[mesh],
+        instances=[MeshInstance(0, _translate(i, 0, 0), material=2 if i % 2 else 0) for i in range(4)],
+        camera=Camera(world_from_camera=look_at((1.5, 1, 6), (1.5, 0.3, 0))),
+    )
+    plotter = preview(sc, width=64, height=48, off_screen=True)
+    try:
+        info = preview_info(plotter)
+        datasets = [a.mapper.dataset for a in info.geometry_actors]
+        assert len(datasets) == 4
+        # One point buffer for all instances (shallow copies differ only in their cell colours).
+        assert len({np.asarray(d.points).__array_interface__["data"][0] for d in datasets}) == 1
+        for a, inst in zip(info.geometry_actors, sc.instances, strict=True):
+            np.testing.assert_allclose(np.asarray(a.user_matrix), inst.world_from_object)
+            rgb = np.asarray(a.mapper.dataset.cell_data["base_color"])
+            assert rgb.shape == (5, 3)
+            other = (0, 0, 255) if inst.material == 2 else (118, 118, 118)
+            np.testing.assert_array_equal(rgb[1], other)
+            np.testing.assert_array_equal(rgb[0], (255, 0, 0))
+    finally:
+        plotter.close()
+
+
+def test_cli_writes_a_screenshot(offscreen, tmp_path):
+    import argparse
+
+    from warp_ibl.preview import add_preview_arguments, run_preview
+
+    parser = argparse.ArgumentParser()
+    add_preview_arguments(parser)
+    out = tmp_path / "shot.png"
+    scene = SCENES / "seed_csg.usda"
+    args = parser.parse_args([str(scene), "--screenshot", str(out), "--width", "64", "--height", "48"])
+    args.sdf_resolution = 24
+    assert run_preview(args) == 0
+    assert out.is_file() and out.stat().st_size > 100
+    # A missing stage is a user error: the CLI prints one line and exits with status 2.
+    from warp_ibl.cli import main
+
+    assert main(["preview", str(tmp_path / "missing.usda"), "--screenshot", str(out)]) == 2
+    with pytest.raises(SystemExit):
+        parser.parse_args([str(scene), "--width", "0"])
+
+
+def _read_png(path: Path) -> np.ndarray:
+    from warp_ibl.scene.images import read_image
+
+    return read_image(path, linearize=False)
+
+
+def _scene_path(name: str, shared_dir=None) -> Path:
+    if name == "Teapot":
+        return shared_dir / "usd_assets" / "Teapot" / "Teapot.usd"
+    return SCENES / f"{name}.usda"
+
+
+@pytest.fixture(params=["seed_csg", "seed_curve", "Teapot"])
+def scene_path(request):
+    if request.param == "Teapot":
+        return _scene_path("Teapot", request.getfixturevalue("shared_dir"))
+    return _scene_path(request.param)
+
+
+def test_screenshot_written_and_not_blank(offscreen, scene_path, tmp_path):
+    from warp_ibl.preview import BACKGROUND, preview, preview_info
+
+    out = tmp_path / f"{scene_path.stem}.png"
+    plotter = preview(scene_path, screenshot=out, width=320, height=240, sdf_resolution=64)
+    try:
+        info = preview_info(plotter)
+        assert info.geometry_actors, "nothing drawn"
+        if info.scene.sdf_solids:
+            assert len(info.timings["sdf"]) == len(info.scene.sdf_solids)
+    finally:
+        plotter.close()
+    img = _read_png(out)
+    assert img.shape[:2] == (240, 320)
+    rgb = img[..., :3]
+    # Not blank: many distinct colours, and plenty of pixels differ from the plain background.
+    assert len(np.unique((rgb * 255).astype(np.uint8).reshape(-1, 3), axis=0)) > 50
+    assert np.mean(np.abs(rgb - np.asarray(BACKGROUND)).max(axis=2) > 0.1) > 0.02
+
+
+def test_from_camera_silhouette_matches_render_coverage(offscreen, scene_path):
+    """IoU of the from-camera preview's silhouette and the renderer's first-hit mask >= 0.95."""
+    from warp_ibl import load_scene
+    from warp_ibl.preview import geometry_mask, preview
+    from warp_ibl.render.renderer import coverage_mask
+
+    scene = load_scene(scene_path)
+    w, h = 160, 120
+    plotter = preview(scene, width=w, height=h, from_camera=True, off_screen=True, sdf_resolution=128)
+    try:
+        mask = geometry_mask(plotter)
+    finally:
+        plotter.close()
+    cover = coverage_mask(scene, w, h)
+    assert cover.shape == mask.shape == (h, w)
+    assert cover.sum() > 0.01 * w * h, "the renderer sees nothing: a bad test scene"
+    assert iou(mask, cover) >= 0.95, iou(mask, cover)
