@@ -72,8 +72,8 @@ def read_sdf_solid(prim: Usd.Prim, world_from_prim: np.ndarray, material: int) -
     """
     root = _read_node(prim, local=np.eye(4))
     m = np.asarray(world_from_prim, dtype=np.float64).reshape(4, 4)
-    if not np.all(np.isfinite(m)):
-        raise SceneError("world transform is not finite", prim=str(prim.GetPath()), attribute="xformOpOrder")
+    if not np.all(np.isfinite(m)) or np.linalg.svd(m[:3, :3], compute_uv=False).min() <= 1e-9:
+        raise SceneError("world transform is not finite or singular", prim=str(prim.GetPath()), attribute="xformOp")
     return SdfSolid(root=root, world_from_object=m.copy(), material=int(material), name=str(prim.GetPath()))
 
 
@@ -88,6 +88,8 @@ def _local_matrix(prim: Usd.Prim) -> np.ndarray:
     m = np.array(xf.GetLocalTransformation(Usd.TimeCode.Default()), dtype=np.float64).T
     if not np.all(np.isfinite(m)):
         raise SceneError("local transform is not finite", prim=str(prim.GetPath()), attribute="xformOpOrder")
+    if np.linalg.svd(m[:3, :3], compute_uv=False).min() <= 1e-9:
+        raise SceneError("local transform is singular (zero scale?)", prim=str(prim.GetPath()), attribute="xformOp")
     return m
 
 

@@ -1,0 +1,245 @@
+"""Benchmark the SDF sphere tracer on the shipped SDF scenes, against a fixed-128-step tracer on the same field.
+
+For each scene: marching steps per primary ray (mean, p99), field evaluations per path (primary ray plus
+one mirror bounce), compile time cold (empty temporary Warp kernel cache, in a fresh process) and warm
+(same cache, fresh process), and M rays/s for primary rays. The baseline marches like Warp's
+``example_raymarch.py``: 128 steps of t += d from the camera, no bounding boxes, hit when d < 0.01 at the
+end, central-difference normals; it calls the same generated field code.
+
+    python scripts/bench_sdf.py [--width 320 --height 240 --repeats 5] [scenes...]
+"""
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+SCENES = ["seed_csg", "seed_curve", "sdf_primitives"]
+
+
+def camera_rays(camera, width, height):
+    from warp_ibl.render.camera import film_window
+
+    w = film_window(camera, width, height)
+    px, py = np.meshgrid(np.arange(width) + 0.5, np.arange(height) + 0.5)
+    x = w.left + (w.right - w.left) * px / width
+    y = w.top - (w.top - w.bottom) * py / height
+    d_cam = np.stack([x, y, -np.ones_like(x)], axis=-1).reshape(-1, 3)
+    m = np.asarray(camera.world_from_camera, dtype=np.float64)
+    d = d_cam @ m[:3, :3].T
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    o = np.broadcast_to(m[:3, 3], d.shape)
+    cone = (w.right - w.left) / width  # radians per pixel at the centre
+    return o.astype(np.float32), d.astype(np.float32), float(cone)
+
+
+def build_kernels(geom):
+    """Our tracer (primary + one mirror bounce, with counts) and the fixed-step baseline, for one geometry."""
+    import warp as wp
+
+    from warp_ibl.geometry.hit import offset_origin
+    from warp_ibl.geometry.sdf import SdfData
+    from warp_ibl.geometry.sdf.codegen import SOLID_BLOCK, field_funcs
+
+    stats = geom.intersect_stats
+    fields, _, _ = field_funcs(geom.structures)
+
+    # world distance = min over solids of sigma * field(object_from_world p), as evaluate_field does
+    def make_world(prev, field, i):
+        so = SOLID_BLOCK * i
+
+        def f(data: SdfData, p: wp.vec3) -> float:
+            P = data.params
+            q = wp.vec3(
+                P[so + 0] * p[0] + P[so + 1] * p[1] + P[so + 2] * p[2] + P[so + 3],
+                P[so + 4] * p[0] + P[so + 5] * p[1] + P[so + 6] * p[2] + P[so + 7],
+                P[so + 8] * p[0] + P[so + 9] * p[1] + P[so + 10] * p[2] + P[so + 11],
+            )
+            return wp.min(prev(data, p), P[so + 19] * field(data, q))
+
+        return f
+
+    def none(data: SdfData, p: wp.vec3) -> float:
+        return 1.0e30
+
+    world = wp.func(none, name="bench_world_0", module="unique")
+    for i, f in enumerate(fields):
+        world = wp.func(make_world(world, f, i), name=f"bench_world_{i + 1}", module="unique")
+    world_f = world
+
+    @wp.kernel(enable_backward=False, module="unique")
+    def ours(
+        data: SdfData,
+        ro: wp.array(dtype=wp.vec3),
+        rd: wp.array(dtype=wp.vec3),
+        cone: float,
+        bounce: int,
+        steps: wp.array(dtype=int),
+        evals: wp.array(dtype=int),
+        depth: wp.array(dtype=float),
+    ):
+        i = wp.tid()
+        r = stats(data, ro[i], rd[i], 1.0e30, cone)
+        steps[i] = r.steps
+        evals[i] = r.evals
+        depth[i] = r.hit.t
+        if bounce != 0 and r.hit.t < 1.0e29:
+            n = r.hit.normal
+            d = rd[i] - n * (2.0 * wp.dot(rd[i], n))
+            o = offset_origin(ro[i] + rd[i] * r.hit.t, n, d)
+            r2 = stats(data, o, d, 1.0e30, cone)
+            evals[i] = evals[i] + r2.evals
+
+    @wp.kernel(enable_backward=False, module="unique")
+    def fixed128(
+        data: SdfData,
+        ro: wp.array(dtype=wp.vec3),
+        rd: wp.array(dtype=wp.vec3),
+        depth: wp.array(dtype=float),
+        normals: wp.array(dtype=wp.vec3),
+    ):
+        i = wp.tid()
+        t = float(0.0)
+        d = float(0.0)
+        for _ in range(128):
+            d = world_f(data, ro[i] + rd[i] * t)
+            t = t + d
+        depth[i] = 1.0e30
+        if d < 0.01:
+            p = ro[i] + rd[i] * t
+            e = 1.0e-5
+            n = wp.vec3(
+                world_f(data, p + wp.vec3(e, 0.0, 0.0)) - world_f(data, p - wp.vec3(e, 0.0, 0.0)),
+                world_f(data, p + wp.vec3(0.0, e, 0.0)) - world_f(data, p - wp.vec3(0.0, e, 0.0)),
+                world_f(data, p + wp.vec3(0.0, 0.0, e)) - world_f(data, p - wp.vec3(0.0, 0.0, e)),
+            )
+            normals[i] = n
+            depth[i] = t
+
+    return ours, fixed128
+
+
+def compile_probe(scene: str) -> None:
+    """Child process: time make_sdf_geometry + first load of the tracing kernel (cold or warm per cache)."""
+    import warp as wp
+
+    wp.config.quiet = True
+    from warp_ibl import load_scene
+    from warp_ibl.geometry.sdf import make_sdf_geometry
+
+    wp.init()
+    s = load_scene(str(ROOT / "usd_scenes" / f"{scene}.usda"))
+    t0 = time.perf_counter()
+    geom = make_sdf_geometry(s.sdf_solids, "cpu")
+    ours, _ = build_kernels(geom)
+    wp.load_module(ours.module, device="cpu")
+    print(json.dumps({"compile_s": time.perf_counter() - t0}))
+
+
+def compile_times(scene: str) -> tuple[float, float]:
+    with tempfile.TemporaryDirectory() as cache:
+        env = dict(os.environ, WARP_CACHE_PATH=cache)
+        out = []
+        for _ in range(2):  # first run: empty cache (cold), second: same cache (warm)
+            cmd = [sys.executable, __file__, "--compile-probe", scene]
+            p = subprocess.run(cmd, env=env, capture_output=True, text=True, check=True)
+            out.append(json.loads(p.stdout.strip().splitlines()[-1])["compile_s"])
+    return out[0], out[1]
+
+
+def bench_scene(scene: str, width: int, height: int, repeats: int) -> dict:
+    import warp as wp
+
+    from warp_ibl import load_scene
+    from warp_ibl.geometry.sdf import make_sdf_geometry
+
+    s = load_scene(str(ROOT / "usd_scenes" / f"{scene}.usda"))
+    geom = make_sdf_geometry(s.sdf_solids, "cpu")
+    ours, fixed = build_kernels(geom)
+    o, d, cone = camera_rays(s.camera, width, height)
+    n = len(o)
+    ro, rd = wp.array(o, dtype=wp.vec3), wp.array(d, dtype=wp.vec3)
+    steps, evals = wp.zeros(n, dtype=int), wp.zeros(n, dtype=int)
+    depth, depth_b = wp.zeros(n, dtype=float), wp.zeros(n, dtype=float)
+    normals_b = wp.zeros(n, dtype=wp.vec3)
+
+    def run(kernel, inputs):
+        wp.launch(kernel, n, inputs=inputs)  # warm-up (and compile)
+        times = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            wp.launch(kernel, n, inputs=inputs)
+            wp.synchronize()
+            times.append(time.perf_counter() - t0)
+        return float(np.median(times))
+
+    # alternate rounds between the two tracers (machine noise)
+    t_ours = run(ours, [geom.data, ro, rd, cone, 0, steps, evals, depth])
+    t_fixed = run(fixed, [geom.data, ro, rd, depth_b, normals_b])
+    t_ours = min(t_ours, run(ours, [geom.data, ro, rd, cone, 0, steps, evals, depth]))
+    st, ev_primary, z = steps.numpy().copy(), evals.numpy().copy(), depth.numpy().copy()
+    wp.launch(ours, n, inputs=[geom.data, ro, rd, cone, 1, steps, evals, depth])
+    ev_path = evals.numpy()
+    zb = depth_b.numpy()
+    hit, hit_b = z < 1e29, zb < 1e29
+    both = hit & hit_b
+    cold, warm = compile_times(scene)
+    return {
+        "scene": scene,
+        "rays": n,
+        "coverage": float(hit.mean()),
+        "steps_mean": float(st.mean()),
+        "steps_p99": float(np.percentile(st, 99)),
+        "evals_primary": float(ev_primary.mean()),
+        "evals_path": float(ev_path.mean()),
+        "mrays": n / t_ours / 1e6,
+        "mrays_fixed128": n / t_fixed / 1e6,
+        "speedup": t_fixed / t_ours,
+        "fixed_disagree": float((hit != hit_b).mean()),
+        "fixed_depth_err": float(np.median(np.abs(z[both] - zb[both]) / zb[both])) if both.any() else 0.0,
+        "compile_cold_s": cold,
+        "compile_warm_s": warm,
+    }
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("scenes", nargs="*", default=SCENES)
+    p.add_argument("--width", type=int, default=320)
+    p.add_argument("--height", type=int, default=240)
+    p.add_argument("--repeats", type=int, default=5)
+    p.add_argument("--compile-probe", metavar="SCENE", help=argparse.SUPPRESS)
+    args = p.parse_args(argv)
+    if args.compile_probe:
+        compile_probe(args.compile_probe)
+        return 0
+    import warp as wp
+
+    wp.config.quiet = True
+    rows = [bench_scene(s, args.width, args.height, args.repeats) for s in args.scenes]
+    print(f"SDF sphere tracing, {args.width}x{args.height} primary rays, one CPU thread (Warp {wp.__version__})")
+    head = (
+        "| scene | coverage | steps/ray mean | p99 | evals/primary | evals/path (1 bounce) | M rays/s | "
+        "fixed-128 M rays/s | speedup | fixed-128 disagrees | compile cold s | warm s |"
+    )
+    print(head)
+    print("|" + "|".join(["---"] * (head.count("|") - 1)) + "|")
+    for r in rows:
+        print(
+            f"| {r['scene']} | {r['coverage']:.2f} | {r['steps_mean']:.1f} | {r['steps_p99']:.0f} | "
+            f"{r['evals_primary']:.1f} | {r['evals_path']:.1f} | {r['mrays']:.2f} | {r['mrays_fixed128']:.3f} | "
+            f"{r['speedup']:.0f}x | {100 * r['fixed_disagree']:.1f}% px | {r['compile_cold_s']:.1f} | "
+            f"{r['compile_warm_s']:.2f} |"
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,454 @@
+"""CSG trees -> generated Warp code: one nested ``@wp.func`` per node, numbers in a params array.
+
+``plan_solid`` flattens an ``SdfSolid`` into a *structure* (nested tuples: kind, has-transform flag,
+children) plus the float parameters and curve records it reads. ``field_func(structure)`` generates
+the distance function from the structure alone, reading numbers at fixed offsets of
+``SdfData.params``: editing a radius, a transform, a smoothness or a curve's points changes only the
+arrays, while a new topology (or a node gaining/losing its transform) generates new code. Factories
+are cached by structure, so equal topologies share one compiled module.
+
+Transforms: each non-root node with a non-identity ``parent_from_local`` (times the rotation that takes
+a primitive's ``axis`` to +Y) stores ``local_from_parent`` (3x4) and ``sigma``, the matrix's smallest
+singular value. The node's distance is ``sigma * d_local(local_from_parent p)``: exact for rigid
+motions and uniform scale, and for a non-uniform scale still 1-Lipschitz and never above the true
+distance (a point at distance D in the parent is at most D / sigma away in the local frame).
+The root's transform is applied to rays instead (the tracer marches in object space).
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import math
+
+import numpy as np
+import warp as wp
+
+from ...scene.description import SdfNode, SdfSolid
+from .curves import curve_spans, span_bounds, sphere_chain
+from .operations import op_intersection, op_subtraction, op_union
+from .primitives import (
+    dist_bezier2,
+    sd_box,
+    sd_capped_cone,
+    sd_capsule,
+    sd_cylinder,
+    sd_plane,
+    sd_sphere,
+    sd_torus,
+)
+
+#: Half-width of the box used for unbounded solids (planes): far beyond any scene, still exact in float32.
+BIG = 1.0e6
+PRIMITIVES = ("sphere", "box", "torus", "plane", "cone", "capsule", "cylinder", "curve")
+OPERATIONS = ("union", "subtraction", "intersection")
+XFORM_SIZE = 13  # local_from_parent 3x4 + sigma
+SOLID_BLOCK = 20  # object_from_world 3x4, box lo, box hi, material, sigma
+
+
+@wp.struct
+class SdfData:
+    """All numbers of all SDF solids of a scene (topology lives in the generated code)."""
+
+    params: wp.array(dtype=float)
+    # Curve records, 4 vec4 per tube span: (A, radius), (B, 0), (C, 0), (bounding centre, bounding radius);
+    # 1 vec4 per chain sphere: (centre, radius).
+    curves: wp.array(dtype=wp.vec4)
+
+
+# ------------------------------------------------------------------------------------------ planning
+
+_AXIS_FROM_CANON = {
+    0: np.array([[0, 1, 0], [0, 0, 1], [1, 0, 0]], dtype=np.float64),  # canonical +Y -> local +X (cyclic)
+    1: np.eye(3),
+    2: np.array([[0, 0, 1], [1, 0, 0], [0, 1, 0]], dtype=np.float64),  # canonical +Y -> local +Z (cyclic)
+}
+
+
+def _node_matrix(node: SdfNode) -> np.ndarray:
+    """parent_from_canonical: the node's transform times the axis rotation of axial primitives."""
+    m = np.asarray(node.parent_from_local, dtype=np.float64).reshape(4, 4).copy()
+    axis = node.params.get("axis", 1) if node.kind in ("torus", "cone", "capsule", "cylinder") else 1
+    r = np.eye(4)
+    r[:3, :3] = _AXIS_FROM_CANON[int(axis)]
+    return m @ r
+
+
+def min_scale(m: np.ndarray) -> float:
+    """Smallest singular value of the linear part: the distance scale that keeps a field a bound."""
+    return float(np.linalg.svd(np.asarray(m, dtype=np.float64)[:3, :3], compute_uv=False).min())
+
+
+def _is_identity(m: np.ndarray) -> bool:
+    return bool(np.allclose(m, np.eye(4), rtol=0.0, atol=1e-12))
+
+
+class _Plan:
+    """Accumulates params and curve records while walking a tree in the generator's order."""
+
+    def __init__(self, curves: list):
+        self.params: list[float] = []
+        self.curves = curves  # shared by all solids of a geometry
+
+    def node(self, node: SdfNode, m: np.ndarray | None) -> tuple:
+        """Structure of ``node``; ``m`` is parent_from_canonical, or None for the root (its matrix goes to the ray)."""
+        has_xf = m is not None and not _is_identity(m)
+        if has_xf:
+            sigma = min_scale(m)
+            if not sigma > 1e-12:
+                raise ValueError(f"SDF node {node.name or node.kind}: singular transform")
+            self.params.extend(np.linalg.inv(m)[:3, :4].reshape(-1).tolist())
+            self.params.append(sigma)
+        kind, p = node.kind, node.params
+        if kind == "sphere":
+            self.params.append(p["radius"])
+        elif kind == "box":
+            size = np.asarray(p["size"], dtype=np.float64) * 0.5
+            self.params.extend([*size.tolist(), min(float(p.get("rounding", 0.0)), float(size.min()))])
+        elif kind == "torus":
+            self.params.extend([p["major_radius"], p["minor_radius"]])
+        elif kind == "plane":
+            n = np.asarray(p["normal"], dtype=np.float64)
+            self.params.extend([*(n / max(np.linalg.norm(n), 1e-30)).tolist(), p.get("offset", 0.0)])
+        elif kind == "cone":
+            self.params.extend([p["height"], p["bottom_radius"], p["top_radius"]])
+        elif kind in ("capsule", "cylinder"):
+            self.params.extend([p["height"], p["radius"]])
+        elif kind == "curve":
+            if p.get("mode", "tube") == "spheres":
+                centres, radius, k = sphere_chain(p)
+                start = len(self.curves)
+                self.curves.extend(np.hstack([centres, np.full((len(centres), 1), radius)]).tolist())
+                self.params.extend([start, len(centres), k])
+                return ("chain", has_xf, ())
+            spans, radii, _ = curve_spans(p)
+            centres, reach = span_bounds(spans, radii)
+            start = len(self.curves) // 4 if len(self.curves) % 4 == 0 else None
+            if start is None:  # keep tube records 4-aligned after a sphere chain
+                self.curves.extend([[0.0, 0.0, 0.0, 0.0]] * (4 - len(self.curves) % 4))
+                start = len(self.curves) // 4
+            for s, r, c, b in zip(spans, radii, centres, reach, strict=True):
+                self.curves.extend([[*s[0], r], [*s[1], 0.0], [*s[2], 0.0], [*c, b]])
+            self.params.extend([start, len(spans)])
+        elif kind in OPERATIONS:
+            if not node.children:
+                raise ValueError(f"SDF {kind} {node.name!r} has no operands")
+            self.params.append(max(float(node.smoothness), 0.0))
+            kids = tuple(self.node(c, _node_matrix(c)) for c in node.children)
+            return (kind, has_xf, kids)
+        else:
+            raise ValueError(f"unknown SDF node kind {kind!r} ({node.name})")
+        return (kind, has_xf, ())
+
+
+def root_matrix(solid: SdfSolid) -> np.ndarray:
+    """world_from_object of the solid's root (the root's own transform and axis rotation included)."""
+    return np.asarray(solid.world_from_object, dtype=np.float64).reshape(4, 4) @ _node_matrix(solid.root)
+
+
+def plan_solid(solid: SdfSolid, curves: list) -> tuple[tuple, list[float]]:
+    """(structure, node params) of one solid; curve records are appended to ``curves``."""
+    plan = _Plan(curves)
+    structure = plan.node(solid.root, None)
+    return structure, plan.params
+
+
+def node_size(structure: tuple) -> int:
+    """Number of params the node block (with its subtree) occupies; a pure function of the structure."""
+    kind, has_xf, kids = structure
+    n = XFORM_SIZE if has_xf else 0
+    n += {"sphere": 1, "box": 4, "torus": 2, "plane": 4, "cone": 3, "capsule": 2, "cylinder": 2}.get(kind, 0)
+    n += {"curve": 2, "chain": 3}.get(kind, 0)
+    if kind in OPERATIONS:
+        n += 1 + sum(node_size(k) for k in kids)
+    return n
+
+
+def structure_key(structures: tuple) -> str:
+    """A short stable name for a topology (module names, cache keys)."""
+    return hashlib.sha1(repr(structures).encode()).hexdigest()[:12]
+
+
+# ------------------------------------------------------------------------------------------- bounds
+
+
+def _box_corners(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    return np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+
+
+def transform_box(m: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    if np.any(lo > hi):
+        return lo, hi  # empty stays empty
+    c = _box_corners(np.clip(lo, -BIG, BIG), np.clip(hi, -BIG, BIG)) @ m[:3, :3].T + m[:3, 3]
+    return c.min(axis=0), c.max(axis=0)
+
+
+def node_box(node: SdfNode, c: float, m: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """A box in the parent frame holding every point where the node's field is <= c (c >= 0).
+
+    Smooth unions lower the field by at most k/4 per blend, so their operands are asked for c + k/4;
+    smooth subtraction and intersection never lower it. Exact primitives are their box dilated by c.
+    """
+    m = _node_matrix(node) if m is None else m
+    sigma = min_scale(m)
+    cl = max(c, 0.0) / sigma  # level c in the parent is at most c / sigma in the local frame
+    p, kind = node.params, node.kind
+    if kind == "sphere":
+        e = np.full(3, p["radius"])
+        lo, hi = -e, e
+    elif kind == "box":
+        e = np.asarray(p["size"], dtype=np.float64) * 0.5
+        lo, hi = -e, e
+    elif kind == "torus":
+        a = p["major_radius"] + p["minor_radius"]
+        e = np.array([a, p["minor_radius"], a])
+        lo, hi = -e, e
+    elif kind == "cone":
+        r = max(p["bottom_radius"], p["top_radius"])
+        e = np.array([r, 0.5 * p["height"], r])
+        lo, hi = -e, e
+    elif kind == "capsule":
+        e = np.array([p["radius"], 0.5 * p["height"] + p["radius"], p["radius"]])
+        lo, hi = -e, e
+    elif kind == "cylinder":
+        e = np.array([p["radius"], 0.5 * p["height"], p["radius"]])
+        lo, hi = -e, e
+    elif kind == "plane":
+        n = np.asarray(p["normal"], dtype=np.float64)
+        n = n / max(np.linalg.norm(n), 1e-30)
+        lo, hi = np.full(3, -BIG), np.full(3, BIG)
+        for i in range(3):  # an axis-aligned half-space is bounded on one side
+            if abs(abs(n[i]) - 1.0) < 1e-12:
+                if n[i] > 0:
+                    hi[i] = p.get("offset", 0.0)
+                else:
+                    lo[i] = -p.get("offset", 0.0)
+    elif kind == "curve":
+        if p.get("mode", "tube") == "spheres":
+            pts, radius, k = sphere_chain(p)
+            pad = radius + max(len(pts) - 1, 0) * 0.25 * k  # sound: each of n-1 blends lowers <= k/4
+        else:
+            spans, radii, _ = curve_spans(p)
+            pts = spans.reshape(-1, 3)
+            pad = float(radii.max()) if len(radii) else 0.0
+        if len(pts) == 0:  # no span at all: an empty box (lo > hi) that unions ignore
+            lo, hi = np.full(3, BIG), np.full(3, -BIG)
+        else:
+            lo, hi = pts.min(axis=0) - pad, pts.max(axis=0) + pad
+    elif kind == "union":
+        k = max(float(node.smoothness), 0.0) * 0.25
+        n = len(node.children)
+        boxes = []
+        for i, child in enumerate(node.children):
+            # child i enters the left fold at depth n-1-i (child 0 and 1 both at n-1 blends from the top)
+            blends = n - max(i, 1)
+            boxes.append(node_box(child, cl + k * blends))
+        lo = np.min([b[0] for b in boxes], axis=0)
+        hi = np.max([b[1] for b in boxes], axis=0)
+        cl = 0.0
+    elif kind == "subtraction":
+        lo, hi = node_box(node.children[0], cl)
+        cl = 0.0
+    elif kind == "intersection":
+        boxes = [node_box(child, cl) for child in node.children]
+        lo = np.max([b[0] for b in boxes], axis=0)
+        hi = np.min([b[1] for b in boxes], axis=0)
+        cl = 0.0
+    else:
+        raise ValueError(f"unknown SDF node kind {kind!r}")
+    lo, hi = np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64)
+    if np.any(lo > hi):
+        return np.full(3, BIG), np.full(3, -BIG)
+    return transform_box(m, lo - cl, hi + cl)
+
+
+def object_box(solid: SdfSolid) -> tuple[np.ndarray, np.ndarray]:
+    """The solid's box in its object frame (the frame the tracer marches in), padded for float safety."""
+    lo, hi = node_box(solid.root, 0.0, np.eye(4))
+    lo, hi = np.maximum(lo, -BIG), np.minimum(hi, BIG)
+    if np.all(lo <= hi):
+        pad = 1e-4 * max(1.0, float(np.max(np.minimum(np.abs(np.concatenate([lo, hi])), BIG))))
+        lo, hi = lo - pad, hi + pad
+    return lo, hi
+
+
+# ----------------------------------------------------------------------------------------- codegen
+
+
+@wp.func
+def _span_distance(data: SdfData, j: int, p: wp.vec3) -> float:
+    """Distance from p to the tube around the span whose records start at data.curves[j]."""
+    a = data.curves[j]
+    b = data.curves[j + 1]
+    c = data.curves[j + 2]
+    A = wp.vec3(a[0], a[1], a[2])
+    return dist_bezier2(p, A, wp.vec3(b[0], b[1], b[2]), wp.vec3(c[0], c[1], c[2])) - a[3]
+
+
+class _Gen:
+    """Builds the closures of one structure; names are unique within the module."""
+
+    def __init__(self, module: str):
+        self.module = module
+        self.count = 0
+
+    def func(self, f, tag: str):
+        self.count += 1
+        return wp.func(f, name=f"sdf_{tag}_{self.count}", module=self.module)
+
+    def node(self, structure: tuple, o: int):
+        kind, has_xf, kids = structure
+        if has_xf:
+            inner = self._shape(structure, o + XFORM_SIZE)
+
+            def f_xf(data: SdfData, p: wp.vec3) -> float:
+                P = data.params
+                q = wp.vec3(
+                    P[o + 0] * p[0] + P[o + 1] * p[1] + P[o + 2] * p[2] + P[o + 3],
+                    P[o + 4] * p[0] + P[o + 5] * p[1] + P[o + 6] * p[2] + P[o + 7],
+                    P[o + 8] * p[0] + P[o + 9] * p[1] + P[o + 10] * p[2] + P[o + 11],
+                )
+                return P[o + 12] * inner(data, q)
+
+            return self.func(f_xf, "xf")
+        return self._shape(structure, o)
+
+    def _shape(self, structure: tuple, o: int):  # noqa: C901 - one branch per node kind
+        kind, _, kids = structure
+        if kind == "sphere":
+
+            def f(data: SdfData, p: wp.vec3) -> float:
+                return sd_sphere(p, data.params[o])
+
+        elif kind == "box":
+
+            def f(data: SdfData, p: wp.vec3) -> float:
+                P = data.params
+                return sd_box(p, wp.vec3(P[o], P[o + 1], P[o + 2]), P[o + 3])
+
+        elif kind == "torus":
+
+            def f(data: SdfData, p: wp.vec3) -> float:
+                return sd_torus(p, data.params[o], data.params[o + 1])
+
+        elif kind == "plane":
+
+            def f(data: SdfData, p: wp.vec3) -> float:
+                P = data.params
+                return sd_plane(p, wp.vec3(P[o], P[o + 1], P[o + 2]), P[o + 3])
+
+        elif kind == "cone":
+
+            def f(data: SdfData, p: wp.vec3) -> float:
+                P = data.params
+                return sd_capped_cone(p, P[o], P[o + 1], P[o + 2])
+
+        elif kind == "capsule":
+
+            def f(data: SdfData, p: wp.vec3) -> float:
+                return sd_capsule(p, data.params[o], data.params[o + 1])
+
+        elif kind == "cylinder":
+
+            def f(data: SdfData, p: wp.vec3) -> float:
+                return sd_cylinder(p, data.params[o], data.params[o + 1])
+
+        elif kind == "curve":
+
+            def f(data: SdfData, p: wp.vec3) -> float:
+                # Exact tube: min over spans of (distance to span - radius). First the span whose bounding
+                # sphere is nearest (usually the winner), then only spans whose bound can still beat it.
+                start = int(data.params[o])
+                count = int(data.params[o + 1])
+                first = int(0)
+                first_lower = float(1.0e30)
+                for i in range(count):
+                    bs = data.curves[4 * (start + i) + 3]
+                    lower = wp.length(p - wp.vec3(bs[0], bs[1], bs[2])) - bs[3]
+                    if lower < first_lower:
+                        first_lower = lower
+                        first = i
+                best = float(1.0e30)
+                if count > 0:
+                    best = _span_distance(data, 4 * (start + first), p)
+                for i in range(count):
+                    j = 4 * (start + i)
+                    bs = data.curves[j + 3]
+                    lower = wp.length(p - wp.vec3(bs[0], bs[1], bs[2])) - bs[3]
+                    if lower < best and i != first:
+                        best = wp.min(best, _span_distance(data, j, p))
+                return best
+
+        elif kind == "chain":
+
+            def f(data: SdfData, p: wp.vec3) -> float:
+                # The seed's chain: spheres smoothly united in order (left fold), k from params.
+                start = int(data.params[o])
+                count = int(data.params[o + 1])
+                k = data.params[o + 2]
+                acc = float(1.0e30)
+                for i in range(count):
+                    s = data.curves[start + i]
+                    d = wp.length(p - wp.vec3(s[0], s[1], s[2])) - s[3]
+                    if i == 0:
+                        acc = d
+                    else:
+                        acc = op_union(acc, d, k)
+                return acc
+
+        elif kind in OPERATIONS:
+            op = {"union": op_union, "subtraction": op_subtraction, "intersection": op_intersection}[kind]
+            ko = o  # smoothness
+            child_o = o + 1
+            fold = None
+            for kid in kids:
+                g = self.node(kid, child_o)
+                child_o += node_size(kid)
+                fold = g if fold is None else self._binary(op, fold, g, ko)
+            return fold
+        else:
+            raise ValueError(f"unknown SDF node kind {kind!r}")
+        return self.func(f, kind)
+
+    def _binary(self, op, fa, fb, ko: int):
+        def f(data: SdfData, p: wp.vec3) -> float:
+            return op(fa(data, p), fb(data, p), data.params[ko])
+
+        return self.func(f, "op")
+
+
+def _root_wrapper(inner):
+    def root(data: SdfData, p: wp.vec3) -> float:
+        return inner(data, p)
+
+    return root
+
+
+@functools.cache
+def field_funcs(structures: tuple) -> tuple:
+    """Generated fields ``(data, p_object) -> float`` for each solid structure, with their param offsets."""
+    gen = _Gen(f"warp_ibl_sdf_{structure_key(structures)}")
+    funcs, offsets = [], []
+    o = SOLID_BLOCK * len(structures)
+    for i, s in enumerate(structures):
+        root = _root_wrapper(gen.node(s, o))
+        # The tracer calls a solid's field from several places (march, refinement, normal taps): keeping the
+        # root out of line compiles the tree once per solid instead of once per call site (compile time).
+        funcs.append(wp.func(root, name=f"sdf_root_{i}", module=gen.module, inline=False))
+        offsets.append(o)
+        o += node_size(s)
+    return tuple(funcs), tuple(offsets), gen.module
+
+
+def solid_block(solid: SdfSolid, lo: np.ndarray, hi: np.ndarray) -> list[float]:
+    """The per-solid numbers: object_from_world (3x4), object box, material, sigma."""
+    m = root_matrix(solid)
+    if not np.all(np.isfinite(m)) or not min_scale(m) > 1e-12:
+        raise ValueError(f"SDF solid {solid.name!r}: singular or non-finite transform")
+    inv = np.linalg.inv(m)
+    return [*inv[:3, :4].reshape(-1).tolist(), *lo.tolist(), *hi.tolist(), float(solid.material), min_scale(m)]
+
+
+def check_finite(values: list[float], what: str) -> None:
+    if not all(math.isfinite(v) for v in values):
+        raise ValueError(f"{what}: non-finite SDF parameter")

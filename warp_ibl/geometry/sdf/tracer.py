@@ -1,0 +1,499 @@
+"""Sphere tracing of generated SDF solids: the functions the integrator calls, and host-side helpers.
+
+Per solid, in its object frame (rays are transformed, so objects far from the origin keep float32
+precision near their surface):
+
+1. slab test against the solid's object-space box (dilated for smooth blends): skip empty space and
+   start the march at the box entry, re-based so coordinates stay small;
+2. the sign of the field at the start picks the side: a ray starting inside traces the negated field
+   (refraction inside glass CSG);
+3. over-relaxed sphere tracing (omega = 1.6, falling back to plain steps when consecutive unbounding
+   spheres do not overlap, after Keinert et al. 2014) with a hit epsilon
+   ``max(EPS_REL * coordinate scale, cone * t)`` that grows with distance and pixel footprint;
+4. a step cap with fallbacks for rays creeping along a surface (grazing): doubling probes ahead look
+   for a sign change (a certain crossing); failing that, the closest approach is reported when it came
+   within GRAZE_FACTOR epsilons (the best candidate), so grazing rays do not silently miss;
+5. hits are refined onto the surface by regula falsi when the ray crosses it within two epsilons, and
+   normals come from the tetrahedron technique with a step tied to the epsilon.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+
+import numpy as np
+import warp as wp
+
+from ...scene.description import SdfSolid
+from ..hit import Hit, miss
+from .codegen import (
+    BIG,
+    SOLID_BLOCK,
+    SdfData,
+    check_finite,
+    field_funcs,
+    min_scale,
+    object_box,
+    plan_solid,
+    root_matrix,
+    solid_block,
+    structure_key,
+)
+
+MAX_STEPS = 256
+EPS_REL = 2.0e-6  # hit epsilon floor relative to the coordinate magnitude (~16 float32 ulps)
+NORMAL_REL = 1.0e-4  # tetrahedron step floor relative to the coordinate magnitude (float32 noise: ~0.03 deg)
+GRAZE_FACTOR = 16.0
+PROBES = 24  # doubling probes after the step cap (strides up to 2^24 times the last distance)
+REFINE_STEPS = 12
+OMEGA = 1.6
+
+
+@wp.struct
+class TraceResult:
+    """A hit in world units plus the work spent (for benchmarks): marching steps and all field evaluations."""
+
+    hit: Hit
+    steps: int  # sphere-tracing iterations and probes, over all solids whose box the ray entered
+    evals: int  # field evaluations including start-side tests, hit refinement and normal taps
+
+
+@wp.func
+def _xf_point(P: wp.array(dtype=float), o: int, p: wp.vec3) -> wp.vec3:
+    return wp.vec3(
+        P[o + 0] * p[0] + P[o + 1] * p[1] + P[o + 2] * p[2] + P[o + 3],
+        P[o + 4] * p[0] + P[o + 5] * p[1] + P[o + 6] * p[2] + P[o + 7],
+        P[o + 8] * p[0] + P[o + 9] * p[1] + P[o + 10] * p[2] + P[o + 11],
+    )
+
+
+@wp.func
+def _xf_vector(P: wp.array(dtype=float), o: int, v: wp.vec3) -> wp.vec3:
+    return wp.vec3(
+        P[o + 0] * v[0] + P[o + 1] * v[1] + P[o + 2] * v[2],
+        P[o + 4] * v[0] + P[o + 5] * v[1] + P[o + 6] * v[2],
+        P[o + 8] * v[0] + P[o + 9] * v[1] + P[o + 10] * v[2],
+    )
+
+
+@wp.func
+def _xf_normal(P: wp.array(dtype=float), o: int, n: wp.vec3) -> wp.vec3:
+    """Object normal -> world: the transpose of object_from_world's linear part (inverse transpose of the placement)."""
+    return wp.vec3(
+        P[o + 0] * n[0] + P[o + 4] * n[1] + P[o + 8] * n[2],
+        P[o + 1] * n[0] + P[o + 5] * n[1] + P[o + 9] * n[2],
+        P[o + 2] * n[0] + P[o + 6] * n[1] + P[o + 10] * n[2],
+    )
+
+
+@wp.func
+def _safe_inv(x: float) -> float:
+    if wp.abs(x) < 1.0e-20:
+        if x < 0.0:
+            return -1.0e20
+        return 1.0e20
+    return 1.0 / x
+
+
+@wp.func
+def slab(ro: wp.vec3, rd: wp.vec3, lo: wp.vec3, hi: wp.vec3) -> wp.vec2:
+    """Entry and exit t of the ray with a box (entry > exit when it misses)."""
+    t0 = float(-1.0e30)
+    t1 = float(1.0e30)
+    for i in range(3):
+        inv = _safe_inv(rd[i])
+        a = (lo[i] - ro[i]) * inv
+        b = (hi[i] - ro[i]) * inv
+        t0 = wp.max(t0, wp.min(a, b))
+        t1 = wp.min(t1, wp.max(a, b))
+    return wp.vec2(t0, t1)
+
+
+@wp.func
+def _max_abs(v: wp.vec3) -> float:
+    return wp.max(wp.abs(v[0]), wp.max(wp.abs(v[1]), wp.abs(v[2])))
+
+
+def make_solid_tracer(field, so: int):
+    """Tracing functions of one solid whose generated field is ``field`` and whose block starts at ``so``."""
+
+    def march(data: SdfData, ro_w: wp.vec3, rd_w: wp.vec3, t_max: float, cone: float, want_normal: int) -> TraceResult:
+        P = data.params
+        res = TraceResult()
+        res.hit = miss()
+        res.steps = 0
+        res.evals = 0
+        rdv = _xf_vector(P, so, rd_w)
+        rd_len = wp.length(rdv)
+        if rd_len < 1.0e-30 or rd_len > 1.0e30:
+            return res
+        rd = rdv / rd_len
+        ro = _xf_point(P, so, ro_w)
+        tmax_o = wp.min(t_max, 1.0e30) * rd_len  # object-space lengths are world lengths * rd_len
+        span = slab(ro, rd, wp.vec3(P[so + 12], P[so + 13], P[so + 14]), wp.vec3(P[so + 15], P[so + 16], P[so + 17]))
+        t_start = wp.max(span[0], 0.0)
+        t_end = wp.min(span[1], tmax_o)
+        if t_start > t_end:
+            return res
+        base = ro + rd * t_start  # re-based origin: the march works with small numbers near the solid
+        # Coordinates along the march are at most scale + s in magnitude: float32 noise (and so the epsilon
+        # floor and the normal step) scales with that.
+        scale = wp.max(_max_abs(base), 1.0)
+        eps_floor = EPS_REL * scale
+        sgn = float(1.0)
+        if span[0] <= 0.0:  # the ray starts in the box: inside the solid -> trace the negated field
+            f0 = field(data, base)
+            res.evals += 1
+            if f0 < 0.0:
+                sgn = -1.0
+        s = float(0.0)  # distance marched from base
+        s_end = t_end - t_start
+        omega = float(OMEGA)
+        prev_r = float(0.0)
+        step = float(0.0)
+        best_s = float(0.0)
+        best_ratio = float(1.0e30)
+        found = int(0)
+        capped = int(1)
+        r = float(0.0)
+        s_safe = float(0.0)  # last evaluated point outside the surface, and its field value
+        r_safe = float(0.0)
+        for _i in range(MAX_STEPS):
+            if s > s_end:
+                if omega > 1.0 and step > prev_r:
+                    # A relaxed step may jump past the surface and the box exit: redo it as a plain step.
+                    s = s - step + prev_r
+                    step = prev_r
+                    omega = 1.0
+                    continue
+                capped = 0
+                break
+            r = sgn * field(data, base + rd * s)
+            res.evals += 1
+            res.steps += 1
+            eps = wp.max(EPS_REL * wp.max(scale, s), cone * (t_start + s))
+            if omega > 1.0 and r + prev_r < step:
+                # The relaxed step left the previous unbounding sphere: go back to its plain step.
+                s = s - step + prev_r
+                step = prev_r
+                omega = 1.0
+                continue
+            if r < eps:
+                found = 1
+                capped = 0
+                break
+            ratio = r / eps
+            if ratio < best_ratio:
+                best_ratio = ratio
+                best_s = s
+            s_safe = s
+            r_safe = r
+            prev_r = r
+            step = r * omega
+            s = s + step
+        # Bracket [sa, sb] with fa > 0 > fb, refined below; ``bracketed`` says whether one exists.
+        sa = s
+        fa = r
+        sb = s
+        fb = r
+        bracketed = int(0)
+        if found == 0:
+            if capped == 0:
+                return res
+            # Out of steps while creeping along a surface (grazing): probe ahead with doubling strides
+            # for a sign change (a crossing is certain between a positive and a negative sample).
+            sa = s_safe
+            fa = r_safe
+            stride = 2.0 * r_safe
+            for _j in range(PROBES):
+                sb = wp.min(sa + wp.max(stride, fa), s_end)
+                fb = sgn * field(data, base + rd * sb)
+                res.evals += 1
+                res.steps += 1
+                if fb < 0.0:
+                    bracketed = 1
+                    break
+                if sb >= s_end:
+                    break
+                sa = sb
+                fa = fb
+                stride = 2.0 * stride
+            if bracketed == 0:
+                if best_ratio > GRAZE_FACTOR:
+                    return res
+                s = best_s  # closest approach: within GRAZE_FACTOR epsilons of the surface
+                r = sgn * field(data, base + rd * s)
+                res.evals += 1
+        eps = wp.max(EPS_REL * wp.max(scale, s), cone * (t_start + s))
+        if bracketed == 0:
+            # A hit within eps: bracket the crossing just ahead, if the ray does cross there.
+            sa = s
+            fa = r
+            sb = s + 2.0 * eps + wp.max(r, 0.0)
+            fb = sgn * field(data, base + rd * sb)
+            res.evals += 1
+            if fa > 0.0 and fb < 0.0:
+                bracketed = 1
+        if bracketed == 1:
+            # Regula falsi, Illinois variant: lands on the surface to float precision in a few steps.
+            side = int(0)
+            for _j in range(REFINE_STEPS):
+                sm = (sa * fb - sb * fa) / (fb - fa)
+                fm = sgn * field(data, base + rd * sm)
+                res.evals += 1
+                if fm > 0.0:
+                    sa = sm
+                    fa = fm
+                    if side == 1:
+                        fb = 0.5 * fb
+                    side = 1
+                else:
+                    sb = sm
+                    fb = fm
+                    if side == -1:
+                        fa = 0.5 * fa
+                    side = -1
+                if wp.abs(fm) < 0.1 * eps_floor:  # far below any origin offset (1e-4 * scale)
+                    break
+            s = sa  # the last point on the ray's own side: the next segment starts outside the surface
+            if wp.abs(fb) < 0.5 * wp.abs(fa):
+                s = sb
+            eps = wp.max(EPS_REL * wp.max(scale, s), cone * (t_start + s))
+        t_obj = t_start + s
+        res.hit.t = t_obj / rd_len
+        res.hit.material = int(P[so + 18])
+        if want_normal != 0:
+            p = base + rd * s
+            h = wp.max(eps, NORMAL_REL * wp.max(scale, s))
+            k0 = wp.vec3(1.0, -1.0, -1.0)
+            k1 = wp.vec3(-1.0, -1.0, 1.0)
+            k2 = wp.vec3(-1.0, 1.0, -1.0)
+            k3 = wp.vec3(1.0, 1.0, 1.0)
+            g = (
+                k0 * field(data, p + k0 * h)
+                + k1 * field(data, p + k1 * h)
+                + k2 * field(data, p + k2 * h)
+                + k3 * field(data, p + k3 * h)
+            )
+            res.evals += 4
+            nw = _xf_normal(P, so, g)
+            ln = wp.length(nw)
+            n = -rd_w
+            if ln > 1.0e-30:
+                n = nw / ln
+            else:
+                ld = wp.length(rd_w)
+                if ld > 0.0:
+                    n = n / ld
+            res.hit.normal = n
+            res.hit.geo_normal = n
+        return res
+
+    return march
+
+
+@functools.cache
+def _tracers(structures: tuple):
+    """intersect / occluded / intersect_stats for a tuple of solid structures (cached by topology)."""
+    fields, offsets, module = field_funcs(structures)
+    marches = [
+        wp.func(make_solid_tracer(f, SOLID_BLOCK * i), name=f"sdf_march_{i}", module=module, inline=None)
+        for i, f in enumerate(fields)
+    ]
+
+    def chain_intersect(prev, march):
+        def f(data: SdfData, ro: wp.vec3, rd: wp.vec3, t_max: float, cone: float) -> TraceResult:
+            a = prev(data, ro, rd, t_max, cone)
+            b = march(data, ro, rd, wp.min(t_max, a.hit.t), cone, 1)
+            if b.hit.t < a.hit.t:
+                b.evals += a.evals
+                b.steps += a.steps
+                return b
+            a.evals += b.evals
+            a.steps += b.steps
+            return a
+
+        return f
+
+    def none_intersect(data: SdfData, ro: wp.vec3, rd: wp.vec3, t_max: float, cone: float) -> TraceResult:
+        r = TraceResult()
+        r.hit = miss()
+        r.steps = 0
+        r.evals = 0
+        return r
+
+    stats = wp.func(none_intersect, name="sdf_stats_0", module=module)
+    for i, m in enumerate(marches):
+        stats = wp.func(chain_intersect(stats, m), name=f"sdf_stats_{i + 1}", module=module)
+    stats_f = stats
+
+    def intersect(data: SdfData, ro: wp.vec3, rd: wp.vec3, t_max: float, cone: float) -> Hit:
+        return stats_f(data, ro, rd, t_max, cone).hit
+
+    def chain_occluded(prev, march):
+        def f(data: SdfData, ro: wp.vec3, rd: wp.vec3, t_max: float, cone: float) -> bool:
+            if prev(data, ro, rd, t_max, cone):
+                return True
+            return march(data, ro, rd, t_max, cone, 0).hit.t < t_max
+
+        return f
+
+    def none_occluded(data: SdfData, ro: wp.vec3, rd: wp.vec3, t_max: float, cone: float) -> bool:
+        return False
+
+    occ = wp.func(none_occluded, name="sdf_occ_0", module=module)
+    for i, m in enumerate(marches):
+        occ = wp.func(chain_occluded(occ, m), name=f"sdf_occ_{i + 1}", module=module)
+
+    return (
+        wp.func(intersect, name="sdf_intersect", module=module),
+        occ,
+        stats_f,
+        fields,
+        module,
+    )
+
+
+@dataclass
+class SdfGeometry:
+    """What the integrator needs: pass ``data`` to the kernel, call ``intersect`` / ``occluded`` inside it.
+
+    ``intersect(data, ro, rd, t_max, cone) -> Hit`` (outward normals, ``Hit.material`` = the solid's
+    material); ``occluded(data, ro, rd, t_max, cone) -> bool``; ``intersect_stats`` returns a
+    ``TraceResult`` (hit plus field evaluations). ``cone`` is the pixel spread in radians (0 = exact).
+    """
+
+    data: SdfData
+    intersect: object
+    occluded: object
+    intersect_stats: object
+    fields: tuple
+    bounds: tuple[np.ndarray, np.ndarray]
+    key: str
+    structures: tuple
+    params: wp.array
+    curves: wp.array
+
+
+def _pack(solids: list[SdfSolid]) -> tuple[tuple, list[float], list]:
+    curves: list = []
+    structures, node_params, blocks = [], [], []
+    for solid in solids:
+        structure, params = plan_solid(solid, curves)
+        lo, hi = object_box(solid)
+        blocks.extend(solid_block(solid, lo, hi))
+        structures.append(structure)
+        node_params.extend(params)
+    values = blocks + node_params
+    check_finite(values, "SDF geometry")
+    return tuple(structures), values, curves
+
+
+def make_sdf_geometry(solids: list[SdfSolid], device=None) -> SdfGeometry:
+    """Generate (or reuse, by topology) the tracing code for ``solids`` and upload their numbers."""
+    structures, values, curves = _pack(list(solids))
+    intersect, occluded, stats, fields, _module = _tracers(structures)
+    params = wp.array(np.asarray(values if values else [0.0], dtype=np.float32), dtype=float, device=device)
+    crv = np.asarray(curves if curves else [[0.0, 0.0, 0.0, 0.0]], dtype=np.float32).reshape(-1, 4)
+    curves_arr = wp.array(crv, dtype=wp.vec4, device=device)
+    data = SdfData()
+    data.params = params
+    data.curves = curves_arr
+    if solids:
+        boxes = [solid_bounds(s) for s in solids]
+        bounds = (np.min([b[0] for b in boxes], axis=0), np.max([b[1] for b in boxes], axis=0))
+    else:
+        bounds = (np.full(3, np.inf), np.full(3, -np.inf))
+    return SdfGeometry(
+        data=data,
+        intersect=intersect,
+        occluded=occluded,
+        intersect_stats=stats,
+        fields=fields,
+        bounds=bounds,
+        key=structure_key(structures),
+        structures=structures,
+        params=params,
+        curves=curves_arr,
+    )
+
+
+def solid_bounds(solid: SdfSolid) -> tuple[np.ndarray, np.ndarray]:
+    """World-space box (lo, hi) holding the solid's surface (smooth blends included); planes reach +-1e6."""
+    lo, hi = object_box(solid)
+    m = root_matrix(solid)
+    if np.any(lo > hi):
+        return lo, hi
+    from .codegen import transform_box
+
+    lo, hi = transform_box(m, np.maximum(lo, -BIG), np.minimum(hi, BIG))
+    return lo, hi
+
+
+def _make_dispatch(prev, field, i: int):
+    def f(data: SdfData, s: int, p: wp.vec3) -> float:
+        if s == i:
+            return field(data, p)
+        return prev(data, s, p)
+
+    return f
+
+
+def _no_field(data: SdfData, s: int, p: wp.vec3) -> float:
+    return 1.0e30
+
+
+@functools.cache
+def _field_kernel(structures: tuple):
+    """One kernel evaluating any of the solids (world points, world distance bound) for host-side use."""
+    fields, _, module = field_funcs(structures)
+    dispatch = wp.func(_no_field, name="sdf_field_none", module=module)
+    for i, field in enumerate(fields):
+        dispatch = wp.func(_make_dispatch(dispatch, field, i), name=f"sdf_field_any_{i}", module=module)
+    field_any = dispatch
+
+    def k(data: SdfData, points: wp.array(dtype=wp.vec3), out: wp.array2d(dtype=float)):
+        s, i = wp.tid()
+        so = s * SOLID_BLOCK
+        p = _xf_point(data.params, so, points[i])
+        out[s, i] = data.params[so + 19] * field_any(data, s, p)
+
+    return wp.kernel(k, enable_backward=False, module=module)
+
+
+def evaluate_fields(solids: list[SdfSolid], points: np.ndarray, device=None) -> np.ndarray:
+    """Signed distances (S, N) of several solids at world points (N, 3): one generated kernel for all."""
+    pts = np.ascontiguousarray(np.asarray(points, dtype=np.float32).reshape(-1, 3))
+    structures, values, curves = _pack(list(solids))
+    out = wp.zeros((len(solids), len(pts)), dtype=float, device=device)
+    if len(pts) and len(solids):
+        kernel = _field_kernel(structures)
+        data = SdfData()
+        data.params = wp.array(np.asarray(values, dtype=np.float32), dtype=float, device=device)
+        crv = np.asarray(curves if curves else [[0.0, 0.0, 0.0, 0.0]], dtype=np.float32).reshape(-1, 4)
+        data.curves = wp.array(crv, dtype=wp.vec4, device=device)
+        inputs = [data, wp.array(pts, dtype=wp.vec3, device=device), out]
+        wp.launch(kernel, (len(solids), len(pts)), inputs=inputs, device=device)
+    return out.numpy()
+
+
+def evaluate_field(solid: SdfSolid, points: np.ndarray, device=None) -> np.ndarray:
+    """The solid's signed distance at world points (N, 3), with the same generated code the tracer uses.
+
+    Object distances are scaled by the placement's smallest singular value (exact for rigid motion and
+    uniform scale, a 1-Lipschitz lower bound otherwise).
+    """
+    return evaluate_fields([solid], points, device)[0]
+
+
+__all__ = [
+    "SdfData",
+    "SdfGeometry",
+    "TraceResult",
+    "evaluate_field",
+    "evaluate_fields",
+    "make_sdf_geometry",
+    "min_scale",
+    "solid_bounds",
+]
