@@ -37,7 +37,7 @@ class CameraData:
     world_from_camera: wp.mat33
     window_min: wp.vec2  # (left, bottom)
     window_size: wp.vec2  # (right - left, top - bottom)
-    pixel_cone: float  # angle subtended by one pixel at the image centre (radians), for SDF epsilons
+    pixel_cone: float  # SDF hit tolerance per unit distance (a fraction of the pixel's angular size)
 
 
 @dataclass(frozen=True)

@@ -24,6 +24,7 @@ from .progress import Progress
 DEFAULT_WIDTH = 512
 DEFAULT_HEIGHT = 512
 DEFAULT_MAX_DEPTH = 8
+SDF_CONE_FRACTION = 0.25  # sphere-tracing hit epsilon, as a fraction of the pixel footprint
 
 
 @dataclass
@@ -84,9 +85,10 @@ def camera_data(camera: Camera, width: int, height: int):
     cam.world_from_camera = wp.mat33(*rot.astype(np.float32).ravel())
     cam.window_min = wp.vec2(win.left, win.bottom)
     cam.window_size = wp.vec2(win.right - win.left, win.top - win.bottom)
-    # Pixel footprint on the unit-distance plane, scaled by the camera's scale (if any).
+    # SDF hit tolerance per unit distance: a quarter of a pixel's footprint (a full pixel would fatten
+    # silhouettes by up to a pixel), scaled by the camera's scale (if any).
     scale = float(np.cbrt(abs(np.linalg.det(rot)))) or 1.0
-    cam.pixel_cone = float((win.top - win.bottom) / height / scale)
+    cam.pixel_cone = float(SDF_CONE_FRACTION * (win.top - win.bottom) / height / scale)
     return cam
 
 
