@@ -63,14 +63,17 @@ _TINY = 1.0e-30
 class ShapesData:
     """Implicit shapes on the device, one row per shape.
 
-    ``local_from_world`` maps world points into the shape's canonical frame; ``normal_to_world`` is the
+    A world point x maps into the shape's canonical frame as ``linear * (x - center)`` (``center`` is the
+    canonical origin in world space; subtracting it first keeps float32 precise far from the origin);
+    ``normal_to_world`` is the
     inverse transpose of the upper 3x3 of world_from_local (canonical normal -> world normal, unnormalized).
     ``params`` per kind: sphere (r), cube (half size), cylinder/cone/capsule (r, half height), plane
     (half width, half length).
     """
 
     kind: wp.array(dtype=wp.int32)
-    local_from_world: wp.array(dtype=wp.mat44d)  # float64: see intersect_one
+    center: wp.array(dtype=wp.vec3)
+    linear: wp.array(dtype=wp.mat33)
     normal_to_world: wp.array(dtype=wp.mat33)
     params: wp.array(dtype=wp.vec4)
     material: wp.array(dtype=wp.int32)
@@ -177,7 +180,10 @@ def upload_shapes(shapes: list[Shape], device=None) -> ShapesData:
     n = len(kinds)
     data = ShapesData()
     data.kind = wp.array(np.array(kinds, dtype=np.int32).reshape(n), dtype=wp.int32, device=device)
-    data.local_from_world = wp.array(np.array(l_f_w, dtype=np.float64).reshape(n, 4, 4), dtype=wp.mat44d, device=device)
+    l_f_w = np.array(l_f_w, dtype=np.float64).reshape(n, 4, 4)
+    centers = np.array([np.linalg.inv(m)[:3, 3] for m in l_f_w], dtype=np.float64).reshape(n, 3)
+    data.center = wp.array(centers.astype(np.float32), dtype=wp.vec3, device=device)
+    data.linear = wp.array(l_f_w[:, :3, :3].astype(np.float32), dtype=wp.mat33, device=device)
     data.normal_to_world = wp.array(np.array(n_t_w, dtype=np.float32).reshape(n, 3, 3), dtype=wp.mat33, device=device)
     data.params = wp.array(np.array(params, dtype=np.float32).reshape(n, 4), dtype=wp.vec4, device=device)
     data.material = wp.array(np.array(mats, dtype=np.int32).reshape(n), dtype=wp.int32, device=device)
@@ -187,23 +193,35 @@ def upload_shapes(shapes: list[Shape], device=None) -> ShapesData:
 # ------------------------------------------------------------------------------------------- device side
 
 
+@wp.struct
+class LocalHit:
+    """A candidate in the canonical frame: t, the unnormalized normal and the hit point (for the uv,
+    which is computed once, for the nearest shape only: it needs atan2/asin)."""
+
+    t: float
+    normal: wp.vec3
+    point: wp.vec3
+    found: int
+
+
 @wp.func
-def local_hit(t: float, n: wp.vec3, uv: wp.vec2) -> Hit:
-    """A candidate in the canonical frame: normal unnormalized; material = 1 flags "found" (set later)."""
-    h = Hit()
+def local_hit(t: float, n: wp.vec3, p: wp.vec3) -> LocalHit:
+    h = LocalHit()
     h.t = t
     h.normal = n
-    h.geo_normal = n
-    h.uv = uv
-    h.material = 1
+    h.point = p
+    h.found = 1
     return h
 
 
 @wp.func
-def no_hit(t_hi: float) -> Hit:
-    """The running best before any candidate: t = t_hi, material = -1 flags "nothing found"."""
-    h = local_hit(t_hi, wp.vec3(0.0, 0.0, 1.0), wp.vec2(0.0, 0.0))
-    h.material = -1
+def no_hit(t_hi: float) -> LocalHit:
+    """The running best before any candidate: t = t_hi, found = 0."""
+    h = LocalHit()
+    h.t = t_hi
+    h.normal = wp.vec3(0.0, 0.0, 1.0)
+    h.point = wp.vec3(0.0, 0.0, 0.0)
+    h.found = 0
     return h
 
 
@@ -247,7 +265,7 @@ def hit_sphere_at(o: wp.vec3, d: wp.vec3, center: wp.vec3, r: float) -> wp.vec2:
 
 
 @wp.func
-def intersect_sphere(o: wp.vec3, d: wp.vec3, prm: wp.vec4, t_lo: float, t_hi: float) -> Hit:
+def intersect_sphere(o: wp.vec3, d: wp.vec3, prm: wp.vec4, t_lo: float, t_hi: float) -> LocalHit:
     """Sphere of radius prm[0] at the origin; uv: u = azimuth about +y (from +z towards +x), v = latitude."""
     best = no_hit(t_hi)
     r = prm[0]
@@ -256,16 +274,12 @@ def intersect_sphere(o: wp.vec3, d: wp.vec3, prm: wp.vec4, t_lo: float, t_hi: fl
         t = roots[k]
         if t > t_lo and t < best.t:
             p = o + t * d
-            rr = wp.max(wp.length(p), 1.0e-30)
-            uv = wp.vec2(
-                0.5 + wp.atan2(p[0], p[2]) * _INV_TWO_PI, 0.5 + wp.asin(wp.clamp(p[1] / rr, -1.0, 1.0)) * _INV_PI
-            )
-            best = local_hit(t, p, uv)
+            best = local_hit(t, p, p)
     return best
 
 
 @wp.func
-def intersect_cube(o: wp.vec3, d: wp.vec3, prm: wp.vec4, t_lo: float, t_hi: float) -> Hit:
+def intersect_cube(o: wp.vec3, d: wp.vec3, prm: wp.vec4, t_lo: float, t_hi: float) -> LocalHit:
     """Axis-aligned cube of half size prm[0] (slab method); uv: planar on each face."""
     best = no_hit(t_hi)
     b = prm[0]
@@ -300,53 +314,49 @@ def intersect_cube(o: wp.vec3, d: wp.vec3, prm: wp.vec4, t_lo: float, t_hi: floa
         if t > t_lo and t < t_hi:
             n = wp.vec3(0.0, 0.0, 0.0)
             n[ax] = wp.where(d[ax] >= 0.0, s, -s)
-            p = o + t * d
-            a1 = (ax + 1) % 3
-            a2 = (ax + 2) % 3
-            inv2b = 0.5 / wp.max(b, 1.0e-30)
-            best = local_hit(t, n, wp.vec2(0.5 + p[a1] * inv2b, 0.5 + p[a2] * inv2b))
+            best = local_hit(t, n, o + t * d)
     return best
 
 
 @wp.func
-def intersect_tube(best: Hit, o: wp.vec3, d: wp.vec3, r: float, hh: float, v0: float, vs: float, t_lo: float) -> Hit:
-    """The side of a z-aligned cylinder of radius r for |z| <= hh; v = v0 + z * vs."""
+def intersect_tube(best: LocalHit, o: wp.vec3, d: wp.vec3, r: float, hh: float, t_lo: float) -> LocalHit:
+    """The side of a z-aligned cylinder of radius r for |z| <= hh."""
     roots = quadratic_roots(d[0] * d[0] + d[1] * d[1], o[0] * d[0] + o[1] * d[1], o[0] * o[0] + o[1] * o[1] - r * r)
     for k in range(2):
         t = roots[k]
         if t > t_lo and t < best.t:
             p = o + t * d
             if wp.abs(p[2]) <= hh:
-                best = local_hit(t, wp.vec3(p[0], p[1], 0.0), wp.vec2(azimuth_u(p[0], p[1]), v0 + p[2] * vs))
+                best = local_hit(t, wp.vec3(p[0], p[1], 0.0), p)
     return best
 
 
 @wp.func
-def intersect_cap(best: Hit, o: wp.vec3, d: wp.vec3, z: float, nz: float, r: float, t_lo: float) -> Hit:
+def intersect_cap(best: LocalHit, o: wp.vec3, d: wp.vec3, z: float, nz: float, r: float, t_lo: float) -> LocalHit:
     """The disk of radius r in the plane z, facing nz (+1 or -1)."""
     if d[2] != 0.0:
         t = (z - o[2]) / d[2]
         if t > t_lo and t < best.t:
             p = o + t * d
             if p[0] * p[0] + p[1] * p[1] <= r * r:
-                best = local_hit(t, wp.vec3(0.0, 0.0, nz), disk_uv(p, r))
+                best = local_hit(t, wp.vec3(0.0, 0.0, nz), p)
     return best
 
 
 @wp.func
-def intersect_cylinder(o: wp.vec3, d: wp.vec3, prm: wp.vec4, t_lo: float, t_hi: float) -> Hit:
+def intersect_cylinder(o: wp.vec3, d: wp.vec3, prm: wp.vec4, t_lo: float, t_hi: float) -> LocalHit:
     """Capped cylinder: radius prm[0], z in [-prm[1], prm[1]]. uv: (azimuth, height) on the side, planar caps."""
     best = no_hit(t_hi)
     r = prm[0]
     hh = prm[1]
-    best = intersect_tube(best, o, d, r, hh, 0.5, 0.5 / wp.max(hh, 1.0e-30), t_lo)
+    best = intersect_tube(best, o, d, r, hh, t_lo)
     best = intersect_cap(best, o, d, hh, 1.0, r, t_lo)
     best = intersect_cap(best, o, d, -hh, -1.0, r, t_lo)
     return best
 
 
 @wp.func
-def intersect_cone(o: wp.vec3, d: wp.vec3, prm: wp.vec4, t_lo: float, t_hi: float) -> Hit:
+def intersect_cone(o: wp.vec3, d: wp.vec3, prm: wp.vec4, t_lo: float, t_hi: float) -> LocalHit:
     """USD cone: apex at z = +hh, base disk of radius r at z = -hh (hh = prm[1], r = prm[0]).
 
     Side: x^2 + y^2 = k^2 (hh - z)^2 with k = r / (2 hh), restricted to |z| <= hh (which drops the mirrored
@@ -369,13 +379,13 @@ def intersect_cone(o: wp.vec3, d: wp.vec3, prm: wp.vec4, t_lo: float, t_hi: floa
                 p = o + t * d
                 if wp.abs(p[2]) <= hh:
                     n = wp.vec3(p[0], p[1], k2 * (hh - p[2]))
-                    best = local_hit(t, n, wp.vec2(azimuth_u(p[0], p[1]), 0.5 + p[2] * (0.5 / hh)))
+                    best = local_hit(t, n, p)
     best = intersect_cap(best, o, d, -hh, -1.0, r, t_lo)
     return best
 
 
 @wp.func
-def intersect_capsule(o: wp.vec3, d: wp.vec3, prm: wp.vec4, t_lo: float, t_hi: float) -> Hit:
+def intersect_capsule(o: wp.vec3, d: wp.vec3, prm: wp.vec4, t_lo: float, t_hi: float) -> LocalHit:
     """Capsule: a cylinder (radius r = prm[0], |z| <= hh = prm[1]) closed by hemispheres centred at z = +-hh.
 
     uv: u = azimuth, v runs from the bottom pole (0) to the top pole (1) along the axis.
@@ -383,8 +393,7 @@ def intersect_capsule(o: wp.vec3, d: wp.vec3, prm: wp.vec4, t_lo: float, t_hi: f
     best = no_hit(t_hi)
     r = prm[0]
     hh = prm[1]
-    vs = 0.5 / wp.max(hh + r, 1.0e-30)
-    best = intersect_tube(best, o, d, r, hh, 0.5, vs, t_lo)
+    best = intersect_tube(best, o, d, r, hh, t_lo)
     for s in range(2):
         sz = wp.where(s == 0, hh, -hh)
         c = wp.vec3(0.0, 0.0, sz)
@@ -395,12 +404,12 @@ def intersect_capsule(o: wp.vec3, d: wp.vec3, prm: wp.vec4, t_lo: float, t_hi: f
                 p = o + t * d
                 # only the hemisphere beyond the cylinder part belongs to the surface
                 if (s == 0 and p[2] >= hh) or (s == 1 and p[2] <= -hh):
-                    best = local_hit(t, p - c, wp.vec2(azimuth_u(p[0], p[1]), 0.5 + p[2] * vs))
+                    best = local_hit(t, p - c, p)
     return best
 
 
 @wp.func
-def intersect_plane(o: wp.vec3, d: wp.vec3, prm: wp.vec4, t_lo: float, t_hi: float) -> Hit:
+def intersect_plane(o: wp.vec3, d: wp.vec3, prm: wp.vec4, t_lo: float, t_hi: float) -> LocalHit:
     """Rectangle |x| <= prm[0], |y| <= prm[1] in z = 0 with normal +z, hit from both sides; planar uv."""
     best = no_hit(t_hi)
     if d[2] != 0.0:
@@ -408,13 +417,12 @@ def intersect_plane(o: wp.vec3, d: wp.vec3, prm: wp.vec4, t_lo: float, t_hi: flo
         if t > t_lo and t < t_hi:
             p = o + t * d
             if wp.abs(p[0]) <= prm[0] and wp.abs(p[1]) <= prm[1]:
-                uv = wp.vec2(0.5 + 0.5 * p[0] / wp.max(prm[0], 1.0e-30), 0.5 + 0.5 * p[1] / wp.max(prm[1], 1.0e-30))
-                best = local_hit(t, wp.vec3(0.0, 0.0, 1.0), uv)
+                best = local_hit(t, wp.vec3(0.0, 0.0, 1.0), p)
     return best
 
 
 @wp.func
-def intersect_canonical(kind: int, o: wp.vec3, d: wp.vec3, prm: wp.vec4, t_lo: float, t_hi: float) -> Hit:
+def intersect_canonical(kind: int, o: wp.vec3, d: wp.vec3, prm: wp.vec4, t_lo: float, t_hi: float) -> LocalHit:
     """Dispatch on the shape kind; the hit is in the canonical frame (t_hi when nothing was found)."""
     if kind == SPHERE:
         return intersect_sphere(o, d, prm, t_lo, t_hi)
@@ -430,27 +438,69 @@ def intersect_canonical(kind: int, o: wp.vec3, d: wp.vec3, prm: wp.vec4, t_lo: f
 
 
 @wp.func
-def intersect_one(data: ShapesData, i: int, ro: wp.vec3, rd: wp.vec3, t_max: float) -> Hit:
+def canonical_uv(kind: int, p: wp.vec3, n: wp.vec3, prm: wp.vec4) -> wp.vec2:
+    """Texture coordinates of the canonical-frame hit point p (normal n picks the face or the cap).
+
+    Sphere: u = azimuth about +y (from +z towards +x), v = latitude. Cube: planar on each face.
+    Cylinder, cone, capsule: (azimuth, height) on the side, planar on the caps. Plane: planar.
+    """
+    if kind == SPHERE:
+        rr = wp.max(wp.length(p), 1.0e-30)
+        return wp.vec2(
+            0.5 + wp.atan2(p[0], p[2]) * _INV_TWO_PI, 0.5 + wp.asin(wp.clamp(p[1] / rr, -1.0, 1.0)) * _INV_PI
+        )
+    if kind == CUBE:
+        ax = int(0)
+        if wp.abs(n[1]) > wp.abs(n[ax]):
+            ax = 1
+        if wp.abs(n[2]) > wp.abs(n[ax]):
+            ax = 2
+        inv2b = 0.5 / wp.max(prm[0], 1.0e-30)
+        return wp.vec2(0.5 + p[(ax + 1) % 3] * inv2b, 0.5 + p[(ax + 2) % 3] * inv2b)
+    if kind == PLANE:
+        return wp.vec2(0.5 + 0.5 * p[0] / wp.max(prm[0], 1.0e-30), 0.5 + 0.5 * p[1] / wp.max(prm[1], 1.0e-30))
+    r = prm[0]
+    hh = prm[1]
+    if kind != CAPSULE and n[0] == 0.0 and n[1] == 0.0:
+        return disk_uv(p, r)  # a cap
+    vs = 0.5 / wp.max(hh, 1.0e-30)
+    if kind == CAPSULE:
+        vs = 0.5 / wp.max(hh + r, 1.0e-30)
+    return wp.vec2(azimuth_u(p[0], p[1]), 0.5 + p[2] * vs)
+
+
+@wp.func
+def intersect_one(data: ShapesData, i: int, ro: wp.vec3, rd: wp.vec3, t_max: float) -> LocalHit:
     """Shape i in its canonical frame; returns t in the world ray's units (T_MISS when missed).
 
     The origin is first slid along the ray to its closest approach to the shape's centre (t_shift), so
     the solvers see O(shape size) coordinates; candidates then have to lie in (-t_shift, t_max - t_shift).
-    This prologue runs in float64 (~30 flops): in float32 the slid origin would inherit the rounding of
-    the far coordinates (1e-3 at 1e4 units), which tilts normals near the silhouette of a distant shape.
+    The ray origin is taken relative to the shape's centre before the linear map: the difference of two
+    far-away float32 points is nearly exact. Rays from far away (over 1e3 canonical units) redo this in
+    float64, where the slide cancels two terms the size of the distance; near rays stay in float32 (a
+    float64 prologue on every test doubled the cost of the shape loop).
     """
-    m = data.local_from_world[i]
-    o64 = wp.transform_point(m, wp.vec3d(ro))
-    d64 = wp.transform_vector(m, wp.vec3d(rd))
-    dd = wp.dot(d64, d64)
+    lin = data.linear[i]
+    o = lin * (ro - data.center[i])
+    d = lin * rd
+    dd = wp.dot(d, d)
     h = no_hit(T_MISS)
-    if dd > wp.float64(_TINY):
-        t_shift = -wp.dot(o64, d64) / dd
-        o_s = wp.vec3(o64 + t_shift * d64)
-        ts = float(t_shift)
-        h = intersect_canonical(data.kind[i], o_s, wp.vec3(d64), data.params[i], -ts, t_max - ts)
-        t = float(wp.float64(h.t) + t_shift)
+    if dd > _TINY:
+        # The slide cancels: |o| and |t_shift d| are both ~ the distance to the shape. Near the shape
+        # float32 is plenty; beyond 1e3 of its canonical size the slide runs in float64, from the exact
+        # float64 difference ro - center.
+        t_shift = -wp.dot(o, d) / dd
+        o_s = o + t_shift * d
+        if wp.dot(o, o) > 1.0e6:
+            o64 = wp.mat33d(lin) * (wp.vec3d(ro) - wp.vec3d(data.center[i]))
+            d64 = wp.vec3d(d)
+            t_shift64 = -wp.dot(o64, d64) / wp.float64(dd)
+            o_s = wp.vec3(o64 + t_shift64 * d64)
+            t_shift = float(t_shift64)
+        h = intersect_canonical(data.kind[i], o_s, d, data.params[i], -t_shift, t_max - t_shift)
+        t = h.t + t_shift
         # re-check in the caller's units: the shift's rounding must not let t reach 0 or t_max
-        if h.material < 0 or not (t > 0.0 and t < t_max):
+        if h.found == 0 or not (t > 0.0 and t < t_max):
             t = T_MISS
         h.t = t
     return h
@@ -476,21 +526,19 @@ def intersect_shapes(data: ShapesData, ro: wp.vec3, rd: wp.vec3, t_max: float) -
     best = miss()
     best_t = t_max
     best_i = int(-1)
-    best_n = wp.vec3(0.0, 0.0, 1.0)
-    best_uv = wp.vec2(0.0, 0.0)
+    best_local = no_hit(t_max)
     for i in range(data.kind.shape[0]):
         h = intersect_one(data, i, ro, rd, best_t)
         if h.t < best_t:  # NaN never passes
             best_t = h.t
             best_i = i
-            best_n = h.normal
-            best_uv = h.uv
+            best_local = h
     if best_i >= 0:
-        n = normal_to_world_safe(data.normal_to_world[best_i], best_n, wp.vec3(0.0, 0.0, 1.0))
+        n = normal_to_world_safe(data.normal_to_world[best_i], best_local.normal, wp.vec3(0.0, 0.0, 1.0))
         best.t = best_t
         best.normal = n
         best.geo_normal = n
-        best.uv = best_uv
+        best.uv = canonical_uv(data.kind[best_i], best_local.point, best_local.normal, data.params[best_i])
         best.material = data.material[best_i]
     return best
 
