@@ -66,11 +66,17 @@ INV_4PI = wp.constant(0.07957747154594767)
 
 @wp.func
 def power_heuristic(pdf_a: float, pdf_b: float) -> float:
-    a2 = pdf_a * pdf_a
-    b2 = pdf_b * pdf_b
-    if a2 + b2 <= 0.0:
+    """a^2 / (a^2 + b^2), written with the ratio of the smaller to the larger density so that
+    squaring never overflows or underflows float32 (pdfs of delta-like lobes reach 1e20)."""
+    if pdf_a <= 0.0:
         return 0.0
-    return a2 / (a2 + b2)
+    if pdf_b <= 0.0:
+        return 1.0
+    if pdf_a >= pdf_b:
+        r = pdf_b / pdf_a
+        return 1.0 / (1.0 + r * r)
+    q = pdf_a / pdf_b
+    return q * q / (1.0 + q * q)
 
 
 @wp.func
