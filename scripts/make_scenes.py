@@ -110,7 +110,7 @@ def make_default():
     """The default scene: meshes and spheres in metal, glass and diffuse, under the built-in sky and sun."""
     stage = new_stage(SCENES / "default.usda")
     stage.GetRootLayer().documentation = "warp_ibl default scene (lit by the built-in procedural sky with a sun)"
-    camera(stage, "/World/Camera", (0.0, 2.2, 6.5), (0.0, 0.6, 0.0), 35.0)
+    camera(stage, "/World/Camera", (0.0, 2.0, 7.0), (0.0, 0.55, 0.0), 35.0)
     grey = preview_material(stage, "/World/Looks/Floor", diffuse=(0.45, 0.45, 0.42), roughness=0.8)
     copper = preview_material(stage, "/World/Looks/Copper", diffuse=(0.95, 0.64, 0.54), metallic=1.0, roughness=0.3)
     chrome = preview_material(stage, "/World/Looks/Chrome", diffuse=(0.9, 0.9, 0.9), metallic=1.0, roughness=0.0)
@@ -126,9 +126,9 @@ def make_default():
     cube.CreateFaceVertexCountsAttr([4] * 6)
     cube.CreateFaceVertexIndicesAttr([i for f in faces for i in f])
     cube.CreateSubdivisionSchemeAttr("none")
-    cube.AddTranslateOp().Set(Gf.Vec3d(-1.6, 0.0, -0.4))
+    cube.AddTranslateOp().Set(Gf.Vec3d(-1.45, 0.0, -0.9))
     cube.AddRotateYOp().Set(30.0)
-    cube.AddScaleOp().Set(Gf.Vec3f(1.1, 1.1, 1.1))
+    cube.AddScaleOp().Set(Gf.Vec3f(1.0, 1.0, 1.0))
     bind(cube, copper)
 
     bind(sphere(stage, "/World/GlassBall", (0.0, 0.7, 0.4), 0.7), glass)
