@@ -65,6 +65,7 @@ class ShapesData:
 
     A world point x maps into the shape's canonical frame as ``linear * (x - center)`` (``center`` is the
     canonical origin in world space; subtracting it first keeps float32 precise far from the origin);
+    ``bounding_radius`` rejects rays that miss a shape before its transform;
     ``normal_to_world`` is the
     inverse transpose of the upper 3x3 of world_from_local (canonical normal -> world normal, unnormalized).
     ``params`` per kind: sphere (r), cube (half size), cylinder/cone/capsule (r, half height), plane
@@ -74,6 +75,7 @@ class ShapesData:
     kind: wp.array(dtype=wp.int32)
     center: wp.array(dtype=wp.vec3)
     linear: wp.array(dtype=wp.mat33)
+    bounding_radius: wp.array(dtype=float)  # world radius about ``center`` enclosing the shape
     normal_to_world: wp.array(dtype=wp.mat33)
     params: wp.array(dtype=wp.vec4)
     material: wp.array(dtype=wp.int32)
@@ -181,6 +183,15 @@ def upload_shapes(shapes: list[Shape], device=None) -> ShapesData:
     data = ShapesData()
     data.kind = wp.array(np.array(kinds, dtype=np.int32).reshape(n), dtype=wp.int32, device=device)
     l_f_w = np.array(l_f_w, dtype=np.float64).reshape(n, 4, 4)
+    radii = []
+    for s, inv in zip((s for s in shapes if s.kind in KIND_IDS and _invertible(_world_from_canonical(s))), l_f_w,
+                      strict=True):  # fmt: skip
+        lo, hi = _canonical_bounds(s.kind, _params(s))
+        corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+        world = corners @ np.linalg.inv(inv)[:3, :3].T  # offsets from the centre, in world units
+        # Padded so float32 rounding never rejects a true hit.
+        radii.append(float(np.linalg.norm(world, axis=1).max()) * (1.0 + 1e-4) + 1e-6)
+    data.bounding_radius = wp.array(np.array(radii, dtype=np.float32).reshape(n), dtype=float, device=device)
     centers = np.array([np.linalg.inv(m)[:3, 3] for m in l_f_w], dtype=np.float64).reshape(n, 3)
     data.center = wp.array(centers.astype(np.float32), dtype=wp.vec3, device=device)
     data.linear = wp.array(l_f_w[:, :3, :3].astype(np.float32), dtype=wp.mat33, device=device)
@@ -480,11 +491,26 @@ def intersect_one(data: ShapesData, i: int, ro: wp.vec3, rd: wp.vec3, t_max: flo
     float64, where the slide cancels two terms the size of the distance; near rays stay in float32 (a
     float64 prologue on every test doubled the cost of the shape loop).
     """
+    h = no_hit(T_MISS)
+    # Reject rays that miss the world bounding sphere, before any transform: most rays miss most shapes.
+    # Written with the closest-approach point (not |oc|^2 - r^2, which cancels far from the origin) and
+    # padded by float32 rounding of that point, so a true hit is never rejected.
+    oc = ro - data.center[i]
+    rr = wp.dot(rd, rd)
+    b = wp.dot(oc, rd)
+    t_c = -b / wp.max(rr, _TINY)
+    closest = oc + t_c * rd
+    big_r = data.bounding_radius[i] + 4.0e-7 * (wp.abs(oc[0]) + wp.abs(oc[1]) + wp.abs(oc[2]))
+    gap = big_r * big_r - wp.dot(closest, closest)
+    if wp.dot(oc, oc) > big_r * big_r:  # the origin is outside the bounding sphere
+        if b >= 0.0 or gap < 0.0:
+            return h  # moving away from it, or passing it by
+        if t_c - wp.sqrt(gap / wp.max(rr, _TINY)) > t_max:
+            return h  # it begins beyond t_max
     lin = data.linear[i]
-    o = lin * (ro - data.center[i])
+    o = lin * oc
     d = lin * rd
     dd = wp.dot(d, d)
-    h = no_hit(T_MISS)
     if dd > _TINY:
         # The slide cancels: |o| and |t_shift d| are both ~ the distance to the shape. Near the shape
         # float32 is plenty; beyond 1e3 of its canonical size the slide runs in float64, from the exact
