@@ -351,11 +351,25 @@ def side_normal(n: wp.vec3, cos_o: float) -> wp.vec3:
 
 
 @wp.func
+def is_lambertian(s: SurfaceParams) -> int:
+    """1 for a pure Lambertian surface: opaque, not metallic, no coat (black specularColor)."""
+    if s.dielectric == 0 and effective_metallic(s) == 0.0 and coat_f90(coat_f0(s)) == 0.0:
+        return 1
+    return 0
+
+
+@wp.func
 def bsdf_eval_pdf(s: SurfaceParams, n: wp.vec3, wo: wp.vec3, wi: wp.vec3):
     """(bsdf_eval, bsdf_pdf) in one pass: one frame, one half vector. Use it for NEE + MIS."""
     cos_o = wp.dot(wo, n)
     if cos_o == 0.0:
         return wp.vec3(0.0), 0.0
+    if is_lambertian(s) != 0:
+        # Fast path, the same values as the opaque model gives without a coat: f = base / pi.
+        cos_i = wp.dot(wi, side_normal(n, cos_o))
+        if cos_i <= 0.0:
+            return wp.vec3(0.0), 0.0
+        return clamp01(s.base_color) * (cos_i * INV_PI), cos_i * INV_PI
     frame = make_frame(side_normal(n, cos_o))
     wo_l = to_local(frame, wo)
     wi_l = to_local(frame, wi)
@@ -389,6 +403,15 @@ def bsdf_sample(s: SurfaceParams, n: wp.vec3, wo: wp.vec3, u: wp.vec3) -> BsdfSa
     r = BsdfSample()
     if s.dielectric != 0:
         r = dielectric_sample_local(s, wo_l, u, dielectric_eta(s, cos_o))
+    elif is_lambertian(s) != 0:
+        # Fast path: cosine sampling, weight f cos / pdf = base colour (u.x, the lobe choice, is unused).
+        wi_l = sample_cosine_hemisphere(wp.vec2(u[1], u[2]))
+        if wi_l[2] > 0.0:
+            r.wi = wi_l
+            r.weight = clamp01(s.base_color)
+            r.pdf = wi_l[2] * INV_PI
+            r.delta = 0
+            r.valid = 1
     else:
         r = opaque_sample_local(s, wo_l, u)
     if r.valid != 0:
