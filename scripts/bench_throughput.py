@@ -1,9 +1,11 @@
 """Throughput benchmark: M paths/s and seconds on the race scene and the default scene.
 
-    python scripts/bench_throughput.py [--spp 16] [--rounds 3] [--threads N] [--device cpu]
+    python scripts/bench_throughput.py [--spp 16] [--rounds 3] [--threads N] [--device cpu] [--mitsuba]
 
 Each scene is prepared (loaded, uploaded, compiled) once; compile time is reported separately. Rounds
 alternate between scenes and the median is reported, since these machines are noisy (+-25%).
+With ``--mitsuba`` (the optional ``bench`` extra), Mitsuba 3 renders the race scene converted from the same
+Scene (scripts/mitsuba_scene.py) at the same size, spp and depth, in the same rounds.
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ def main() -> int:
     ap.add_argument("--size", type=int, default=512)
     ap.add_argument("--max-depth", type=int, default=8)
     ap.add_argument("--scenes", nargs="*", default=["race.usda", "default.usda"])
+    ap.add_argument("--mitsuba", action="store_true", help="also time Mitsuba 3 on the race scene")
     args = ap.parse_args()
 
     prepared = {}
@@ -46,8 +49,19 @@ def main() -> int:
               f"environment: {env}")  # fmt: skip
         prepared[name] = p
 
-    rates = {name: [] for name in args.scenes}
-    seconds = {name: [] for name in args.scenes}
+    peers = {}
+    if args.mitsuba:
+        sys.path.insert(0, str(ROOT / "scripts"))
+        from mitsuba_scene import render_mitsuba, scene_to_mitsuba
+
+        race = prepared.get("race.usda") or PreparedScene(load_scene(ROOT / "usd_scenes" / "race.usda"), "cpu")
+        conv = scene_to_mitsuba(race.scene, race.camera, args.size, args.size, max_depth=args.max_depth)
+        render_mitsuba(conv, spp=1)  # JIT warm-up, not timed
+        peers[f"mitsuba {conv.variant} (race)"] = conv
+
+    names = list(args.scenes) + list(peers)
+    rates = {name: [] for name in names}
+    seconds = {name: [] for name in names}
     threads_used = None
     for r in range(args.rounds):
         for name in args.scenes:
@@ -58,13 +72,17 @@ def main() -> int:
             rates[name].append(res.paths_per_second / 1e6)
             seconds[name].append(res.seconds)
             threads_used = res.threads
+        for name, conv in peers.items():
+            _, sec = render_mitsuba(conv, spp=args.spp, seed=r)
+            rates[name].append(args.size * args.size * args.spp / sec / 1e6)
+            seconds[name].append(sec)
 
     print(f"\n{args.size}x{args.size}, {args.spp} spp, max depth {args.max_depth}, device {args.device}, "
           f"{threads_used} threads, {os.cpu_count()} cores, {args.rounds} rounds (median [min-max])")  # fmt: skip
-    print(f"{'scene':<16} {'M paths/s':>22} {'seconds':>10}")
-    for name in args.scenes:
+    print(f"{'scene':<34} {'M paths/s':>22} {'seconds':>10}")
+    for name in names:
         rs = rates[name]
-        print(f"{name:<16} {statistics.median(rs):8.2f} [{min(rs):.2f}-{max(rs):.2f}]"
+        print(f"{name:<34} {statistics.median(rs):8.2f} [{min(rs):.2f}-{max(rs):.2f}]"
               f" {statistics.median(seconds[name]):10.2f}")  # fmt: skip
     return 0
 
