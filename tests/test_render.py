@@ -4,54 +4,11 @@ import numpy as np
 import pytest
 import warp as wp
 from pxr import Gf, Usd, UsdGeom
+from scenes import constant_env, render_scene, rotate_y, sphere_scene, sun_env, translate
 
 from warp_ibl.render.camera import camera_from_fov, film_window, primary_ray
 from warp_ibl.render.renderer import PreparedScene, RenderSettings, camera_data, render_prepared
-from warp_ibl.scene.description import Camera, Environment, Material, Scene, Shape
-
-
-def translate(x, y, z):
-    m = np.eye(4)
-    m[:3, 3] = (x, y, z)
-    return m
-
-
-def rotate_y(deg):
-    c, s = np.cos(np.radians(deg)), np.sin(np.radians(deg))
-    m = np.eye(4)
-    m[0, 0], m[0, 2], m[2, 0], m[2, 2] = c, s, -s, c
-    return m
-
-
-def lambert(albedo) -> Material:
-    """A pure Lambertian material (specular workflow with a black specular colour: no coating)."""
-    return Material(diffuse_color=tuple(albedo), use_specular_workflow=True, specular_color=(0, 0, 0), roughness=1.0)
-
-
-def sphere_scene(env: Environment, albedo=(1, 1, 1), camera=None) -> Scene:
-    cam = camera or camera_from_fov((0, 0, 4), (0, 0, 0), 30.0)
-    return Scene(
-        camera=cam,
-        environment=env,
-        materials=[lambert(albedo)],
-        shapes=[Shape(kind="sphere", radius=1.0, material=0)],
-    )
-
-
-def render_scene(scene: Scene, spp=16, size=32, max_depth=8, seed=0, threads=None):
-    prepared = PreparedScene(scene, "cpu")
-    return render_prepared(prepared, RenderSettings(size, size, spp, None, max_depth, seed, "cpu", threads))
-
-
-def constant_env(value=1.0, w=32, h=16) -> Environment:
-    return Environment(image=np.full((h, w, 3), value, np.float32), name="constant")
-
-
-def sun_env(u, v, w=64, h=32, sun=5000.0, sky=0.0) -> Environment:
-    img = np.full((h, w, 3), sky, np.float32)
-    img[int(v * h), int(u * w)] = sun
-    return Environment(image=img, name="sun")
-
+from warp_ibl.scene.description import Camera, Shape
 
 # --- camera ---------------------------------------------------------------------------------------
 
