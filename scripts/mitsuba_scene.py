@@ -1,0 +1,476 @@
+"""Convert a loaded warp_ibl ``Scene`` into a Mitsuba 3 scene, so both renderers see the same scene.
+
+    from mitsuba_scene import setup_mitsuba, scene_to_mitsuba, render_mitsuba
+    mi, variant = setup_mitsuba()            # llvm_ad_rgb when Debian's libllvm19 is present, else scalar_rgb
+    conv = scene_to_mitsuba(scene, camera, width, height, max_depth=8)
+    image, seconds = render_mitsuba(conv, spp=64, seed=0)
+
+The conversion starts from the ``Scene`` (not from USD again). What maps exactly and what does not:
+
+- Camera: USD cameras look down -Z with +X to the right; Mitsuba's look down +Z with +X to the LEFT
+  (its ``look_at`` builds the frame (left, up, forward)). So Mitsuba's to_world is
+  ``world_from_camera @ diag(-1, 1, -1, 1)``. The film window is conformed exactly like warp_ibl
+  (``warp_ibl.render.camera.film_window``, USD's expandAperture); the horizontal field of view goes into
+  ``fov`` with ``fov_axis = "x"`` and a window offset into ``principal_point_offset_x/y`` (in units of the
+  film width/height).
+- Dome: Mitsuba's ``envmap`` uses u = atan2(x, -z) / 2pi, v = acos(y) / pi in its local frame, which is
+  USD's DomeLight convention (u = 0 at -Z, 0.25 at +X, +Y up) with no extra rotation: its ``to_world`` is
+  the dome's ``world_from_dome``. Two differences in the texel grid remain: Mitsuba interpolates
+  bilinearly where warp_ibl uses the nearest texel, and it puts row j at v = j / (H - 1) (rows at the
+  poles) where warp_ibl puts it at (j + 0.5) / H. ``environment_for_mitsuba`` resamples the map (nearest
+  texel, ``upsample`` x finer) onto Mitsuba's grid so the two agree except within a fine texel of texel
+  edges. tests/test_mitsuba_conversion.py checks this with one-texel suns on both renderers.
+- Meshes (and their instances, baked into world space), with per-corner normals and uvs (Mitsuba's
+  bitmap row 0 is v = 0, warp_ibl's texture row 0 is v = 1: uvs are flipped). Sphere, Cube and Plane
+  shapes map onto Mitsuba's sphere, cube and rectangle; other shapes and SDF solids are not converted
+  (``Conversion.skipped`` lists them).
+- Materials: pure Lambert (specular workflow with a black specular colour) -> ``diffuse``; metallic 1 ->
+  ``roughconductor`` (GGX, alpha = roughness^2, ``specular_reflectance`` = base colour, no complex
+  Fresnel), or ``conductor`` when smooth; glass (opacity < 1) -> ``dielectric`` / ``roughdielectric``
+  (``int_ior`` = ior); anything else (a dielectric-coated diffuse) -> ``roughplastic`` / ``plastic``,
+  blended with the conductor by metallic. Exact only for glass, a white (F = 1) mirror and, up to
+  Smith G (Mitsuba: separable, warp_ibl: height-correlated), the white rough conductor; coloured metals
+  differ by Schlick's grazing brightening, and warp_ibl's diffuse lobe is not Lambert (see the notes
+  in docs/benchmarks.md). Opaque BSDFs are wrapped in ``twosided`` (warp_ibl's opaque BSDF is
+  two-sided).
+"""
+
+from __future__ import annotations
+
+import glob
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+from warp_ibl.render.camera import film_window  # noqa: E402
+from warp_ibl.scene.description import Camera, Environment, Material, Scene  # noqa: E402
+
+# Where Debian's libllvm19 puts its library (Dr.Jit's LLVM backend crashes with the system LLVM 14/15).
+LLVM19_CANDIDATES = (
+    "/usr/lib/x86_64-linux-gnu/libLLVM-19.so",
+    "/usr/lib/x86_64-linux-gnu/libLLVM.so.19.1",
+    "/usr/lib/llvm-19/lib/libLLVM-19.so",
+    "/usr/lib/aarch64-linux-gnu/libLLVM-19.so",
+)
+
+_STATE: dict = {}
+
+
+def find_libllvm19() -> str | None:
+    """Path of libLLVM-19.so (DRJIT_LIBLLVM_PATH if already set to an existing file), or None."""
+    env = os.environ.get("DRJIT_LIBLLVM_PATH")
+    if env and Path(env).is_file():
+        return env
+    for p in LLVM19_CANDIDATES:
+        if Path(p).is_file():
+            return p
+    hits = sorted(glob.glob("/usr/lib/*/libLLVM-19*.so*"))
+    return hits[0] if hits else None
+
+
+def setup_mitsuba(variant: str | None = None, verbose: bool = True):
+    """Import Mitsuba and pick its variant once per process: ``(mitsuba module, variant name)``.
+
+    ``llvm_ad_rgb`` (vectorized, multi-threaded) when libLLVM-19 is found, else ``scalar_rgb``. Raises
+    ImportError when mitsuba is not installed (it is the optional ``bench`` extra).
+    """
+    if "mi" in _STATE:
+        return _STATE["mi"], _STATE["variant"]
+    llvm = find_libllvm19()
+    if llvm:
+        os.environ.setdefault("DRJIT_LIBLLVM_PATH", llvm)
+    import mitsuba as mi
+
+    chosen = variant or ("llvm_ad_rgb" if llvm and "llvm_ad_rgb" in mi.variants() else "scalar_rgb")
+    mi.set_variant(chosen)
+    if verbose:
+        why = (
+            f"libLLVM-19 at {llvm}" if chosen.startswith("llvm") else "libLLVM-19 not found (apt-get install libllvm19)"
+        )
+        print(f"mitsuba {mi.__version__}: variant {chosen} ({why})", flush=True)
+    _STATE["mi"], _STATE["variant"] = mi, chosen
+    return mi, chosen
+
+
+# --- camera ---------------------------------------------------------------------------------------
+
+# USD camera frame (right, up, back) -> Mitsuba's (left, up, forward).
+USD_TO_MITSUBA_CAMERA = np.diag([-1.0, 1.0, -1.0, 1.0])
+
+
+def camera_to_world(camera: Camera) -> np.ndarray:
+    """Mitsuba sensor to_world (4x4, column vectors) for a USD camera, with the scale removed."""
+    m = np.asarray(camera.world_from_camera, dtype=np.float64).copy()
+    for k in range(3):  # Mitsuba's perspective sensor wants a rigid frame; the film window holds the zoom
+        n = np.linalg.norm(m[:3, k])
+        if n > 0:
+            m[:3, k] /= n
+    return m @ USD_TO_MITSUBA_CAMERA
+
+
+def sensor_dict(camera: Camera, width: int, height: int, spp: int = 16, sampler: str = "independent") -> dict:
+    """Mitsuba perspective sensor with the same conformed film window as warp_ibl's pinhole."""
+    mi, _ = setup_mitsuba()
+    win = film_window(camera, width, height)
+    half_w = 0.5 * (win.right - win.left)
+    fov_x = float(np.degrees(2.0 * np.arctan(half_w)))
+    # The window centre in units of the film size. Mitsuba's x runs to the left, its y is up.
+    cx = 0.5 * (win.left + win.right) / (win.right - win.left)
+    cy = 0.5 * (win.bottom + win.top) / (win.top - win.bottom)
+    return {
+        "type": "perspective",
+        "fov": fov_x,
+        "fov_axis": "x",
+        "principal_point_offset_x": float(cx),
+        "principal_point_offset_y": float(-cy),
+        "near_clip": 1e-3,
+        "far_clip": 1e7,
+        "to_world": mi.ScalarTransform4f(camera_to_world(camera)),
+        "film": {
+            "type": "hdrfilm",
+            "width": int(width),
+            "height": int(height),
+            "rfilter": {"type": "box"},  # warp_ibl: one uniform jittered sample per pixel per pass
+            "pixel_format": "rgb",
+        },
+        "sampler": {"type": sampler, "sample_count": int(spp)},
+    }
+
+
+# --- environment ----------------------------------------------------------------------------------
+
+
+def sanitized_env_image(env: Environment) -> np.ndarray:
+    """The environment's radiance (image * scale) with NaN/Inf/negative texels set to 0, as warp_ibl does."""
+    img = np.asarray(env.image, dtype=np.float32)[..., :3]
+    img = np.where(np.isfinite(img), img, 0.0)
+    img = np.maximum(img, 0.0) * np.asarray(env.scale, dtype=np.float32)
+    return np.ascontiguousarray(img.astype(np.float32))
+
+
+def environment_for_mitsuba(env: Environment, upsample: int = 2) -> np.ndarray:
+    """Resample a USD lat-long map onto Mitsuba's envmap grid so its bilinear lookup matches warp_ibl's
+    nearest-texel one except within half a fine texel of each texel edge.
+
+    Mitsuba reads column i at u = (i + 0.5) / W' (as USD does) but row j at v = j / (H' - 1), rows on the
+    poles. With W' = k W, the midpoints between Mitsuba's columns fall on the USD texel edges. With
+    H' = k H + 1, every k-th Mitsuba row falls exactly on a USD row edge and takes the mean of the two
+    rows it separates, so the bilinear ramp is centred on the edge and no solid angle moves between
+    rows (a polar-cap sun keeps its energy).
+    """
+    img = sanitized_env_image(env)
+    h, w = img.shape[:2]
+    k = max(1, int(upsample))
+    u = (np.arange(k * w) + 0.5) / (k * w)
+    cols = np.minimum((u * w).astype(np.int64), w - 1)
+    j = np.arange(k * h + 1)
+    below = np.minimum(j // k, h - 1)  # the USD row that Mitsuba row j lies in (or starts)
+    above = np.clip((j - 1) // k, 0, h - 1)  # the USD row that ends at Mitsuba row j, when j is on an edge
+    on_edge = (j % k == 0) & (j > 0) & (j < k * h)
+    rows = img[:, cols]
+    out = np.where(on_edge[:, None, None], 0.5 * (rows[below] + rows[above]), rows[below])
+    return np.ascontiguousarray(out.astype(np.float32))
+
+
+def emitter_dict(env: Environment, upsample: int = 2) -> dict:
+    mi, _ = setup_mitsuba()
+    from warp_ibl.lights.envmap import rotation_part
+
+    rot = np.eye(4)
+    rot[:3, :3] = rotation_part(env.world_from_dome)  # as warp_ibl: scale and shear do not turn directions
+    return {
+        "type": "envmap",
+        "bitmap": mi.Bitmap(environment_for_mitsuba(env, upsample)),
+        "to_world": mi.ScalarTransform4f(rot),
+    }
+
+
+# --- materials ------------------------------------------------------------------------------------
+
+ALPHA_DELTA = 1.0e-3  # warp_ibl.materials.bsdf.ALPHA_DELTA: below it a lobe is a delta lobe
+
+
+def _alpha(roughness: float) -> float:
+    r = min(max(float(roughness), 0.0), 1.0)
+    return r * r
+
+
+def _rgb(c) -> list[float]:
+    return [min(max(float(x), 0.0), 1.0) if np.isfinite(x) else 0.0 for x in c]
+
+
+def _texture_dict(scene: Scene, index: int, fallback) -> dict | list:
+    """A Mitsuba bitmap texture for Scene.textures[index] (linear data, repeat wrap), or the constant."""
+    if index < 0 or index >= len(scene.textures):
+        return {"type": "rgb", "value": _rgb(fallback)}
+    mi, _ = setup_mitsuba()
+    img = np.asarray(scene.textures[index].image, dtype=np.float32)
+    if img.ndim == 2:
+        img = img[:, :, None]
+    if img.shape[2] == 1:
+        img = np.repeat(img, 3, axis=2)
+    img = np.ascontiguousarray(np.nan_to_num(img[:, :, :3], nan=0.0, posinf=0.0, neginf=0.0))
+    return {"type": "bitmap", "bitmap": mi.Bitmap(img), "raw": True, "filter_type": "bilinear", "wrap_mode": "repeat"}
+
+
+def material_kind(mat: Material) -> str:
+    """How a material maps: 'lambert', 'conductor', 'dielectric', or 'coated' (approximated by roughplastic)."""
+    if float(mat.opacity) < 1.0:
+        return "dielectric"
+    if mat.use_specular_workflow:
+        return "lambert" if max(_rgb(mat.specular_color)) <= 0.0 else "coated"
+    if float(mat.metallic) >= 1.0:
+        return "conductor"
+    return "coated"
+
+
+def bsdf_dict(mat: Material, scene: Scene | None = None) -> dict:
+    """The Mitsuba BSDF closest to a UsdPreviewSurface description (see the module docstring)."""
+    scene = scene or Scene()
+    kind = material_kind(mat)
+    alpha = _alpha(mat.roughness)
+    smooth = alpha < ALPHA_DELTA
+    base = _texture_dict(scene, mat.diffuse_texture, mat.diffuse_color)
+    ior = min(max(float(mat.ior), 1.0001), 4.0)
+    if kind == "dielectric":
+        d = {"type": "dielectric" if smooth else "roughdielectric", "int_ior": ior, "ext_ior": 1.0}
+        if not smooth:
+            d.update(distribution="ggx", alpha=alpha)
+        return d
+    if kind == "lambert":
+        return {"type": "twosided", "bsdf": {"type": "diffuse", "reflectance": base}}
+    conductor = {"type": "conductor" if smooth else "roughconductor", "material": "none", "specular_reflectance": base}
+    if not smooth:
+        conductor.update(distribution="ggx", alpha=alpha)
+    if kind == "conductor":
+        return {"type": "twosided", "bsdf": conductor}
+    plastic = {
+        "type": "plastic" if smooth else "roughplastic",
+        "int_ior": ior,
+        "ext_ior": 1.0,
+        "diffuse_reflectance": base,
+        "nonlinear": False,
+    }
+    if not smooth:
+        plastic.update(distribution="ggx", alpha=alpha)
+    if mat.use_specular_workflow:
+        plastic["specular_reflectance"] = {"type": "rgb", "value": _rgb(mat.specular_color)}
+    metallic = min(max(float(mat.metallic), 0.0), 1.0)
+    if mat.use_specular_workflow or metallic <= 0.0:
+        return {"type": "twosided", "bsdf": plastic}
+    return {
+        "type": "twosided",
+        "bsdf": {"type": "blendbsdf", "weight": metallic, "bsdf_0": plastic, "bsdf_1": conductor},
+    }
+
+
+# --- geometry -------------------------------------------------------------------------------------
+
+
+def _mesh_object(name: str, positions, normals, uvs, bsdf):
+    """A Mitsuba Mesh with unshared vertices (three per triangle), so per-corner normals/uvs carry over."""
+    mi, _ = setup_mitsuba()
+    n_tri = len(positions) // 3
+    props = mi.Properties()
+    props["bsdf"] = mi.load_dict(bsdf)
+    mesh = mi.Mesh(
+        name, len(positions), n_tri, props=props, has_vertex_normals=True, has_vertex_texcoords=uvs is not None
+    )
+    params = mi.traverse(mesh)
+    params["vertex_positions"] = mi.Float(np.ascontiguousarray(positions, np.float32).ravel())
+    params["faces"] = mi.UInt32(np.arange(3 * n_tri, dtype=np.uint32))
+    params["vertex_normals"] = mi.Float(np.ascontiguousarray(normals, np.float32).ravel())
+    if uvs is not None:
+        params["vertex_texcoords"] = mi.Float(np.ascontiguousarray(uvs, np.float32).ravel())
+    params.update()
+    return mesh
+
+
+def _safe_unit(v: np.ndarray, fallback: np.ndarray) -> np.ndarray:
+    n = np.linalg.norm(v, axis=1, keepdims=True)
+    ok = (n > 1e-20) & np.isfinite(n)
+    return np.where(ok, v / np.where(ok, n, 1.0), fallback)
+
+
+def mesh_instance_objects(scene: Scene) -> list:
+    """One Mitsuba mesh per (instance, material) with the instance transform baked into the vertices."""
+    out = []
+    for k, inst in enumerate(scene.instances):
+        mesh = scene.meshes[inst.mesh]
+        m = np.asarray(inst.world_from_object, dtype=np.float64)
+        tris = np.asarray(mesh.triangles, dtype=np.int64)
+        pts = np.asarray(mesh.points, dtype=np.float64)
+        corners = pts[tris.reshape(-1)]
+        world = corners @ m[:3, :3].T + m[:3, 3]
+        normal_m = np.linalg.inv(m[:3, :3]).T
+        geo = np.cross(corners[1::3] - corners[0::3], corners[2::3] - corners[0::3]) @ normal_m.T
+        geo = np.repeat(_safe_unit(geo, np.array([0.0, 1.0, 0.0])), 3, axis=0)
+        normals = _safe_unit(np.asarray(mesh.corner_normals, np.float64) @ normal_m.T, geo)
+        uvs = None
+        if mesh.corner_uvs is not None:
+            uvs = np.asarray(mesh.corner_uvs, np.float64).copy()
+            uvs[:, 1] = 1.0 - uvs[:, 1]  # warp_ibl/USD: v = 1 is image row 0; Mitsuba: v = 0 is row 0
+        if mesh.triangle_materials is not None:
+            tri_mat = np.where(mesh.triangle_materials >= 0, mesh.triangle_materials, inst.material)
+        else:
+            tri_mat = np.full(len(tris), inst.material)
+        for mat_index in np.unique(tri_mat):
+            sel = np.repeat(tri_mat == mat_index, 3)
+            mat = scene.materials[int(mat_index)] if 0 <= mat_index < len(scene.materials) else Material()
+            out.append(
+                _mesh_object(
+                    f"mesh{k}_{int(mat_index)}",
+                    world[sel],
+                    normals[sel],
+                    None if uvs is None else uvs[sel],
+                    bsdf_dict(mat, scene),
+                )
+            )
+    return out
+
+
+_AXIS_FROM_Z = {  # rotation taking +Z (Mitsuba's rectangle normal / cylinder axis) to the USD axis
+    "X": np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]]),
+    "Y": np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]]),
+    "Z": np.eye(3),
+}
+
+
+def shape_dict(shape, scene: Scene) -> dict | None:
+    """Mitsuba dict of an implicit gprim (sphere, cube, plane), or None when it has no exact peer."""
+    mi, _ = setup_mitsuba()
+    mat = scene.materials[shape.material] if 0 <= shape.material < len(scene.materials) else Material()
+    m = np.asarray(shape.world_from_object, dtype=np.float64)
+    local = np.eye(4)
+    if shape.kind == "sphere":
+        local[:3, :3] *= float(shape.radius)
+        kind = "sphere"
+    elif shape.kind == "cube":
+        local[:3, :3] *= 0.5 * float(shape.size)
+        kind = "cube"
+    elif shape.kind == "plane":
+        # USD Plane: width along the first in-plane axis, length along the second, normal = axis.
+        rot = _AXIS_FROM_Z[shape.axis]
+        local[:3, :3] = rot @ np.diag([0.5 * float(shape.width), 0.5 * float(shape.length), 1.0])
+        kind = "rectangle"
+    else:
+        return None
+    return {"type": kind, "to_world": mi.ScalarTransform4f(m @ local), "bsdf": bsdf_dict(mat, scene)}
+
+
+# --- the whole scene ------------------------------------------------------------------------------
+
+
+@dataclass
+class Conversion:
+    """A Mitsuba scene built from a warp_ibl Scene, with what could not be converted."""
+
+    scene: object  # mitsuba.Scene
+    variant: str
+    width: int
+    height: int
+    skipped: list[str] = field(default_factory=list)
+    material_kinds: dict = field(default_factory=dict)
+    build_seconds: float = 0.0
+
+
+def scene_dict(
+    scene: Scene,
+    camera: Camera,
+    width: int,
+    height: int,
+    max_depth: int = 8,
+    env_upsample: int = 2,
+    environment: Environment | None = None,
+) -> tuple[dict, list[str]]:
+    """The Mitsuba scene dict (meshes as ready Mitsuba objects) and the names of what was skipped."""
+    d = {
+        "type": "scene",
+        # Mitsuba's max_depth counts path segments like warp_ibl's; rr_depth 4 ~ warp_ibl's RR after 3 bounces.
+        "integrator": {"type": "path", "max_depth": int(max_depth), "rr_depth": 4, "hide_emitters": False},
+        "sensor": sensor_dict(camera, width, height),
+    }
+    env = environment or scene.environment
+    if env is None:
+        from warp_ibl.lights.default_env import make_default_environment
+
+        env = make_default_environment()
+    d["emitter"] = emitter_dict(env, env_upsample)
+    skipped = []
+    for i, obj in enumerate(mesh_instance_objects(scene)):
+        d[f"mesh_{i}"] = obj
+    for i, shape in enumerate(scene.shapes):
+        s = shape_dict(shape, scene)
+        if s is None:
+            skipped.append(f"shape {shape.name or i} ({shape.kind})")
+        else:
+            d[f"shape_{i}"] = s
+    for i, solid in enumerate(scene.sdf_solids):
+        skipped.append(f"sdf solid {solid.name or i}")
+    return d, skipped
+
+
+def scene_to_mitsuba(
+    scene: Scene,
+    camera: Camera,
+    width: int,
+    height: int,
+    max_depth: int = 8,
+    env_upsample: int = 2,
+    environment: Environment | None = None,
+) -> Conversion:
+    """Build the Mitsuba scene (camera: the one warp_ibl renders with, e.g. ``PreparedScene.camera``)."""
+    mi, variant = setup_mitsuba()
+    t0 = time.perf_counter()
+    d, skipped = scene_dict(scene, camera, width, height, max_depth, env_upsample, environment)
+    ms = mi.load_dict(d)
+    kinds = {m.name: material_kind(m) for m in scene.materials}
+    return Conversion(ms, variant, width, height, skipped, kinds, time.perf_counter() - t0)
+
+
+def render_mitsuba(conv: Conversion, spp: int, seed: int = 0, chunk: int = 64) -> tuple[np.ndarray, float]:
+    """Render ``spp`` samples per pixel (in chunks of ``chunk``, each its own seed, averaged with equal
+    weights by sample count so memory stays bounded). Returns the (H, W, 3) float32 image and seconds."""
+    mi, _ = setup_mitsuba()
+    import drjit as dr
+
+    acc = np.zeros((conv.height, conv.width, 3), np.float64)
+    done = 0
+    t0 = time.perf_counter()
+    k = 0
+    while done < spp:
+        n = min(chunk, spp - done)
+        img = mi.render(conv.scene, spp=n, seed=(seed * 1_000_003 + k) & 0x7FFFFFFF)
+        acc += np.asarray(img, dtype=np.float64)[..., :3] * n
+        done += n
+        k += 1
+    dr.sync_thread()
+    return (acc / max(done, 1)).astype(np.float32), time.perf_counter() - t0
+
+
+def envmap_eval(env: Environment, dirs: np.ndarray, upsample: int = 2) -> np.ndarray:
+    """Radiance Mitsuba's envmap emitter (built by ``emitter_dict``) returns for world directions (n, 3)."""
+    mi, variant = setup_mitsuba()
+    emitter = mi.load_dict(emitter_dict(env, upsample))
+    dirs = np.asarray(dirs, dtype=np.float64)
+    if variant.startswith("scalar"):
+        out = []
+        for d in dirs:
+            si = mi.SurfaceInteraction3f()
+            si.wi = mi.Vector3f(*(-d))  # Mitsuba looks the emitter up in direction -wi
+            out.append(np.asarray(emitter.eval(si), dtype=np.float64).reshape(-1)[:3])
+        return np.array(out)
+    import drjit as dr
+
+    si = dr.zeros(mi.SurfaceInteraction3f, len(dirs))
+    si.wi = mi.Vector3f(*(-dirs.T.astype(np.float32)))
+    val = np.asarray(emitter.eval(si), dtype=np.float64)  # Dr.Jit colour arrays are (3, n)
+    return np.ascontiguousarray(np.broadcast_to(val.reshape(3, -1), (3, len(dirs))).T)

@@ -1,0 +1,230 @@
+"""Scene -> Mitsuba 3 conversion (scripts/mitsuba_scene.py): dome orientation, camera, geometry, materials.
+
+Mitsuba is the optional ``bench`` extra: every test here skips without it. The truths are the USD
+DomeLight spec (computed directly in NumPy) and warp_ibl's own renders of the same Scene.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("mitsuba")
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "scripts"))
+
+import mitsuba_scene as ms  # noqa: E402
+
+from warp_ibl.render.camera import camera_from_fov, look_at  # noqa: E402
+from warp_ibl.render.renderer import PreparedScene, RenderSettings, render_prepared  # noqa: E402
+from warp_ibl.scene.description import (  # noqa: E402
+    Camera,
+    Environment,
+    Material,
+    MeshInstance,
+    Scene,
+    Shape,
+    TriangleMesh,
+)
+
+
+@pytest.fixture(scope="module")
+def mi():
+    module, variant = ms.setup_mitsuba()
+    return module
+
+
+def rotate_y(deg):
+    c, s = np.cos(np.radians(deg)), np.sin(np.radians(deg))
+    m = np.eye(4)
+    m[0, 0], m[0, 2], m[2, 0], m[2, 2] = c, s, -s, c
+    return m
+
+
+def rotate_x(deg):
+    c, s = np.cos(np.radians(deg)), np.sin(np.radians(deg))
+    m = np.eye(4)
+    m[1, 1], m[1, 2], m[2, 1], m[2, 2] = c, -s, s, c
+    return m
+
+
+def usd_direction(u, v):
+    """The USD DomeLight spec: u = 0 at -Z, 0.25 at +X, 0.5 at +Z; v = 0 at +Y (dome frame)."""
+    phi = (0.5 - np.asarray(u)) * 2.0 * np.pi  # atan2(dx, dz)
+    theta = np.asarray(v) * np.pi
+    return np.stack([np.sin(theta) * np.sin(phi), np.cos(theta), np.sin(theta) * np.cos(phi)], axis=-1)
+
+
+def warp_render(scene, camera, w, h, spp, max_depth=4):
+    prepared = PreparedScene(scene, "cpu")
+    return render_prepared(prepared, RenderSettings(w, h, spp, None, max_depth, 0, "cpu"), camera=camera).image
+
+
+def mitsuba_render(scene, camera, w, h, spp, max_depth=4, upsample=4):
+    conv = ms.scene_to_mitsuba(scene, camera, w, h, max_depth=max_depth, env_upsample=upsample)
+    return ms.render_mitsuba(conv, spp)[0]
+
+
+def test_variant_is_llvm_when_libllvm19_is_installed(mi):
+    _, variant = ms.setup_mitsuba()
+    assert variant in ("llvm_ad_rgb", "scalar_rgb")
+    if ms.find_libllvm19():
+        assert variant == "llvm_ad_rgb"
+
+
+def test_envmap_lookup_follows_the_usd_dome_convention(mi):
+    """Mitsuba's emitter, fed by environment_for_mitsuba, returns the USD texel for every direction.
+
+    Each texel holds a distinct value; directions are drawn inside texels (away from their edges, where
+    nearest and bilinear lookups differ) and carried through a rotated, scaled dome."""
+    rng = np.random.default_rng(1)
+    w, h = 16, 8
+    image = rng.uniform(0.1, 10.0, (h, w, 3)).astype(np.float32)
+    dome = rotate_y(37.0) @ rotate_x(-20.0) @ np.diag([2.0, 2.0, 2.0, 1.0])
+    env = Environment(image=image, world_from_dome=dome, scale=(1.0, 0.5, 2.0))
+    i = rng.integers(0, w, 300)
+    j = rng.integers(0, h, 300)
+    fu, fv = rng.uniform(0.3, 0.7, (2, 300))
+    local = usd_direction((i + fu) / w, (j + fv) / h)
+    world = local @ dome[:3, :3].T / 2.0
+    expected = image[j, i] * np.array([1.0, 0.5, 2.0])
+    got = ms.envmap_eval(env, world, upsample=4)
+    assert np.allclose(got, expected, rtol=2e-3), np.abs(got / expected - 1).max()
+
+
+def gradient_env(w=256, h=128) -> np.ndarray:
+    """Texel colour = 0.5 + 0.5 * (dome-frame direction of its centre): smooth, so both lookups agree."""
+    u = (np.arange(w) + 0.5) / w
+    v = (np.arange(h) + 0.5) / h
+    uu, vv = np.meshgrid(u, v)
+    return (0.5 + 0.5 * usd_direction(uu, vv)).astype(np.float32)
+
+
+def test_camera_and_dome_match_on_an_off_centre_camera(mi):
+    """Camera rays (non-square film, expandAperture conform, aperture offsets, an oblique view) and a
+    rotated dome: both renderers see the same sky in every pixel, and it is the spec's direction."""
+    env = Environment(image=gradient_env(), world_from_dome=rotate_y(40.0))
+    cam = Camera(world_from_camera=look_at((0, 0, 0), (1.0, 0.3, -1.0)), focal_length=20.0,
+                 horizontal_aperture=24.0, vertical_aperture=30.0,
+                 horizontal_aperture_offset=3.0, vertical_aperture_offset=-2.0)  # fmt: skip
+    scene = Scene(camera=cam, environment=env, materials=[Material()])
+    w, h = 48, 32
+    a = warp_render(scene, cam, w, h, spp=16)
+    b = mitsuba_render(scene, cam, w, h, spp=16)
+    assert np.abs(a - b).mean() < 0.005, np.abs(a - b).mean()
+    assert np.abs(a - b).max() < 0.05
+
+
+def _moments(img):
+    lum = img.mean(axis=2).astype(np.float64)
+    total = lum.sum()
+    ys, xs = np.mgrid[0 : img.shape[0], 0 : img.shape[1]]
+    return total, (lum * xs).sum() / max(total, 1e-30), (lum * ys).sum() / max(total, 1e-30)
+
+
+# (u, v) of the sun texel's centre, the dome's rotation, and where the camera looks (world).
+SUNS = {
+    "plus_x_horizon": (0.25, 0.5, np.eye(4)),
+    "north_pole": (0.5, 0.0, np.eye(4)),  # first row: a thin wedge around +Y
+    "u0_seam": (0.0, 0.4, rotate_y(180.0)),  # the first column straddles the seam; the dome turns it to +Z
+}
+
+
+@pytest.mark.parametrize("name", list(SUNS))
+def test_one_texel_sun_lands_in_the_same_place(mi, name):
+    """A one-texel sun seen directly and in a white mirror ball: same energy and position in both."""
+    u, v, dome = SUNS[name]
+    w, h = 32, 16
+    img = np.zeros((h, w, 3), np.float32)
+    col = min(int(u * w), w - 1)
+    row = min(int(v * h), h - 1)
+    img[row, col] = 100.0
+    env = Environment(image=img, world_from_dome=dome)
+    centre = usd_direction((col + 0.5) / w, (row + 0.5) / h) @ dome[:3, :3].T
+    # Direct view: a camera at the origin looking at the sun texel's centre.
+    up = (0.0, 0.0, -1.0) if abs(centre[1]) > 0.9 else (0.0, 1.0, 0.0)
+    sky_cam = Camera(world_from_camera=look_at((0, 0, 0), centre, up), focal_length=10.0,
+                     horizontal_aperture=20.0, vertical_aperture=20.0)  # fmt: skip
+    empty = Scene(camera=sky_cam, environment=env, materials=[Material()])
+    # Enough samples that the sun's ~1-pixel footprint is measured to ~2% (pixel coverage is binomial).
+    a = warp_render(empty, sky_cam, 32, 32, spp=512)
+    b = mitsuba_render(empty, sky_cam, 32, 32, spp=512)
+    ta, xa, ya = _moments(a)
+    tb, xb, yb = _moments(b)
+    texel_solid_angle = 2.0 * np.pi / w * abs(np.cos(np.pi * row / h) - np.cos(np.pi * (row + 1) / h))
+    pixel_solid_angle = (2.0 / 32) ** 2  # film [-1, 1]^2 at unit distance, 32 pixels: ~the centre pixel's
+    print(name, ta, tb, 100.0 * texel_solid_angle / pixel_solid_angle)
+    assert ta > 0 and abs(ta / tb - 1.0) < 0.1, (ta, tb)
+    assert abs(xa - xb) < 0.5 and abs(ya - yb) < 0.5, ((xa, ya), (xb, yb))
+    assert abs(xa - 15.5) < 2.0 and abs(ya - 15.5) < 2.0  # the texel centre is at the image centre
+    # A white mirror ball (Schlick with F0 = 1 is exactly Mitsuba's F = 1 conductor).
+    # The camera sits halfway (in angle) between +Z and the sun, so the sun's reflection faces it.
+    view = centre + np.array([0.0, 0.0, 1.0])
+    cam = camera_from_fov(4.0 * view / np.linalg.norm(view), (0, 0, 0), 35.0)
+    mirror = Material(diffuse_color=(1, 1, 1), metallic=1.0, roughness=0.0)
+    ball = Scene(camera=cam, environment=env, materials=[mirror], shapes=[Shape(kind="sphere", radius=1.0)])
+    a = warp_render(ball, cam, 48, 48, spp=256)
+    b = mitsuba_render(ball, cam, 48, 48, spp=256)
+    ta, xa, ya = _moments(a)
+    tb, xb, yb = _moments(b)
+    assert ta > 0 and abs(ta / tb - 1.0) < 0.15, (ta, tb)
+    assert abs(xa - xb) < 1.0 and abs(ya - yb) < 1.0, ((xa, ya), (xb, yb))
+
+
+def test_race_scene_converts_and_agrees_in_the_mean(mi, shared_dir):
+    """The race scene (three spheres, a floor mesh, forest.exr): everything converts, materials map to
+    the expected Mitsuba plugins, and block averages of the two renders agree within noise and the
+    remaining model differences (Schlick vs constant metal Fresnel, Smith G)."""
+    from warp_ibl.scene.usd_loader import load_scene
+
+    scene = load_scene(ROOT / "usd_scenes" / "race.usda")
+    prepared = PreparedScene(scene, "cpu")
+    conv = ms.scene_to_mitsuba(scene, prepared.camera, 48, 48, max_depth=8)
+    assert conv.skipped == []
+    kinds = {k.rsplit("/", 1)[-1]: v for k, v in conv.material_kinds.items()}
+    assert kinds["RoughGold"] == "conductor" and kinds["Glass"] == "dielectric"
+    assert kinds["RedDiffuse"] == "lambert" and kinds["GreyDiffuse"] == "lambert"
+    a = render_prepared(prepared, RenderSettings(48, 48, 32, None, 8, 0, "cpu")).image
+    b = ms.render_mitsuba(conv, 32)[0]
+    # Clip fireflies (caustics through the glass ball onto the floor) so one sample cannot decide a block.
+    blocks_a = np.minimum(a, 4.0).reshape(4, 12, 4, 12, 3).mean(axis=(1, 3, 4))
+    blocks_b = np.minimum(b, 4.0).reshape(4, 12, 4, 12, 3).mean(axis=(1, 3, 4))
+    assert np.allclose(blocks_a, blocks_b, rtol=0.08, atol=0.01), (blocks_a, blocks_b)
+
+
+def test_mesh_instances_are_baked_into_world_space(mi):
+    """Two instances of one quad: Mitsuba's scene bounds are the transformed quads' bounds."""
+    quad = TriangleMesh(
+        name="quad",
+        points=np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], np.float32),
+        triangles=np.array([[0, 1, 2], [0, 2, 3]], np.int32),
+        corner_normals=np.tile(np.array([0, 0, 1], np.float32), (6, 1)),
+    )
+    m2 = rotate_y(90.0)
+    m2[:3, 3] = (5.0, 0.0, 0.0)
+    scene = Scene(materials=[Material()], meshes=[quad],
+                  instances=[MeshInstance(mesh=0), MeshInstance(mesh=0, world_from_object=m2)])  # fmt: skip
+    conv = ms.scene_to_mitsuba(scene, camera_from_fov((0, 0, 5), (0, 0, 0), 40.0), 8, 8)
+    bbox = conv.scene.bbox()
+    assert np.allclose(np.array(bbox.min), [0, 0, -1], atol=1e-5)
+    assert np.allclose(np.array(bbox.max), [5, 1, 0], atol=1e-5)
+
+
+def test_material_mapping():
+    lam = Material(diffuse_color=(0.5, 0.2, 0.1), use_specular_workflow=True, specular_color=(0, 0, 0))
+    d = ms.bsdf_dict(lam)
+    assert d["type"] == "twosided" and d["bsdf"]["type"] == "diffuse"
+    gold = ms.bsdf_dict(Material(diffuse_color=(1, 0.7, 0.3), metallic=1.0, roughness=0.5))["bsdf"]
+    assert gold["type"] == "roughconductor" and gold["distribution"] == "ggx"
+    assert np.isclose(gold["alpha"], 0.25) and gold["material"] == "none"
+    assert ms.bsdf_dict(Material(metallic=1.0, roughness=0.0))["bsdf"]["type"] == "conductor"
+    glass = ms.bsdf_dict(Material(opacity=0.0, roughness=0.0, ior=1.45))
+    assert glass["type"] == "dielectric" and glass["int_ior"] == 1.45
+    rough_glass = ms.bsdf_dict(Material(opacity=0.5, roughness=0.3))
+    assert rough_glass["type"] == "roughdielectric" and np.isclose(rough_glass["alpha"], 0.09)
+    plastic = ms.bsdf_dict(Material(metallic=0.25, roughness=0.5))["bsdf"]
+    assert plastic["type"] == "blendbsdf" and plastic["weight"] == 0.25
