@@ -27,6 +27,13 @@ def rotate_x(deg) -> np.ndarray:
     return m
 
 
+def usd_direction(u, v) -> np.ndarray:
+    """The USD DomeLight spec in NumPy (not warp_ibl's code): u = 0 at -Z, 0.25 at +X, 0.5 at +Z; v = 0 at +Y."""
+    phi = (0.5 - np.asarray(u)) * 2.0 * np.pi  # atan2(dx, dz)
+    theta = np.asarray(v) * np.pi
+    return np.stack([np.sin(theta) * np.sin(phi), np.cos(theta), np.sin(theta) * np.cos(phi)], axis=-1)
+
+
 def lambert(albedo) -> Material:
     """A pure Lambertian material (specular workflow with a black specular colour: no coat)."""
     return Material(diffuse_color=tuple(albedo), use_specular_workflow=True, specular_color=(0, 0, 0), roughness=1.0)

@@ -9,71 +9,30 @@ real mistake (a wrong pdf, a missed cos, a flipped dome are >10% errors).
 
 from __future__ import annotations
 
-import dataclasses
-
 import numpy as np
 import pytest
 import warp as wp
+from scenes import lambert, rotate_x, rotate_y, translate, usd_direction
 
 from warp_ibl.render.camera import camera_from_fov, primary_ray
 from warp_ibl.render.integrator import power_heuristic
 from warp_ibl.render.renderer import PreparedScene, RenderSettings, render_prepared
 from warp_ibl.scene.description import Environment, Material, Scene, Shape
 
-
-def lambert(albedo) -> Material:
-    """Pure Lambert: specular workflow with a black specular colour (no coat)."""
-    return Material(diffuse_color=tuple(albedo), use_specular_workflow=True, specular_color=(0, 0, 0), roughness=1.0)
-
-
 WHITE_MIRROR = Material(diffuse_color=(1, 1, 1), metallic=1.0, roughness=0.0)  # Schlick F0 = 1: F = 1
 CLEAR_GLASS = Material(diffuse_color=(1, 1, 1), opacity=0.0, roughness=0.0, ior=1.5)
 
 
-def translate(x, y, z):
-    m = np.eye(4)
-    m[:3, 3] = (x, y, z)
-    return m
-
-
-def rotate_y(deg):
-    c, s = np.cos(np.radians(deg)), np.sin(np.radians(deg))
-    m = np.eye(4)
-    m[0, 0], m[0, 2], m[2, 0], m[2, 2] = c, s, -s, c
-    return m
-
-
-def rotate_x(deg):
-    c, s = np.cos(np.radians(deg)), np.sin(np.radians(deg))
-    m = np.eye(4)
-    m[1, 1], m[1, 2], m[2, 1], m[2, 2] = c, -s, s, c
-    return m
-
-
-def settings(size, spp, max_depth=8, seed=0, **features) -> RenderSettings:
-    """RenderSettings; skips the test when the renderer lacks a requested option (e.g. strategy)."""
-    names = {f.name for f in dataclasses.fields(RenderSettings)}
-    missing = [k for k in features if k not in names]
-    if missing:
-        pytest.skip(f"RenderSettings has no {missing}")
-    w, h = size if isinstance(size, tuple) else (size, size)
-    return RenderSettings(width=w, height=h, spp=spp, max_depth=max_depth, seed=seed, device="cpu", **features)
-
-
 def render(scene, size, spp, max_depth=8, seed=0, **features):
-    result = render_prepared(PreparedScene(scene, "cpu"), settings(size, spp, max_depth, seed, **features))
+    w, h = size if isinstance(size, tuple) else (size, size)
+    settings = RenderSettings(width=w, height=h, spp=spp, max_depth=max_depth, seed=seed, device="cpu", **features)
+    result = render_prepared(PreparedScene(scene, "cpu"), settings)
     assert result.nonfinite_samples == 0
     assert np.isfinite(result.image).all()
     return result.image
 
 
 # --- USD lat-long convention in NumPy (the spec, not warp_ibl's code) ------------------------------
-
-
-def usd_direction(u, v):
-    phi = (0.5 - np.asarray(u)) * 2.0 * np.pi
-    theta = np.asarray(v) * np.pi
-    return np.stack([np.sin(theta) * np.sin(phi), np.cos(theta), np.sin(theta) * np.cos(phi)], axis=-1)
 
 
 def usd_lookup(image, world_from_dome, dirs):

@@ -18,6 +18,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "scripts"))
 
 import mitsuba_scene as ms  # noqa: E402
+from scenes import rotate_x, rotate_y, usd_direction  # noqa: E402
 
 from warp_ibl.render.camera import camera_from_fov, look_at  # noqa: E402
 from warp_ibl.render.renderer import PreparedScene, RenderSettings, render_prepared  # noqa: E402
@@ -36,27 +37,6 @@ from warp_ibl.scene.description import (  # noqa: E402
 def mi():
     module, variant = ms.setup_mitsuba()
     return module
-
-
-def rotate_y(deg):
-    c, s = np.cos(np.radians(deg)), np.sin(np.radians(deg))
-    m = np.eye(4)
-    m[0, 0], m[0, 2], m[2, 0], m[2, 2] = c, s, -s, c
-    return m
-
-
-def rotate_x(deg):
-    c, s = np.cos(np.radians(deg)), np.sin(np.radians(deg))
-    m = np.eye(4)
-    m[1, 1], m[1, 2], m[2, 1], m[2, 2] = c, -s, s, c
-    return m
-
-
-def usd_direction(u, v):
-    """The USD DomeLight spec: u = 0 at -Z, 0.25 at +X, 0.5 at +Z; v = 0 at +Y (dome frame)."""
-    phi = (0.5 - np.asarray(u)) * 2.0 * np.pi  # atan2(dx, dz)
-    theta = np.asarray(v) * np.pi
-    return np.stack([np.sin(theta) * np.sin(phi), np.cos(theta), np.sin(theta) * np.cos(phi)], axis=-1)
 
 
 def warp_render(scene, camera, w, h, spp, max_depth=4):
