@@ -3,12 +3,9 @@
     python scripts/bench_components.py [--env FILE]
 
 Each kernel calls one building block 100 times per thread on fresh random inputs; the best of 5 launches
-is reported (random numbers are drawn inline: Warp passes an RNG state to a function by value). The
-random-direction baseline is printed for reference. It answers "what limits the throughput": the numbers
-add up to the cost of a bounce (intersect + NEE + BSDF sampling).
+is reported, with a random-direction baseline for reference. It answers "what limits the throughput": the
+numbers add up to the cost of a bounce (intersect + NEE + BSDF sampling).
 """
-
-from __future__ import annotations
 
 import argparse
 import sys
@@ -29,90 +26,74 @@ from warp_ibl.scene.usd_loader import load_scene  # noqa: E402
 CALLS = 100
 
 
-@wp.kernel(enable_backward=False)
-def baseline_kernel(out: wp.array(dtype=wp.vec3)):
-    i = wp.tid()
-    rng = wp.rand_init(1, i)
-    acc = wp.vec3(0.0)
-    for _k in range(CALLS):
-        acc += wp.normalize(wp.vec3(wp.randf(rng) - 0.5, wp.randf(rng) - 0.5, wp.randf(rng) - 0.5))
-    out[i] = acc
+@wp.func
+def direction_from(u: wp.vec3) -> wp.vec3:
+    return wp.normalize(u - wp.vec3(0.5))
 
 
-@wp.kernel(enable_backward=False)
-def bsdf_sample_kernel(s: SurfaceParams, out: wp.array(dtype=wp.vec3)):
-    i = wp.tid()
-    rng = wp.rand_init(1, i)
-    acc = wp.vec3(0.0)
-    n = wp.vec3(0.0, 1.0, 0.0)
-    wo = wp.normalize(wp.vec3(0.3, 0.9, 0.1))
-    for _k in range(CALLS):
-        bs = bsdf_sample(s, n, wo, wp.vec3(wp.randf(rng), wp.randf(rng), wp.randf(rng)))
-        acc += bs.weight
-    out[i] = acc
+def loop_kernel(data_type, body):
+    """A kernel calling ``body(data, u) -> vec3`` CALLS times per thread on fresh uniform u in [0, 1)^3.
+
+    The random numbers are drawn here and passed in: Warp passes an RNG state to a function by value.
+    """
+
+    @wp.kernel(enable_backward=False, module="unique")
+    def kernel(data: data_type, out: wp.array(dtype=wp.vec3)):
+        i = wp.tid()
+        rng = wp.rand_init(1, i)
+        acc = wp.vec3(0.0)
+        for _k in range(CALLS):
+            acc += body(data, wp.vec3(wp.randf(rng), wp.randf(rng), wp.randf(rng)))
+        out[i] = acc
+
+    return kernel
 
 
-@wp.kernel(enable_backward=False)
-def bsdf_eval_pdf_kernel(s: SurfaceParams, out: wp.array(dtype=wp.vec3)):
-    i = wp.tid()
-    rng = wp.rand_init(1, i)
-    acc = wp.vec3(0.0)
-    n = wp.vec3(0.0, 1.0, 0.0)
-    wo = wp.normalize(wp.vec3(0.3, 0.9, 0.1))
-    for _k in range(CALLS):
-        f, pdf = bsdf_eval_pdf(
-            s, n, wo, wp.normalize(wp.vec3(wp.randf(rng) - 0.5, wp.randf(rng) - 0.5, wp.randf(rng) - 0.5))
-        )
-        acc += f * pdf
-    out[i] = acc
+# The race scene's camera and a wedge of directions towards its spheres and floor.
+@wp.func
+def race_ray(u: wp.vec3) -> wp.vec3:
+    return wp.normalize(wp.vec3(u[0] - 0.5, u[1] - 0.7, -1.0))
 
 
-@wp.kernel(enable_backward=False)
-def env_sample_kernel(env: EnvData, out: wp.array(dtype=wp.vec3)):
-    i = wp.tid()
-    rng = wp.rand_init(1, i)
-    acc = wp.vec3(0.0)
-    for _k in range(CALLS):
-        ls = env_sample(env, wp.vec2(wp.randf(rng), wp.randf(rng)))
-        acc += ls.radiance / ls.pdf
-    out[i] = acc
+@wp.func
+def baseline_body(data: int, u: wp.vec3) -> wp.vec3:
+    return direction_from(u)
 
 
-@wp.kernel(enable_backward=False)
-def env_eval_kernel(env: EnvData, out: wp.array(dtype=wp.vec3)):
-    i = wp.tid()
-    rng = wp.rand_init(1, i)
-    acc = wp.vec3(0.0)
-    for _k in range(CALLS):
-        e = env_eval(env, wp.normalize(wp.vec3(wp.randf(rng) - 0.5, wp.randf(rng) - 0.5, wp.randf(rng) - 0.5)))
-        acc += e.radiance * e.pdf
-    out[i] = acc
+@wp.func
+def bsdf_sample_body(s: SurfaceParams, u: wp.vec3) -> wp.vec3:
+    return bsdf_sample(s, wp.vec3(0.0, 1.0, 0.0), wp.normalize(wp.vec3(0.3, 0.9, 0.1)), u).weight
 
 
-@wp.kernel(enable_backward=False)
-def intersect_kernel(data: ShapesData, out: wp.array(dtype=wp.vec3)):
-    i = wp.tid()
-    rng = wp.rand_init(1, i)
-    acc = wp.vec3(0.0)
-    ro = wp.vec3(0.0, 1.5, 6.0)  # the race scene's camera
-    for _k in range(CALLS):
-        rd = wp.normalize(wp.vec3(wp.randf(rng) - 0.5, wp.randf(rng) - 0.7, -1.0))
-        h = intersect_shapes(data, ro, rd, 1.0e30)
-        acc += wp.vec3(h.t, h.uv[0], h.normal[0])
-    out[i] = acc
+@wp.func
+def bsdf_eval_pdf_body(s: SurfaceParams, u: wp.vec3) -> wp.vec3:
+    f, pdf = bsdf_eval_pdf(s, wp.vec3(0.0, 1.0, 0.0), wp.normalize(wp.vec3(0.3, 0.9, 0.1)), direction_from(u))
+    return f * pdf
 
 
-@wp.kernel(enable_backward=False)
-def occluded_kernel(data: ShapesData, out: wp.array(dtype=wp.vec3)):
-    i = wp.tid()
-    rng = wp.rand_init(1, i)
-    acc = wp.vec3(0.0)
-    ro = wp.vec3(0.0, 1.5, 6.0)
-    for _k in range(CALLS):
-        rd = wp.normalize(wp.vec3(wp.randf(rng) - 0.5, wp.randf(rng) - 0.7, -1.0))
-        if occluded_shapes(data, ro, rd, 1.0e30):
-            acc += wp.vec3(1.0)
-    out[i] = acc
+@wp.func
+def env_sample_body(env: EnvData, u: wp.vec3) -> wp.vec3:
+    ls = env_sample(env, wp.vec2(u[0], u[1]))
+    return ls.radiance / ls.pdf
+
+
+@wp.func
+def env_eval_body(env: EnvData, u: wp.vec3) -> wp.vec3:
+    e = env_eval(env, direction_from(u))
+    return e.radiance * e.pdf
+
+
+@wp.func
+def intersect_body(data: ShapesData, u: wp.vec3) -> wp.vec3:
+    h = intersect_shapes(data, wp.vec3(0.0, 1.5, 6.0), race_ray(u), 1.0e30)
+    return wp.vec3(h.t, h.uv[0], h.normal[0])
+
+
+@wp.func
+def occluded_body(data: ShapesData, u: wp.vec3) -> wp.vec3:
+    if occluded_shapes(data, wp.vec3(0.0, 1.5, 6.0), race_ray(u), 1.0e30):
+        return wp.vec3(1.0)
+    return wp.vec3(0.0)
 
 
 def time_kernel(kernel, inputs, threads=20000, repeats=5) -> float:
@@ -141,14 +122,15 @@ def main() -> int:
         "rough gold": make_surface_params(base_color=(1.0, 0.71, 0.29), metallic=1.0, alpha=0.2),
         "smooth glass": make_surface_params(base_color=(1, 1, 1), alpha=0.0, dielectric=True),
     }
-    rows = [("random direction (baseline)", time_kernel(baseline_kernel, []))]
+    rows = [("random direction (baseline)", time_kernel(loop_kernel(int, baseline_body), [0]))]
     for name, s in materials.items():
-        rows.append((f"bsdf_sample, {name}", time_kernel(bsdf_sample_kernel, [s])))
-        rows.append((f"bsdf_eval_pdf, {name}", time_kernel(bsdf_eval_pdf_kernel, [s])))
-    rows.append((f"env_sample ({env_desc.name})", time_kernel(env_sample_kernel, [env])))
-    rows.append((f"env_eval ({env_desc.name})", time_kernel(env_eval_kernel, [env])))
-    rows.append(("intersect_shapes (race: 3 spheres + plane)", time_kernel(intersect_kernel, [shapes])))
-    rows.append(("occluded_shapes (race)", time_kernel(occluded_kernel, [shapes])))
+        rows.append((f"bsdf_sample, {name}", time_kernel(loop_kernel(SurfaceParams, bsdf_sample_body), [s])))
+        rows.append((f"bsdf_eval_pdf, {name}", time_kernel(loop_kernel(SurfaceParams, bsdf_eval_pdf_body), [s])))
+    rows.append((f"env_sample ({env_desc.name})", time_kernel(loop_kernel(EnvData, env_sample_body), [env])))
+    rows.append((f"env_eval ({env_desc.name})", time_kernel(loop_kernel(EnvData, env_eval_body), [env])))
+    race = "race: 3 spheres + plane"
+    rows.append((f"intersect_shapes ({race})", time_kernel(loop_kernel(ShapesData, intersect_body), [shapes])))
+    rows.append((f"occluded_shapes ({race})", time_kernel(loop_kernel(ShapesData, occluded_body), [shapes])))
     print(f"{'building block':<48} {'ns/call':>8}")
     for name, ns in rows:
         print(f"{name:<48} {ns:8.1f}")
