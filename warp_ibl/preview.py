@@ -597,12 +597,7 @@ def preview_camera(scene: Scene, width: int, height: int) -> Camera:
         return scene.camera
     from .render.framing import default_camera
 
-    class _Bounds:
-        def __init__(self, b):
-            self.bounds = b
-
-    mb, sb = mesh_bounds(scene), sdf_bounds(scene)
-    return default_camera(scene, _Bounds(mb) if mb else None, _Bounds(sb) if sb else None)
+    return default_camera(scene, [b for b in (mesh_bounds(scene), sdf_bounds(scene)) if b])
 
 
 def frustum_polydata(camera: Camera, width: int, height: int, depth: float):

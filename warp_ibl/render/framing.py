@@ -10,28 +10,25 @@ from .camera import camera_from_fov
 DEFAULT_FOV_DEG = 40.0
 
 
-def scene_bounds(scene: Scene, mesh_geometry=None, sdf_geometry=None) -> tuple[np.ndarray, np.ndarray]:
-    """World AABB of everything renderable; a unit box at the origin for an empty scene."""
+def framed_bounds(scene: Scene, boxes=()) -> tuple[np.ndarray, np.ndarray]:
+    """World AABB of the implicit shapes plus ``boxes`` (the (lo, hi) of meshes and SDF solids, which
+    their geometry modules compute); a unit box at the origin when nothing is bounded."""
     from ..geometry.shapes import shapes_bounds
 
-    boxes = []
+    boxes = list(boxes)
     if scene.shapes:
         boxes.append(shapes_bounds(scene.shapes))
-    if mesh_geometry is not None:
-        boxes.append(mesh_geometry.bounds)
-    if sdf_geometry is not None:
-        boxes.append(sdf_geometry.bounds)
     boxes = [(np.asarray(lo, float), np.asarray(hi, float)) for lo, hi in boxes if np.all(np.isfinite(lo))]
     if not boxes:
         return np.full(3, -1.0), np.full(3, 1.0)
-    lo = np.min([b[0] for b in boxes], axis=0)
-    hi = np.max([b[1] for b in boxes], axis=0)
-    return lo, hi
+    return np.min([b[0] for b in boxes], axis=0), np.max([b[1] for b in boxes], axis=0)
 
 
-def default_camera(scene: Scene, mesh_geometry=None, sdf_geometry=None, aspect: float = 1.0) -> Camera:
-    """Look at the bounds' centre from +Z and a little above, far enough that the bounding sphere fits."""
-    lo, hi = scene_bounds(scene, mesh_geometry, sdf_geometry)
+def default_camera(scene: Scene, boxes=(), aspect: float = 1.0) -> Camera:
+    """Look at the bounds' centre from +Z and a little above, far enough that the bounding sphere fits.
+
+    ``boxes``: world (lo, hi) boxes of the meshes and SDF solids, as in ``framed_bounds``."""
+    lo, hi = framed_bounds(scene, boxes)
     center = 0.5 * (lo + hi)
     radius = max(0.5 * float(np.linalg.norm(hi - lo)), 1e-3)
     direction = np.array([0.0, 0.35, 1.0])

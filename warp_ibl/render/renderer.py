@@ -132,7 +132,8 @@ class PreparedScene:
 
             self.sdf = NoSdfData()
 
-        self.camera = scene.camera or default_camera(scene, mesh_geometry, sdf_geometry)
+        boxes = [g.bounds for g in (mesh_geometry, sdf_geometry) if g is not None]
+        self.camera = scene.camera or default_camera(scene, boxes)
         self.features = Features(
             has_shapes=bool(scene.shapes),
             has_world_mesh=bool(mesh_geometry and mesh_geometry.has_world_mesh),
