@@ -166,7 +166,7 @@ def shapes_bounds(shapes: list[Shape]) -> tuple[np.ndarray, np.ndarray]:
 
 def upload_shapes(shapes: list[Shape], device=None) -> ShapesData:
     """Pack shapes into a ShapesData on ``device``. Shapes with singular transforms are left out."""
-    kinds, l_f_w, n_t_w, params, mats = [], [], [], [], []
+    kinds, centers, linears, radii, n_t_w, params, mats = [], [], [], [], [], [], []
     for s in shapes:
         if s.kind not in KIND_IDS:
             raise ValueError(f"shape {s.name!r}: unknown kind {s.kind!r} (expected one of {sorted(KIND_IDS)})")
@@ -174,30 +174,31 @@ def upload_shapes(shapes: list[Shape], device=None) -> ShapesData:
         if not _invertible(m):
             continue
         inv = np.linalg.inv(m)
+        prm = _params(s)
+        lo, hi = _canonical_bounds(s.kind, prm)
+        corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+        offsets = corners @ m[:3, :3].T  # box corners relative to the centre, in world units
         kinds.append(KIND_IDS[s.kind])
-        l_f_w.append(inv)
+        centers.append(m[:3, 3])
+        linears.append(inv[:3, :3])
+        # Padded so float32 rounding never rejects a true hit.
+        radii.append(float(np.linalg.norm(offsets, axis=1).max()) * (1.0 + 1e-4) + 1e-6)
         n_t_w.append(inv[:3, :3].T)  # (A^-1)^T: canonical normal -> world normal
-        params.append(_params(s))
+        params.append(prm)
         mats.append(int(s.material))
     n = len(kinds)
+
+    def device_array(values, dtype, shape, np_dtype=np.float32):
+        return wp.array(np.array(values, dtype=np_dtype).reshape(n, *shape), dtype=dtype, device=device)
+
     data = ShapesData()
-    data.kind = wp.array(np.array(kinds, dtype=np.int32).reshape(n), dtype=wp.int32, device=device)
-    l_f_w = np.array(l_f_w, dtype=np.float64).reshape(n, 4, 4)
-    radii = []
-    for s, inv in zip((s for s in shapes if s.kind in KIND_IDS and _invertible(_world_from_canonical(s))), l_f_w,
-                      strict=True):  # fmt: skip
-        lo, hi = _canonical_bounds(s.kind, _params(s))
-        corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
-        world = corners @ np.linalg.inv(inv)[:3, :3].T  # offsets from the centre, in world units
-        # Padded so float32 rounding never rejects a true hit.
-        radii.append(float(np.linalg.norm(world, axis=1).max()) * (1.0 + 1e-4) + 1e-6)
-    data.bounding_radius = wp.array(np.array(radii, dtype=np.float32).reshape(n), dtype=float, device=device)
-    centers = np.array([np.linalg.inv(m)[:3, 3] for m in l_f_w], dtype=np.float64).reshape(n, 3)
-    data.center = wp.array(centers.astype(np.float32), dtype=wp.vec3, device=device)
-    data.linear = wp.array(l_f_w[:, :3, :3].astype(np.float32), dtype=wp.mat33, device=device)
-    data.normal_to_world = wp.array(np.array(n_t_w, dtype=np.float32).reshape(n, 3, 3), dtype=wp.mat33, device=device)
-    data.params = wp.array(np.array(params, dtype=np.float32).reshape(n, 4), dtype=wp.vec4, device=device)
-    data.material = wp.array(np.array(mats, dtype=np.int32).reshape(n), dtype=wp.int32, device=device)
+    data.kind = device_array(kinds, wp.int32, (), np.int32)
+    data.center = device_array(centers, wp.vec3, (3,))
+    data.linear = device_array(linears, wp.mat33, (3, 3))
+    data.bounding_radius = device_array(radii, float, ())
+    data.normal_to_world = device_array(n_t_w, wp.mat33, (3, 3))
+    data.params = device_array(params, wp.vec4, (4,))
+    data.material = device_array(mats, wp.int32, (), np.int32)
     return data
 
 
