@@ -59,7 +59,7 @@ def add_render_arguments(p: argparse.ArgumentParser) -> None:
 def run_render(args: argparse.Namespace) -> int:
     import warp as wp
 
-    from .render.renderer import PreparedScene, RenderSettings, _as_scene, default_scene_path, render_prepared
+    from .render.renderer import PreparedScene, RenderSettings, as_scene, default_scene_path, render_prepared
     from .scene.images import write_exr, write_png
 
     scene_path = Path(args.scene) if args.scene else default_scene_path()
@@ -70,7 +70,7 @@ def run_render(args: argparse.Namespace) -> int:
             wp.get_device(args.device)
         except Exception as exc:
             raise _UserError(f"device {args.device!r} is not available: {exc}") from None
-    scene = _as_scene(scene_path)
+    scene = as_scene(scene_path)
     if args.env:
         from .lights.default_env import load_environment
 

@@ -703,14 +703,6 @@ class PreviewInfo:
     timings: dict = field(default_factory=dict)
 
 
-def _as_scene(stage_or_path_or_scene) -> Scene:
-    if isinstance(stage_or_path_or_scene, Scene):
-        return stage_or_path_or_scene
-    from . import load_scene
-
-    return load_scene(stage_or_path_or_scene)
-
-
 def _add_meshes(plotter, scene: Scene, info: PreviewInfo) -> None:
     by_mesh: dict[int, list] = {}
     for inst in scene.instances:
@@ -826,7 +818,9 @@ def preview(
         warnings.warn("no display: rendering offscreen", RuntimeWarning, stacklevel=2)
         off_screen = True  # VTK would abort trying to open an X window
     pv = _import_pyvista(off_screen)
-    scene = _as_scene(stage_or_path_or_scene)
+    from .render.renderer import as_scene
+
+    scene = as_scene(stage_or_path_or_scene)
     t_loaded = time.perf_counter()
 
     bounds = scene_bounds(scene)

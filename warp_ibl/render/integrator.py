@@ -42,11 +42,10 @@ class CameraData:
 
 @dataclass(frozen=True)
 class Features:
-    """What the scene contains; one compiled kernel per distinct value."""
+    """What the scene contains; one compiled kernel per distinct value (with the identity of the mesh and
+    SDF funcs, which their modules already specialize and cache)."""
 
     has_shapes: bool
-    has_world_mesh: bool
-    has_instances: bool
     has_textures: bool
     sdf_key: str | None  # topology key of the generated SDF code, None without SDF solids
     strategy: str = "mis"  # "mis": NEE + BSDF sampling, power heuristic; "nee": NEE only; "bsdf": BSDF only

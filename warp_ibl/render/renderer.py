@@ -136,8 +136,6 @@ class PreparedScene:
         self.camera = scene.camera or default_camera(scene, boxes)
         self.features = Features(
             has_shapes=bool(scene.shapes),
-            has_world_mesh=bool(mesh_geometry and mesh_geometry.has_world_mesh),
-            has_instances=bool(mesh_geometry and mesh_geometry.has_instances),
             has_textures=bool(scene.textures),
             sdf_key=sdf_geometry.key if sdf_geometry else None,
         )
@@ -174,7 +172,8 @@ class PreparedScene:
         return mask.numpy().astype(bool)
 
 
-def _as_scene(stage_or_path) -> Scene:
+def as_scene(stage_or_path) -> Scene:
+    """A ``Scene`` as is; a path or ``Usd.Stage`` loaded; None: the bundled default scene."""
     if isinstance(stage_or_path, Scene):
         return stage_or_path
     from ..scene.usd_loader import load_scene
@@ -298,7 +297,7 @@ def render(
     ``strategy`` ("mis", "nee", "bsdf"), ``env_sampling`` ("importance", "uniform") and ``sampler``
     ("independent", "lowdiscrepancy") pick the integrator variant (see warp_ibl.render.integrator).
     """
-    scene = _as_scene(stage_or_path)
+    scene = as_scene(stage_or_path)
     if environment is not None:
         from ..lights.default_env import load_environment
 
@@ -313,4 +312,4 @@ def render(
 
 def coverage_mask(scene, width: int, height: int, device: str = "cpu") -> np.ndarray:
     """First-hit mask (True where the camera ray through the pixel centre hits geometry)."""
-    return PreparedScene(_as_scene(scene), device).coverage(width, height)
+    return PreparedScene(as_scene(scene), device).coverage(width, height)
