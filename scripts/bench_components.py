@@ -17,7 +17,7 @@ import warp as wp
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from warp_ibl.geometry.shapes import ShapesData, intersect_shapes, occluded_shapes, upload_shapes  # noqa: E402
+from warp_ibl.geometry.shapes import KIND_IDS, ShapesData, make_shape_funcs, shape_kinds, upload_shapes  # noqa: E402
 from warp_ibl.lights.default_env import load_environment, make_default_environment  # noqa: E402
 from warp_ibl.lights.envmap import EnvData, build_env_tables, env_eval, env_sample, upload_env  # noqa: E402
 from warp_ibl.materials.bsdf import SurfaceParams, bsdf_eval_pdf, bsdf_sample, make_surface_params  # noqa: E402
@@ -83,15 +83,20 @@ def env_eval_body(env: EnvData, u: wp.vec3) -> wp.vec3:
     return e.radiance * e.pdf
 
 
+# The shape funcs the renderer compiles for race.usda: spheres and a plane, no texture coordinates.
+RACE_KINDS = (KIND_IDS["sphere"], KIND_IDS["plane"])
+race_intersect, race_occluded = make_shape_funcs(RACE_KINDS, with_uv=False)
+
+
 @wp.func
 def intersect_body(data: ShapesData, u: wp.vec3) -> wp.vec3:
-    h = intersect_shapes(data, wp.vec3(0.0, 1.5, 6.0), race_ray(u), 1.0e30)
+    h = race_intersect(data, wp.vec3(0.0, 1.5, 6.0), race_ray(u), 1.0e30)
     return wp.vec3(h.t, h.uv[0], h.normal[0])
 
 
 @wp.func
 def occluded_body(data: ShapesData, u: wp.vec3) -> wp.vec3:
-    if occluded_shapes(data, wp.vec3(0.0, 1.5, 6.0), race_ray(u), 1.0e30):
+    if race_occluded(data, wp.vec3(0.0, 1.5, 6.0), race_ray(u), 1.0e30):
         return wp.vec3(1.0)
     return wp.vec3(0.0)
 
@@ -115,7 +120,9 @@ def main() -> int:
     args = ap.parse_args()
     env_desc = load_environment(args.env) if args.env else make_default_environment()
     env = upload_env(build_env_tables(env_desc), "cpu")
-    shapes = upload_shapes(load_scene(ROOT / "usd_scenes" / "race.usda").shapes, "cpu")
+    race_shapes = load_scene(ROOT / "usd_scenes" / "race.usda").shapes
+    assert shape_kinds(race_shapes) == RACE_KINDS
+    shapes = upload_shapes(race_shapes, "cpu")
     materials = {
         "Lambert": make_surface_params(base_color=(0.5, 0.5, 0.5), use_specular_workflow=True, alpha=1.0),
         "coated diffuse": make_surface_params(base_color=(0.5, 0.5, 0.5), alpha=0.25),
@@ -129,8 +136,8 @@ def main() -> int:
     rows.append((f"env_sample ({env_desc.name})", time_kernel(loop_kernel(EnvData, env_sample_body), [env])))
     rows.append((f"env_eval ({env_desc.name})", time_kernel(loop_kernel(EnvData, env_eval_body), [env])))
     race = "race: 3 spheres + plane"
-    rows.append((f"intersect_shapes ({race})", time_kernel(loop_kernel(ShapesData, intersect_body), [shapes])))
-    rows.append((f"occluded_shapes ({race})", time_kernel(loop_kernel(ShapesData, occluded_body), [shapes])))
+    rows.append((f"shapes intersect ({race})", time_kernel(loop_kernel(ShapesData, intersect_body), [shapes])))
+    rows.append((f"shapes occluded ({race})", time_kernel(loop_kernel(ShapesData, occluded_body), [shapes])))
     print(f"{'building block':<48} {'ns/call':>8}")
     for name, ns in rows:
         print(f"{name:<48} {ns:8.1f}")

@@ -549,3 +549,61 @@ def test_secondary_rays_do_not_self_intersect(far):
         third = trace([shape], offset_origin_np(p[steep], n[steep], d_in[steep]), d_in[steep])
         assert np.all(third["t"] < T_INF), f"{_case_id(shape)}: an inward ray did not find the far side"
         assert np.all(np.sum(third["n"] * d_in[steep], axis=1) > 0), f"{_case_id(shape)}: self-hit on entry"
+
+
+def test_specialized_funcs_match_the_generic_ones_and_never_share_a_kernel():
+    """The per-scene funcs (only the kinds present, no uv) give the generic funcs' hits, and scenes with
+    different kinds get different compiled kernels (a shared cached kernel would test the wrong kinds)."""
+    from warp_ibl.geometry.shapes import KIND_IDS, make_shape_funcs, shape_kinds
+    from warp_ibl.render.camera import camera_from_fov
+    from warp_ibl.render.renderer import PreparedScene, coverage_mask
+    from warp_ibl.scene.description import Scene
+
+    rng = np.random.default_rng(21)
+    # Unsorted on purpose (a plane before the spheres), and one singular shape that is left out.
+    shapes = [Shape("plane", width=6.0, length=6.0, axis="Y", material=3)]
+    for k in range(2):
+        shapes.append(Shape("sphere", radius=0.5, material=k, world_from_object=random_transform(rng, offset=1.5)))
+    shapes.append(Shape("cube", size=1.0, world_from_object=np.diag([0.0, 1.0, 1.0, 1.0])))
+    assert shape_kinds(shapes) == (KIND_IDS["sphere"], KIND_IDS["plane"])
+    intersect, occluded = make_shape_funcs(shape_kinds(shapes), False)
+
+    @wp.kernel(enable_backward=False)
+    def specialized(
+        data: ShapesData,
+        ro: wp.array(dtype=wp.vec3),
+        rd: wp.array(dtype=wp.vec3),
+        t_out: wp.array(dtype=float),
+        mat_out: wp.array(dtype=int),
+        occ_out: wp.array(dtype=int),
+    ):
+        i = wp.tid()
+        h = intersect(data, ro[i], rd[i], 1.0e20)
+        t_out[i] = h.t
+        mat_out[i] = h.material
+        occ_out[i] = wp.where(occluded(data, ro[i], rd[i], 1.0e20), 1, 0)
+
+    lo, hi = shapes_bounds(shapes[:3])
+    ro, rd = rays_at(rng, lo, hi, 800)
+    want = trace(shapes, ro, rd)
+    n = len(ro)
+    t, mat, occ = wp.zeros(n, dtype=float), wp.zeros(n, dtype=int), wp.zeros(n, dtype=int)
+    wp.launch(
+        specialized, n, inputs=[upload_shapes(shapes, "cpu"), wp.array(ro, dtype=wp.vec3), wp.array(rd, dtype=wp.vec3)],
+        outputs=[t, mat, occ],
+    )  # fmt: skip
+    assert (want["t"] < T_INF).sum() > 200
+    np.testing.assert_array_equal(t.numpy(), want["t"])
+    np.testing.assert_array_equal(mat.numpy(), want["mat"])
+    np.testing.assert_array_equal(occ.numpy(), want["occ"])
+
+    def one_shape_scene(kind):
+        shape = Shape(kind, radius=1.0, size=2.0, width=4.0, length=4.0, axis="Z")
+        return Scene(camera=camera_from_fov((0.0, 0.0, 5.0), (0.0, 0.0, 0.0), 40.0), shapes=[shape])
+
+    kernels = set()
+    for kind in ("sphere", "cube", "plane"):
+        scene = one_shape_scene(kind)
+        kernels.add(PreparedScene(scene).kernels()[0].module.name)
+        assert coverage_mask(scene, 16, 16)[8, 8], kind  # each hits its own shape in the image centre
+    assert len(kernels) == 3

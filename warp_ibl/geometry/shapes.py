@@ -17,11 +17,14 @@ Robustness:
 - All shapes but the plane are convex, so the nearest valid root over the surface pieces (side, caps,
   hemispheres) is the exact first crossing, also for rays that start inside (they get the far side).
 
-Scenes hold few implicit shapes, so ``intersect_shapes`` loops over all of them linearly (no BVH).
+Scenes hold few implicit shapes, so the shapes are tested linearly (no BVH), sorted by kind: the funcs
+from ``make_shape_funcs`` compile one loop per kind the scene has, with that kind's solver inlined, and no
+texture coordinates when the scene has no textures.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -61,24 +64,23 @@ _TINY = 1.0e-30
 
 @wp.struct
 class ShapesData:
-    """Implicit shapes on the device, one row per shape.
+    """Implicit shapes on the device, one row per shape, sorted by kind.
 
     A world point x maps into the shape's canonical frame as ``linear * (x - center)`` (``center`` is the
     canonical origin in world space; subtracting it first keeps float32 precise far from the origin);
-    ``bounding_radius`` rejects rays that miss a shape before its transform;
-    ``normal_to_world`` is the
+    ``bounding_radius`` rejects rays that miss a shape before its transform; ``normal_to_world`` is the
     inverse transpose of the upper 3x3 of world_from_local (canonical normal -> world normal, unnormalized).
     ``params`` per kind: sphere (r), cube (half size), cylinder/cone/capsule (r, half height), plane
     (half width, half length).
     """
 
-    kind: wp.array(dtype=wp.int32)
     center: wp.array(dtype=wp.vec3)
     linear: wp.array(dtype=wp.mat33)
     bounding_radius: wp.array(dtype=float)  # world radius about ``center`` enclosing the shape
     normal_to_world: wp.array(dtype=wp.mat33)
     params: wp.array(dtype=wp.vec4)
     material: wp.array(dtype=wp.int32)
+    kind_start: wp.array(dtype=wp.int32)  # shapes are sorted by kind: those of kind k are kind_start[k:k+2]
 
 
 # ----------------------------------------------------------------------------------------------- host side
@@ -164,15 +166,28 @@ def shapes_bounds(shapes: list[Shape]) -> tuple[np.ndarray, np.ndarray]:
     return lo, hi
 
 
-def upload_shapes(shapes: list[Shape], device=None) -> ShapesData:
-    """Pack shapes into a ShapesData on ``device``. Shapes with singular transforms are left out."""
-    kinds, centers, linears, radii, n_t_w, params, mats = [], [], [], [], [], [], []
+def _renderable(shapes: list[Shape]) -> list[tuple[Shape, np.ndarray]]:
+    """(shape, world_from_canonical) of the shapes that are drawn (a singular transform has no area),
+    sorted by kind id (stably) as ``ShapesData`` stores them."""
+    out = []
     for s in shapes:
         if s.kind not in KIND_IDS:
             raise ValueError(f"shape {s.name!r}: unknown kind {s.kind!r} (expected one of {sorted(KIND_IDS)})")
         m = _world_from_canonical(s)
-        if not _invertible(m):
-            continue
+        if _invertible(m):
+            out.append((s, m))
+    return sorted(out, key=lambda sm: KIND_IDS[sm[0].kind])
+
+
+def shape_kinds(shapes: list[Shape]) -> tuple[int, ...]:
+    """The kind ids drawn in this scene, ascending: the specialization key of ``make_shape_funcs``."""
+    return tuple(sorted({KIND_IDS[s.kind] for s, _ in _renderable(shapes)}))
+
+
+def upload_shapes(shapes: list[Shape], device=None) -> ShapesData:
+    """Pack shapes into a ShapesData on ``device``, sorted by kind. Shapes with singular transforms are left out."""
+    kinds, centers, linears, radii, n_t_w, params, mats = [], [], [], [], [], [], []
+    for s, m in _renderable(shapes):
         inv = np.linalg.inv(m)
         prm = _params(s)
         lo, hi = _canonical_bounds(s.kind, prm)
@@ -192,13 +207,14 @@ def upload_shapes(shapes: list[Shape], device=None) -> ShapesData:
         return wp.array(np.array(values, dtype=np_dtype).reshape(n, *shape), dtype=dtype, device=device)
 
     data = ShapesData()
-    data.kind = device_array(kinds, wp.int32, (), np.int32)
     data.center = device_array(centers, wp.vec3, (3,))
     data.linear = device_array(linears, wp.mat33, (3, 3))
     data.bounding_radius = device_array(radii, float, ())
     data.normal_to_world = device_array(n_t_w, wp.mat33, (3, 3))
     data.params = device_array(params, wp.vec4, (4,))
     data.material = device_array(mats, wp.int32, (), np.int32)
+    starts = np.searchsorted(np.array(kinds, dtype=np.int64), np.arange(len(KIND_IDS) + 1), side="left")
+    data.kind_start = wp.array(starts.astype(np.int32), dtype=wp.int32, device=device)
     return data
 
 
@@ -434,103 +450,106 @@ def intersect_plane(o: wp.vec3, d: wp.vec3, prm: wp.vec4, t_lo: float, t_hi: flo
 
 
 @wp.func
-def intersect_canonical(kind: int, o: wp.vec3, d: wp.vec3, prm: wp.vec4, t_lo: float, t_hi: float) -> LocalHit:
-    """Dispatch on the shape kind; the hit is in the canonical frame (t_hi when nothing was found)."""
-    if kind == SPHERE:
-        return intersect_sphere(o, d, prm, t_lo, t_hi)
-    if kind == CUBE:
-        return intersect_cube(o, d, prm, t_lo, t_hi)
-    if kind == CYLINDER:
-        return intersect_cylinder(o, d, prm, t_lo, t_hi)
-    if kind == CONE:
-        return intersect_cone(o, d, prm, t_lo, t_hi)
-    if kind == CAPSULE:
-        return intersect_capsule(o, d, prm, t_lo, t_hi)
-    return intersect_plane(o, d, prm, t_lo, t_hi)
+def sphere_uv(p: wp.vec3, n: wp.vec3, prm: wp.vec4) -> wp.vec2:
+    """u = azimuth about +y (from +z towards +x), v = latitude."""
+    rr = wp.max(wp.length(p), 1.0e-30)
+    return wp.vec2(0.5 + wp.atan2(p[0], p[2]) * _INV_TWO_PI, 0.5 + wp.asin(wp.clamp(p[1] / rr, -1.0, 1.0)) * _INV_PI)
 
 
 @wp.func
-def canonical_uv(kind: int, p: wp.vec3, n: wp.vec3, prm: wp.vec4) -> wp.vec2:
-    """Texture coordinates of the canonical-frame hit point p (normal n picks the face or the cap).
-
-    Sphere: u = azimuth about +y (from +z towards +x), v = latitude. Cube: planar on each face.
-    Cylinder, cone, capsule: (azimuth, height) on the side, planar on the caps. Plane: planar.
-    """
-    if kind == SPHERE:
-        rr = wp.max(wp.length(p), 1.0e-30)
-        return wp.vec2(
-            0.5 + wp.atan2(p[0], p[2]) * _INV_TWO_PI, 0.5 + wp.asin(wp.clamp(p[1] / rr, -1.0, 1.0)) * _INV_PI
-        )
-    if kind == CUBE:
-        ax = int(0)
-        if wp.abs(n[1]) > wp.abs(n[ax]):
-            ax = 1
-        if wp.abs(n[2]) > wp.abs(n[ax]):
-            ax = 2
-        inv2b = 0.5 / wp.max(prm[0], 1.0e-30)
-        return wp.vec2(0.5 + p[(ax + 1) % 3] * inv2b, 0.5 + p[(ax + 2) % 3] * inv2b)
-    if kind == PLANE:
-        return wp.vec2(0.5 + 0.5 * p[0] / wp.max(prm[0], 1.0e-30), 0.5 + 0.5 * p[1] / wp.max(prm[1], 1.0e-30))
-    r = prm[0]
-    hh = prm[1]
-    if kind != CAPSULE and n[0] == 0.0 and n[1] == 0.0:
-        return disk_uv(p, r)  # a cap
-    vs = 0.5 / wp.max(hh, 1.0e-30)
-    if kind == CAPSULE:
-        vs = 0.5 / wp.max(hh + r, 1.0e-30)
-    return wp.vec2(azimuth_u(p[0], p[1]), 0.5 + p[2] * vs)
+def cube_uv(p: wp.vec3, n: wp.vec3, prm: wp.vec4) -> wp.vec2:
+    """Planar on each face (the normal n picks the face)."""
+    ax = int(0)
+    if wp.abs(n[1]) > wp.abs(n[ax]):
+        ax = 1
+    if wp.abs(n[2]) > wp.abs(n[ax]):
+        ax = 2
+    inv2b = 0.5 / wp.max(prm[0], 1.0e-30)
+    return wp.vec2(0.5 + p[(ax + 1) % 3] * inv2b, 0.5 + p[(ax + 2) % 3] * inv2b)
 
 
 @wp.func
-def intersect_one(data: ShapesData, i: int, ro: wp.vec3, rd: wp.vec3, t_max: float) -> LocalHit:
-    """Shape i in its canonical frame; returns t in the world ray's units (T_MISS when missed).
+def plane_uv(p: wp.vec3, n: wp.vec3, prm: wp.vec4) -> wp.vec2:
+    return wp.vec2(0.5 + 0.5 * p[0] / wp.max(prm[0], 1.0e-30), 0.5 + 0.5 * p[1] / wp.max(prm[1], 1.0e-30))
 
-    The origin is first slid along the ray to its closest approach to the shape's centre (t_shift), so
-    the solvers see O(shape size) coordinates; candidates then have to lie in (-t_shift, t_max - t_shift).
-    The ray origin is taken relative to the shape's centre before the linear map: the difference of two
-    far-away float32 points is nearly exact. Rays from far away (over 1e3 canonical units) redo this in
-    float64, where the slide cancels two terms the size of the distance; near rays stay in float32 (a
-    float64 prologue on every test doubled the cost of the shape loop).
-    """
-    h = no_hit(T_MISS)
-    # Reject rays that miss the world bounding sphere, before any transform: most rays miss most shapes.
-    # Written with the closest-approach point (not |oc|^2 - r^2, which cancels far from the origin) and
-    # padded by float32 rounding of that point, so a true hit is never rejected.
-    oc = ro - data.center[i]
-    rr = wp.dot(rd, rd)
-    b = wp.dot(oc, rd)
-    t_c = -b / wp.max(rr, _TINY)
-    closest = oc + t_c * rd
-    big_r = data.bounding_radius[i] + 4.0e-7 * (wp.abs(oc[0]) + wp.abs(oc[1]) + wp.abs(oc[2]))
-    gap = big_r * big_r - wp.dot(closest, closest)
-    if wp.dot(oc, oc) > big_r * big_r:  # the origin is outside the bounding sphere
-        if b >= 0.0 or gap < 0.0:
-            return h  # moving away from it, or passing it by
-        if t_c - wp.sqrt(gap / wp.max(rr, _TINY)) > t_max:
-            return h  # it begins beyond t_max
-    lin = data.linear[i]
-    o = lin * oc
-    d = lin * rd
-    dd = wp.dot(d, d)
-    if dd > _TINY:
-        # The slide cancels: |o| and |t_shift d| are both ~ the distance to the shape. Near the shape
-        # float32 is plenty; beyond 1e3 of its canonical size the slide runs in float64, from the exact
-        # float64 difference ro - center.
-        t_shift = -wp.dot(o, d) / dd
-        o_s = o + t_shift * d
-        if wp.dot(o, o) > 1.0e6:
-            o64 = wp.mat33d(lin) * (wp.vec3d(ro) - wp.vec3d(data.center[i]))
-            d64 = wp.vec3d(d)
-            t_shift64 = -wp.dot(o64, d64) / wp.float64(dd)
-            o_s = wp.vec3(o64 + t_shift64 * d64)
-            t_shift = float(t_shift64)
-        h = intersect_canonical(data.kind[i], o_s, d, data.params[i], -t_shift, t_max - t_shift)
-        t = h.t + t_shift
-        # re-check in the caller's units: the shift's rounding must not let t reach 0 or t_max
-        if h.found == 0 or not (t > 0.0 and t < t_max):
-            t = T_MISS
-        h.t = t
-    return h
+
+@wp.func
+def capped_uv(p: wp.vec3, n: wp.vec3, prm: wp.vec4) -> wp.vec2:
+    """Cylinder and cone: (azimuth, height) on the side, planar on the caps (a cap's normal is +-z)."""
+    if n[0] == 0.0 and n[1] == 0.0:
+        return disk_uv(p, prm[0])
+    return wp.vec2(azimuth_u(p[0], p[1]), 0.5 + p[2] * 0.5 / wp.max(prm[1], 1.0e-30))
+
+
+@wp.func
+def capsule_uv(p: wp.vec3, n: wp.vec3, prm: wp.vec4) -> wp.vec2:
+    """u = azimuth, v from the bottom pole (0) to the top pole (1) along the axis."""
+    return wp.vec2(azimuth_u(p[0], p[1]), 0.5 + p[2] * 0.5 / wp.max(prm[1] + prm[0], 1.0e-30))
+
+
+# Per kind id: the canonical-frame solver and the texture coordinates of its hits.
+SOLVERS = (intersect_sphere, intersect_cube, intersect_cylinder, intersect_cone, intersect_capsule, intersect_plane)
+UV_FUNCS = (sphere_uv, cube_uv, capped_uv, capped_uv, capsule_uv, plane_uv)
+ALL_KINDS = tuple(range(len(KIND_IDS)))
+
+
+@functools.cache
+def _intersect_one_for(kind: int):
+    """``intersect_one(data, i, ro, rd, t_max)`` for shapes of one kind (its solver compiled in)."""
+    solve = SOLVERS[kind]
+
+    @wp.func
+    def intersect_one(data: ShapesData, i: int, ro: wp.vec3, rd: wp.vec3, t_max: float) -> LocalHit:
+        """Shape i in its canonical frame; returns t in the world ray's units (T_MISS when missed).
+
+        The origin is first slid along the ray to its closest approach to the shape's centre (t_shift), so
+        the solvers see O(shape size) coordinates; candidates then have to lie in (-t_shift, t_max - t_shift).
+        The ray origin is taken relative to the shape's centre before the linear map: the difference of two
+        far-away float32 points is nearly exact. Rays from far away (over 1e3 canonical units) redo this in
+        float64, where the slide cancels two terms the size of the distance; near rays stay in float32 (a
+        float64 prologue on every test doubled the cost of the shape loop).
+        """
+        h = no_hit(T_MISS)
+        # Reject rays that miss the world bounding sphere, before any transform: most rays miss most shapes.
+        # Written with the closest-approach point (not |oc|^2 - r^2, which cancels far from the origin) and
+        # padded by float32 rounding of that point, so a true hit is never rejected.
+        oc = ro - data.center[i]
+        rr = wp.dot(rd, rd)
+        b = wp.dot(oc, rd)
+        t_c = -b / wp.max(rr, _TINY)
+        closest = oc + t_c * rd
+        big_r = data.bounding_radius[i] + 4.0e-7 * (wp.abs(oc[0]) + wp.abs(oc[1]) + wp.abs(oc[2]))
+        gap = big_r * big_r - wp.dot(closest, closest)
+        if wp.dot(oc, oc) > big_r * big_r:  # the origin is outside the bounding sphere
+            if b >= 0.0 or gap < 0.0:
+                return h  # moving away from it, or passing it by
+            if t_c - wp.sqrt(gap / wp.max(rr, _TINY)) > t_max:
+                return h  # it begins beyond t_max
+        lin = data.linear[i]
+        o = lin * oc
+        d = lin * rd
+        dd = wp.dot(d, d)
+        if dd > _TINY:
+            # The slide cancels: |o| and |t_shift d| are both ~ the distance to the shape. Near the shape
+            # float32 is plenty; beyond 1e3 of its canonical size the slide runs in float64, from the exact
+            # float64 difference ro - center.
+            t_shift = -wp.dot(o, d) / dd
+            o_s = o + t_shift * d
+            if wp.dot(o, o) > 1.0e6:
+                o64 = wp.mat33d(lin) * (wp.vec3d(ro) - wp.vec3d(data.center[i]))
+                d64 = wp.vec3d(d)
+                t_shift64 = -wp.dot(o64, d64) / wp.float64(dd)
+                o_s = wp.vec3(o64 + t_shift64 * d64)
+                t_shift = float(t_shift64)
+            h = solve(o_s, d, data.params[i], -t_shift, t_max - t_shift)
+            t = h.t + t_shift
+            # re-check in the caller's units: the shift's rounding must not let t reach 0 or t_max
+            if h.found == 0 or not (t > 0.0 and t < t_max):
+                t = T_MISS
+            h.t = t
+        return h
+
+    return intersect_one
 
 
 @wp.func
@@ -547,34 +566,132 @@ def normal_to_world_safe(nm: wp.mat33, n: wp.vec3, fallback: wp.vec3) -> wp.vec3
     return wp.vec3(0.0, 1.0, 0.0)
 
 
-@wp.func
-def intersect_shapes(data: ShapesData, ro: wp.vec3, rd: wp.vec3, t_max: float) -> Hit:
-    """Nearest implicit-shape hit with 0 < t < t_max (a linear loop over the shapes); miss() otherwise."""
-    best = miss()
-    best_t = t_max
-    best_i = int(-1)
-    best_local = no_hit(t_max)
-    for i in range(data.kind.shape[0]):
-        h = intersect_one(data, i, ro, rd, best_t)
-        if h.t < best_t:  # NaN never passes
-            best_t = h.t
-            best_i = i
-            best_local = h
-    if best_i >= 0:
-        n = normal_to_world_safe(data.normal_to_world[best_i], best_local.normal, wp.vec3(0.0, 0.0, 1.0))
-        best.t = best_t
-        best.normal = n
-        best.geo_normal = n
-        best.uv = canonical_uv(data.kind[best_i], best_local.point, best_local.normal, data.params[best_i])
-        best.material = data.material[best_i]
-    return best
+@wp.struct
+class ShapeBest:
+    """The running nearest hit of the shape loops: t, the shape's index and kind, and its local hit."""
+
+    t: float
+    index: int
+    kind: int
+    local: LocalHit
 
 
-@wp.func
-def occluded_shapes(data: ShapesData, ro: wp.vec3, rd: wp.vec3, t_max: float) -> bool:
-    """True if any shape is hit with 0 < t < t_max (stops at the first one found)."""
-    for i in range(data.kind.shape[0]):
-        h = intersect_one(data, i, ro, rd, t_max)
-        if h.t < t_max:
-            return True
-    return False
+# The specialized loops are chains of closures, one link per kind the scene has, each capturing its kind id
+# and solver directly: Warp hashes captured ints and funcs into the kernel's cache key. (A ``wp.static`` of
+# an unrolled loop's variable, the obvious alternative, is left out of that key in Warp 1.19, so scenes
+# with different kinds would share a cached kernel.)
+
+
+@functools.cache
+def _nearest_chain(kinds: tuple[int, ...]):
+    """``nearest(data, ro, rd, best) -> ShapeBest`` over the shapes of these kinds."""
+    if not kinds:
+
+        @wp.func
+        def nearest_none(data: ShapesData, ro: wp.vec3, rd: wp.vec3, best: ShapeBest) -> ShapeBest:
+            return best
+
+        return nearest_none
+    kind = kinds[0]
+    intersect_one = _intersect_one_for(kind)
+    rest = _nearest_chain(kinds[1:])
+
+    @wp.func
+    def nearest(data: ShapesData, ro: wp.vec3, rd: wp.vec3, best: ShapeBest) -> ShapeBest:
+        for i in range(data.kind_start[kind], data.kind_start[kind + 1]):
+            h = intersect_one(data, i, ro, rd, best.t)
+            if h.t < best.t:  # NaN never passes
+                best.t = h.t
+                best.index = i
+                best.kind = kind
+                best.local = h
+        return rest(data, ro, rd, best)
+
+    return nearest
+
+
+@functools.cache
+def _occluded_chain(kinds: tuple[int, ...]):
+    """``occluded(data, ro, rd, t_max) -> bool`` over the shapes of these kinds."""
+    if not kinds:
+
+        @wp.func
+        def occluded_none(data: ShapesData, ro: wp.vec3, rd: wp.vec3, t_max: float) -> bool:
+            return False
+
+        return occluded_none
+    kind = kinds[0]
+    intersect_one = _intersect_one_for(kind)
+    rest = _occluded_chain(kinds[1:])
+
+    @wp.func
+    def occluded(data: ShapesData, ro: wp.vec3, rd: wp.vec3, t_max: float) -> bool:
+        for i in range(data.kind_start[kind], data.kind_start[kind + 1]):
+            h = intersect_one(data, i, ro, rd, t_max)
+            if h.t < t_max:
+                return True
+        return rest(data, ro, rd, t_max)
+
+    return occluded
+
+
+@functools.cache
+def _uv_chain(kinds: tuple[int, ...]):
+    """``uv(best, params) -> vec2``: the texture coordinates of the best hit, by its kind."""
+    if not kinds:
+
+        @wp.func
+        def uv_none(best: ShapeBest, prm: wp.vec4) -> wp.vec2:
+            return wp.vec2(0.0, 0.0)
+
+        return uv_none
+    kind = kinds[0]
+    uv_of_kind = UV_FUNCS[kind]
+    rest = _uv_chain(kinds[1:])
+
+    @wp.func
+    def uv(best: ShapeBest, prm: wp.vec4) -> wp.vec2:
+        if best.kind == kind:
+            return uv_of_kind(best.local.point, best.local.normal, prm)
+        return rest(best, prm)
+
+    return uv
+
+
+@functools.cache
+def make_shape_funcs(kinds: tuple[int, ...] = ALL_KINDS, with_uv: bool = True):
+    """``(intersect, occluded)`` funcs for scenes whose shapes are of these kind ids only.
+
+    Each kind's loop runs over its slice of the kind-sorted arrays with its own solver compiled in (no
+    per-shape dispatch); ``with_uv=False`` leaves out the texture coordinates (atan2/asin per hit) for
+    scenes without textures. ``intersect(data, ro, rd, t_max) -> Hit`` is the nearest hit with
+    0 < t < t_max (miss() otherwise); ``occluded(data, ro, rd, t_max) -> bool`` stops at the first.
+    """
+    kinds = tuple(sorted(set(kinds)))
+    nearest = _nearest_chain(kinds)
+    uv = _uv_chain(kinds if with_uv else ())
+
+    @wp.func
+    def intersect(data: ShapesData, ro: wp.vec3, rd: wp.vec3, t_max: float) -> Hit:
+        start = ShapeBest()
+        start.t = t_max
+        start.index = -1
+        start.kind = -1
+        start.local = no_hit(t_max)
+        best = nearest(data, ro, rd, start)
+        hit = miss()
+        if best.index >= 0:
+            i = best.index
+            n = normal_to_world_safe(data.normal_to_world[i], best.local.normal, wp.vec3(0.0, 0.0, 1.0))
+            hit.t = best.t
+            hit.normal = n
+            hit.geo_normal = n
+            hit.uv = uv(best, data.params[i])
+            hit.material = data.material[i]
+        return hit
+
+    return intersect, _occluded_chain(kinds)
+
+
+# Every kind, with texture coordinates: for tests and tools that take any ShapesData.
+intersect_shapes, occluded_shapes = make_shape_funcs()

@@ -17,7 +17,7 @@ import warp as wp
 
 from ..geometry.hit import T_MISS, Hit, miss, offset_origin
 from ..geometry.meshes import MeshesData
-from ..geometry.shapes import ShapesData, intersect_shapes, occluded_shapes
+from ..geometry.shapes import ShapesData, make_shape_funcs
 from ..lights.envmap import EnvData, EnvSample, env_eval, env_radiance, env_sample
 from ..materials.bsdf import bsdf_eval_pdf, bsdf_has_smooth_lobe, bsdf_sample
 from ..materials.preview_surface import MaterialRecord
@@ -45,7 +45,7 @@ class Features:
     """What the scene contains; one compiled kernel per distinct value (with the identity of the mesh and
     SDF funcs, which their modules already specialize and cache)."""
 
-    has_shapes: bool
+    shape_kinds: tuple[int, ...]  # kind ids of the implicit shapes (warp_ibl.geometry.shapes), () without any
     has_textures: bool
     sdf_key: str | None  # topology key of the generated SDF code, None without SDF solids
     strategy: str = "mis"  # "mis": NEE + BSDF sampling, power heuristic; "nee": NEE only; "bsdf": BSDF only
@@ -168,7 +168,8 @@ def _build_trace_kernel(features: Features, mesh_funcs, sdf_geometry):
     # light after non-delta bounces and escaped BSDF rays only count after delta bounces (or the camera).
     env_importance = features.env_sampling == "importance"
     low_discrepancy = features.sampler == "lowdiscrepancy"
-    has_shapes = features.has_shapes
+    has_shapes = bool(features.shape_kinds)
+    intersect_shapes, occluded_shapes = make_shape_funcs(features.shape_kinds or (0,), features.has_textures)
     has_meshes = mesh_funcs is not None
     has_sdf = sdf_geometry is not None
     if has_meshes:

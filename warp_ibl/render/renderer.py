@@ -97,7 +97,7 @@ class PreparedScene:
 
     def __init__(self, scene: Scene, device: str = "cpu"):
         from ..geometry.meshes import MeshesData, build_meshes
-        from ..geometry.shapes import ShapesData, upload_shapes
+        from ..geometry.shapes import ShapesData, shape_kinds, upload_shapes
         from ..lights.default_env import make_default_environment
         from ..lights.envmap import build_env_tables, upload_env
         from ..materials.preview_surface import build_material_array
@@ -135,7 +135,7 @@ class PreparedScene:
         boxes = [g.bounds for g in (mesh_geometry, sdf_geometry) if g is not None]
         self.camera = scene.camera or default_camera(scene, boxes)
         self.features = Features(
-            has_shapes=bool(scene.shapes),
+            shape_kinds=shape_kinds(scene.shapes),
             has_textures=bool(scene.textures),
             sdf_key=sdf_geometry.key if sdf_geometry else None,
         )
