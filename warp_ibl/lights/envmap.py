@@ -19,11 +19,12 @@ terms this is ``p_omega = p_uv / (2 pi^2 sin theta)`` with p_uv the density of t
 unit square; the seed's "multiply by sin theta, divide by 4 pi r^2" is wrong (see NOTES.md). Pole rows
 have Omega_i > 0, so nothing divides by sin(theta) -> 0.
 
-CDFs are built on the host in float64 and uploaded as float32. The per-texel pdf table is computed
-from the *rounded* float32 CDFs, so it is the probability the device sampler really has of choosing
-each texel (a texel whose bin rounds to zero width gets pdf 0 and is never chosen: MIS then leaves
-it to BSDF sampling, without bias). Bins are inverted with "largest i with cdf[i] <= u", so a
-zero-width bin is never chosen. An all-black map falls back to weights sin(theta_c), which makes the
+CDFs are built on the host in float64 and uploaded as float32. The pdf is computed from the *rounded*
+float32 CDFs (on the device from their differences, on the host as the ``pdf`` table in float64), so it
+is the probability the device sampler really has of choosing each texel (a texel whose bin rounds to
+zero width gets pdf 0 and is never chosen: MIS then leaves it to BSDF sampling, without bias). Bins are
+inverted with "largest i with cdf[i] <= u", so a zero-width bin is never chosen. An all-black map falls
+back to weights sin(theta_c), which makes the
 pdf 1 / (4 pi) everywhere.
 """
 
@@ -226,13 +227,18 @@ def build_env_tables(env: Environment) -> EnvTables:
 
 @wp.struct
 class EnvData:
-    """Device copy of ``EnvTables`` (see there). CDFs are flattened: row i of the conditional CDF
-    starts at ``i * (width + 1)``."""
+    """Device copy of ``EnvTables`` (see there), laid out for few cache misses per query.
 
-    texels: wp.array2d(dtype=wp.vec4)  # (radiance r, g, b, solid-angle pdf): one load per lookup
+    ``texels[i, j]`` = (radiance r, g, b, conditional_cdf[i, j]) for j < width, and (0, 0, 0, 1) at
+    j = width: radiance and the CDF a sample searches share cache lines, so ``env_sample`` touches the
+    guide and one or two lines of texels. The solid-angle pdf is not stored: it is computed from the CDFs,
+    ``(marginal[i + 1] - marginal[i]) (cdf[i, j + 1] - cdf[i, j]) / row_solid_angle[i]``, which is exactly
+    the probability the sampler has (the same formula in ``env_sample`` and ``env_eval``)."""
+
+    texels: wp.array2d(dtype=wp.vec4)  # (height, width + 1)
     marginal_cdf: wp.array(dtype=float)
-    conditional_cdf: wp.array(dtype=float)
     cos_edges: wp.array(dtype=float)
+    row_solid_angle: wp.array(dtype=float)  # solid angle of one texel of row i
     marginal_guide: wp.array(dtype=wp.int32)
     conditional_guide: wp.array(dtype=wp.int32)
     width: int
@@ -253,15 +259,18 @@ class EnvSample:
 def upload_env(tables: EnvTables, device=None) -> EnvData:
     """Copy the tables to ``device`` (None: Warp's default device)."""
     d = EnvData()
-    texels = np.concatenate([tables.radiance, tables.pdf[..., None]], axis=2).astype(np.float32)
-    d.texels = wp.array(np.ascontiguousarray(texels), dtype=wp.vec4, device=device)
+    h, w = tables.height, tables.width
+    texels = np.zeros((h, w + 1, 4), dtype=np.float32)
+    texels[:, :w, :3] = tables.radiance
+    texels[:, :, 3] = tables.conditional_cdf
+    d.texels = wp.array(texels, dtype=wp.vec4, device=device)
     d.marginal_cdf = wp.array(tables.marginal_cdf, dtype=float, device=device)
-    d.conditional_cdf = wp.array(tables.conditional_cdf.ravel(), dtype=float, device=device)
     d.cos_edges = wp.array(tables.cos_edges, dtype=float, device=device)
+    d.row_solid_angle = wp.array(tables.texel_solid_angle.astype(np.float32), dtype=float, device=device)
     d.marginal_guide = wp.array(tables.marginal_guide, dtype=wp.int32, device=device)
     d.conditional_guide = wp.array(tables.conditional_guide.ravel(), dtype=wp.int32, device=device)
-    d.width = tables.width
-    d.height = tables.height
+    d.width = w
+    d.height = h
     r = tables.world_from_dome.astype(np.float32)
     d.world_from_dome = wp.mat33(*r.ravel().tolist())
     d.dome_from_world = wp.mat33(*r.T.ravel().tolist())
@@ -269,22 +278,47 @@ def upload_env(tables: EnvTables, device=None) -> EnvData:
 
 
 @wp.func
-def _find_bin(cdf: wp.array(dtype=float), guide: wp.array(dtype=wp.int32), offset: int, n: int, u: float) -> int:
-    """Largest i in [0, n) with cdf[offset + i] <= u (cdf[offset] = 0 <= u): zero-width bins are skipped.
+def _find_marginal_bin(env: EnvData, u: float) -> int:
+    """Largest row i with marginal_cdf[i] <= u (marginal_cdf[0] = 0 <= u): zero-width bins are skipped.
 
-    The guide table (same row layout as the CDF) brackets the answer; the bracket is widened by one
-    slot on each side so float32 rounding of u * n can never put the answer outside it.
+    The guide table brackets the answer; the bracket is widened by one slot on each side so float32
+    rounding of u * n can never put the answer outside it.
     """
+    n = env.height
     k = wp.clamp(int(u * float(n)), 0, n - 1)
-    lo = guide[offset + wp.max(k - 1, 0)]
-    hi = guide[offset + wp.min(k + 2, n)]
+    lo = env.marginal_guide[wp.max(k - 1, 0)]
+    hi = env.marginal_guide[wp.min(k + 2, n)]
     while lo < hi:
         mid = (lo + hi + 1) // 2
-        if cdf[offset + mid] <= u:
+        if env.marginal_cdf[mid] <= u:
             lo = mid
         else:
             hi = mid - 1
     return lo
+
+
+@wp.func
+def _find_column_bin(env: EnvData, i: int, u: float) -> int:
+    """Largest column j with cdf[i, j] <= u, searched in row i of the texels (see _find_marginal_bin)."""
+    n = env.width
+    row = i * (n + 1)
+    k = wp.clamp(int(u * float(n)), 0, n - 1)
+    lo = env.conditional_guide[row + wp.max(k - 1, 0)]
+    hi = env.conditional_guide[row + wp.min(k + 2, n)]
+    while lo < hi:
+        mid = (lo + hi + 1) // 2
+        if env.texels[i, mid][3] <= u:
+            lo = mid
+        else:
+            hi = mid - 1
+    return lo
+
+
+@wp.func
+def _texel_pdf(env: EnvData, i: int, c0: float, c1: float) -> float:
+    """Solid-angle pdf of texel (i, j) whose conditional CDF runs from c0 to c1 (see EnvData)."""
+    p_row = env.marginal_cdf[i + 1] - env.marginal_cdf[i]
+    return p_row * (c1 - c0) / env.row_solid_angle[i]
 
 
 @wp.func
@@ -315,22 +349,22 @@ def env_radiance(env: EnvData, d: wp.vec3) -> wp.vec3:
 
 
 @wp.func
-def env_pdf(env: EnvData, d: wp.vec3) -> float:
-    """Solid-angle pdf of ``env_sample`` producing world direction d."""
+def env_eval(env: EnvData, d: wp.vec3) -> EnvSample:
+    """Radiance and pdf for direction d from one texel lookup (for a ray that escaped: MIS needs both)."""
     ij = env_texel(env, d)
-    return env.texels[ij[0], ij[1]][3]
+    i = ij[0]
+    t = env.texels[i, ij[1]]
+    s = EnvSample()
+    s.direction = d
+    s.radiance = wp.vec3(t[0], t[1], t[2])
+    s.pdf = _texel_pdf(env, i, t[3], env.texels[i, ij[1] + 1][3])
+    return s
 
 
 @wp.func
-def env_eval(env: EnvData, d: wp.vec3) -> EnvSample:
-    """Radiance and pdf for direction d with one texel lookup (for a ray that escaped: MIS needs both)."""
-    ij = env_texel(env, d)
-    s = EnvSample()
-    s.direction = d
-    t = env.texels[ij[0], ij[1]]
-    s.radiance = wp.vec3(t[0], t[1], t[2])
-    s.pdf = t[3]
-    return s
+def env_pdf(env: EnvData, d: wp.vec3) -> float:
+    """Solid-angle pdf of ``env_sample`` producing world direction d."""
+    return env_eval(env, d).pdf
 
 
 @wp.func
@@ -342,21 +376,20 @@ def env_sample(env: EnvData, u: wp.vec2) -> EnvSample:
     give for the direction, except for float rounding exactly on a texel edge).
     """
     w = env.width
-    h = env.height
     ux = wp.clamp(u[0], 0.0, U_MAX)
     uy = wp.clamp(u[1], 0.0, U_MAX)
 
-    i = _find_bin(env.marginal_cdf, env.marginal_guide, 0, h, ux)
+    i = _find_marginal_bin(env, ux)
     c0 = env.marginal_cdf[i]
     c1 = env.marginal_cdf[i + 1]
     tv = float(0.5)
     if c1 > c0:
         tv = wp.clamp((ux - c0) / (c1 - c0), 0.0, 1.0)
 
-    row = i * (w + 1)
-    j = _find_bin(env.conditional_cdf, env.conditional_guide, row, w, uy)
-    d0 = env.conditional_cdf[row + j]
-    d1 = env.conditional_cdf[row + j + 1]
+    j = _find_column_bin(env, i, uy)
+    t = env.texels[i, j]
+    d0 = t[3]
+    d1 = env.texels[i, j + 1][3]
     tu = float(0.5)
     if d1 > d0:
         tu = wp.clamp((uy - d0) / (d1 - d0), 0.0, 1.0)
@@ -370,9 +403,8 @@ def env_sample(env: EnvData, u: wp.vec2) -> EnvSample:
 
     s = EnvSample()
     s.direction = env.world_from_dome * local
-    t = env.texels[i, j]
     s.radiance = wp.vec3(t[0], t[1], t[2])
-    s.pdf = t[3]
+    s.pdf = _texel_pdf(env, i, d0, d1)
     return s
 
 
