@@ -554,7 +554,7 @@ def test_secondary_rays_do_not_self_intersect(far):
 def test_specialized_funcs_match_the_generic_ones_and_never_share_a_kernel():
     """The per-scene funcs (only the kinds present, no uv) give the generic funcs' hits, and scenes with
     different kinds get different compiled kernels (a shared cached kernel would test the wrong kinds)."""
-    from warp_ibl.geometry.shapes import KIND_IDS, make_shape_funcs, shape_kinds
+    from warp_ibl.geometry.shapes import AXIS_RECT, KIND_IDS, make_shape_funcs, shape_kinds
     from warp_ibl.render.camera import camera_from_fov
     from warp_ibl.render.renderer import PreparedScene, coverage_mask
     from warp_ibl.scene.description import Scene
@@ -565,7 +565,7 @@ def test_specialized_funcs_match_the_generic_ones_and_never_share_a_kernel():
     for k in range(2):
         shapes.append(Shape("sphere", radius=0.5, material=k, world_from_object=random_transform(rng, offset=1.5)))
     shapes.append(Shape("cube", size=1.0, world_from_object=np.diag([0.0, 1.0, 1.0, 1.0])))
-    assert shape_kinds(shapes) == (KIND_IDS["sphere"], KIND_IDS["plane"])
+    assert shape_kinds(shapes) == (KIND_IDS["sphere"], AXIS_RECT)
     intersect, occluded = make_shape_funcs(shape_kinds(shapes), False)
 
     @wp.kernel(enable_backward=False)
@@ -607,3 +607,77 @@ def test_specialized_funcs_match_the_generic_ones_and_never_share_a_kernel():
         kernels.add(PreparedScene(scene).kernels()[0].module.name)
         assert coverage_mask(scene, 16, 16)[8, 8], kind  # each hits its own shape in the image centre
     assert len(kernels) == 3
+
+
+def axis_permuting_transform(rng, scale_range=(0.4, 2.5)) -> np.ndarray:
+    """Translation @ a random signed permutation of the axes (a 90-degree rotation or a mirror) @ scale."""
+    perm = np.eye(3)[rng.permutation(3)] * rng.choice([-1.0, 1.0], size=3)[:, None]
+    m = np.eye(4)
+    m[:3, :3] = perm @ np.diag(rng.uniform(*scale_range, size=3) * rng.choice([-1.0, 1.0], size=3))
+    m[:3, 3] = rng.uniform(-3.0, 3.0, size=3)
+    return m
+
+
+def canonical_uv_np(shape: Shape, p: np.ndarray) -> np.ndarray:
+    """The canonical-frame uv of world points p (sphere: azimuth about +y from +z, latitude; plane: planar)."""
+    from warp_ibl.geometry.shapes import _world_from_canonical
+
+    m = _world_from_canonical(shape)
+    q = (np.linalg.inv(m) @ np.c_[p, np.ones(len(p))].T).T[:, :3]
+    if shape.kind == "sphere":
+        r = np.linalg.norm(q, axis=1)
+        return np.c_[0.5 + np.arctan2(q[:, 0], q[:, 2]) / (2 * np.pi), 0.5 + np.arcsin(q[:, 1] / r) / np.pi]
+    return np.c_[0.5 + 0.5 * q[:, 0] / (0.5 * shape.width), 0.5 + 0.5 * q[:, 1] / (0.5 * shape.length)]
+
+
+@pytest.mark.parametrize("case", ["round-sphere", "round-sphere-mirrored", "rect-X", "rect-Y", "rect-Z"])
+def test_world_space_solvers_match_reference(case):
+    """Spheres under similarity transforms and planes under axis-permuting ones get the world-space solvers
+    (no canonical transform); they must agree with the reference like the canonical ones, uv included."""
+    from warp_ibl.geometry.shapes import AXIS_RECT, ROUND_SPHERE, shape_kinds
+
+    rng = np.random.default_rng(zlib.crc32(case.encode()) + SEED_OFFSET)
+    for _ in range(3):
+        if case.startswith("round-sphere"):
+            m = random_transform(rng, mirror=case.endswith("mirrored"))
+            scale = rng.uniform(0.3, 3.0)
+            m[:3, :3] = Rotation.random(random_state=rng).as_matrix() * scale * (-1.0 if "mirror" in case else 1.0)
+            shape, kind = Shape("sphere", radius=0.9, world_from_object=m), ROUND_SPHERE
+        else:
+            m = axis_permuting_transform(rng)
+            shape, kind = Shape("plane", width=2.6, length=1.1, axis=case[-1], world_from_object=m), AXIS_RECT
+        assert shape_kinds([shape]) == (kind,)
+        lo, hi = shapes_bounds([shape])
+        ro, rd = rays_at(rng, lo, hi, 600)
+        got = trace([shape], ro, rd)
+        check_against_reference(shape, ro, rd, got)
+        hit = got["t"] < T_INF
+        p = ro[hit] + got["t"][hit, None] * rd[hit]
+        want = canonical_uv_np(shape, p)
+        if shape.kind == "sphere":  # the azimuth wraps at the seam
+            du = np.abs(got["uv"][hit, 0] - want[:, 0])
+            np.testing.assert_array_less(np.minimum(du, 1.0 - du), 1e-4)
+            np.testing.assert_allclose(got["uv"][hit, 1], want[:, 1], atol=1e-4)
+        else:
+            np.testing.assert_allclose(got["uv"][hit], want, atol=1e-4)
+        # the plane's normal is its canonical +z mapped to the world (outward under mirroring), as before
+        if shape.kind == "plane":
+            from warp_ibl.geometry.shapes import _world_from_canonical
+
+            n_world = np.linalg.inv(_world_from_canonical(shape)[:3, :3]).T @ [0.0, 0.0, 1.0]
+            n_world /= np.linalg.norm(n_world)
+            np.testing.assert_allclose(got["n"][hit], np.tile(n_world, (hit.sum(), 1)), atol=1e-6)
+
+
+def test_nearly_axis_aligned_plane_keeps_the_general_solver():
+    """A plane tilted by a hair more than the tolerance is not an axis rectangle (and still hits right)."""
+    from warp_ibl.geometry.shapes import KIND_IDS, shape_kinds
+
+    m = np.eye(4)
+    m[:3, :3] = Rotation.from_euler("x", 1e-4, degrees=True).as_matrix()
+    shape = Shape("plane", width=2.0, length=2.0, axis="Y", world_from_object=m)
+    assert shape_kinds([shape]) == (KIND_IDS["plane"],)
+    rng = np.random.default_rng(3)
+    lo, hi = shapes_bounds([shape])
+    ro, rd = rays_at(rng, lo, hi, 300)
+    check_against_reference(shape, ro, rd, trace([shape], ro, rd))

@@ -41,6 +41,14 @@ CAPSULE = wp.constant(4)
 PLANE = wp.constant(5)
 
 KIND_IDS = {"sphere": 0, "cube": 1, "cylinder": 2, "cone": 3, "capsule": 4, "plane": 5}
+# Solver kinds beyond the USD ones, picked at upload for the common cases, solved in world space without the
+# canonical transform: a sphere under a similarity transform (translate, rotate, uniform scale) and a plane
+# whose canonical axes map onto world axes (an axis-aligned rectangle, the usual floor).
+ROUND_SPHERE = 6
+AXIS_RECT = 7
+SOLVER_KINDS = 8
+# Entries this small (relative to the largest) count as zero when recognizing those transforms.
+_AXIS_TOL = 1.0e-7
 
 # Columns are the images of the canonical x, y, z axes in the shape's USD object frame (proper rotations).
 # Spine shapes: canonical z -> the USD axis. Plane: canonical x -> width axis, y -> length axis, z -> normal
@@ -71,7 +79,8 @@ class ShapesData:
     ``bounding_radius`` rejects rays that miss a shape before its transform; ``normal_to_world`` is the
     inverse transpose of the upper 3x3 of world_from_local (canonical normal -> world normal, unnormalized).
     ``params`` per kind: sphere (r), cube (half size), cylinder/cone/capsule (r, half height), plane
-    (half width, half length).
+    (half width, half length); round sphere (world radius; ``normal_to_world`` is the identity), axis
+    rectangle (world half width, half length, and the world axes of width and length as floats).
     """
 
     center: wp.array(dtype=wp.vec3)
@@ -80,7 +89,7 @@ class ShapesData:
     normal_to_world: wp.array(dtype=wp.mat33)
     params: wp.array(dtype=wp.vec4)
     material: wp.array(dtype=wp.int32)
-    kind_start: wp.array(dtype=wp.int32)  # shapes are sorted by kind: those of kind k are kind_start[k:k+2]
+    kind_start: wp.array(dtype=wp.int32)  # sorted by solver kind: those of kind k are kind_start[k:k+2]
 
 
 # ----------------------------------------------------------------------------------------------- host side
@@ -166,39 +175,72 @@ def shapes_bounds(shapes: list[Shape]) -> tuple[np.ndarray, np.ndarray]:
     return lo, hi
 
 
-def _renderable(shapes: list[Shape]) -> list[tuple[Shape, np.ndarray]]:
-    """(shape, world_from_canonical) of the shapes that are drawn (a singular transform has no area),
-    sorted by kind id (stably) as ``ShapesData`` stores them."""
+def _axis_of(column: np.ndarray) -> int | None:
+    """The world axis a column of a linear map points along, or None if it is not axis-aligned."""
+    k = int(np.argmax(np.abs(column)))
+    others = np.delete(np.abs(column), k)
+    return k if np.all(others <= _AXIS_TOL * abs(column[k])) else None
+
+
+def _solver_kind(shape: Shape, m: np.ndarray) -> int:
+    """The solver a shape gets: ROUND_SPHERE / AXIS_RECT where the transform allows, else its USD kind."""
+    a = m[:3, :3]
+    if shape.kind == "sphere":
+        gram = a.T @ a
+        s2 = np.trace(gram) / 3.0
+        if np.all(np.abs(gram - s2 * np.eye(3)) <= 1.0e-6 * s2):
+            return ROUND_SPHERE
+    if shape.kind == "plane":
+        axes = [_axis_of(a[:, c]) for c in range(3)]
+        if None not in axes and len(set(axes)) == 3:
+            return AXIS_RECT
+    return KIND_IDS[shape.kind]
+
+
+def _renderable(shapes: list[Shape]) -> list[tuple[Shape, np.ndarray, int]]:
+    """(shape, world_from_canonical, solver kind) of the shapes that are drawn (a singular transform has no
+    area), sorted by solver kind (stably) as ``ShapesData`` stores them."""
     out = []
     for s in shapes:
         if s.kind not in KIND_IDS:
             raise ValueError(f"shape {s.name!r}: unknown kind {s.kind!r} (expected one of {sorted(KIND_IDS)})")
         m = _world_from_canonical(s)
         if _invertible(m):
-            out.append((s, m))
-    return sorted(out, key=lambda sm: KIND_IDS[sm[0].kind])
+            out.append((s, m, _solver_kind(s, m)))
+    return sorted(out, key=lambda smk: smk[2])
 
 
 def shape_kinds(shapes: list[Shape]) -> tuple[int, ...]:
-    """The kind ids drawn in this scene, ascending: the specialization key of ``make_shape_funcs``."""
-    return tuple(sorted({KIND_IDS[s.kind] for s, _ in _renderable(shapes)}))
+    """The solver kinds drawn in this scene, ascending: the specialization key of ``make_shape_funcs``."""
+    return tuple(sorted({k for _, _, k in _renderable(shapes)}))
 
 
 def upload_shapes(shapes: list[Shape], device=None) -> ShapesData:
-    """Pack shapes into a ShapesData on ``device``, sorted by kind. Shapes with singular transforms are left out."""
+    """Pack shapes into a ShapesData on ``device``, sorted by solver kind. Shapes with singular transforms are
+    left out."""
     kinds, centers, linears, radii, n_t_w, params, mats = [], [], [], [], [], [], []
-    for s, m in _renderable(shapes):
+    for s, m, kind in _renderable(shapes):
         inv = np.linalg.inv(m)
         prm = _params(s)
         lo, hi = _canonical_bounds(s.kind, prm)
         corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
         offsets = corners @ m[:3, :3].T  # box corners relative to the centre, in world units
-        kinds.append(KIND_IDS[s.kind])
+        a = m[:3, :3]
+        normal_map = inv[:3, :3].T  # (A^-1)^T: canonical normal -> world normal
+        if kind == ROUND_SPHERE:
+            prm = (prm[0] * float(np.sqrt(np.trace(a.T @ a) / 3.0)), 0.0, 0.0, 0.0)  # world radius
+            normal_map = np.eye(3)  # its hits carry world normals
+        elif kind == AXIS_RECT:
+            # world half extents along the width and length axes, then those axes' indices (the normal's
+            # axis is the third one)
+            ax_w, ax_l = _axis_of(a[:, 0]), _axis_of(a[:, 1])
+            prm = (prm[0] * abs(a[ax_w, 0]), prm[1] * abs(a[ax_l, 1]), float(ax_w), float(ax_l))
+        kinds.append(kind)
         centers.append(m[:3, 3])
         linears.append(inv[:3, :3])
         # Padded so float32 rounding never rejects a true hit.
         radii.append(float(np.linalg.norm(offsets, axis=1).max()) * (1.0 + 1e-4) + 1e-6)
-        n_t_w.append(inv[:3, :3].T)  # (A^-1)^T: canonical normal -> world normal
+        n_t_w.append(normal_map)
         params.append(prm)
         mats.append(int(s.material))
     n = len(kinds)
@@ -213,7 +255,7 @@ def upload_shapes(shapes: list[Shape], device=None) -> ShapesData:
     data.normal_to_world = device_array(n_t_w, wp.mat33, (3, 3))
     data.params = device_array(params, wp.vec4, (4,))
     data.material = device_array(mats, wp.int32, (), np.int32)
-    starts = np.searchsorted(np.array(kinds, dtype=np.int64), np.arange(len(KIND_IDS) + 1), side="left")
+    starts = np.searchsorted(np.array(kinds, dtype=np.int64), np.arange(SOLVER_KINDS + 1), side="left")
     data.kind_start = wp.array(starts.astype(np.int32), dtype=wp.int32, device=device)
     return data
 
@@ -487,15 +529,85 @@ def capsule_uv(p: wp.vec3, n: wp.vec3, prm: wp.vec4) -> wp.vec2:
     return wp.vec2(azimuth_u(p[0], p[1]), 0.5 + p[2] * 0.5 / wp.max(prm[1] + prm[0], 1.0e-30))
 
 
-# Per kind id: the canonical-frame solver and the texture coordinates of its hits.
+@wp.func
+def round_sphere_uv(p_world: wp.vec3, lin: wp.mat33, prm: wp.vec4) -> wp.vec2:
+    """A round sphere's hit point is a world offset from its centre: the canonical point is lin times it."""
+    return sphere_uv(lin * p_world, wp.vec3(0.0), prm)
+
+
+@wp.func
+def axis_rect_uv(p_world: wp.vec3, lin: wp.mat33, prm: wp.vec4) -> wp.vec2:
+    """The canonical plane uv, 0.5 + 0.5 p_canonical / half extent, from the world offset: on an axis-aligned
+    map that is the offset along the width (length) axis over the world half extent, signed like lin."""
+    a_w = int(prm[2])
+    a_l = int(prm[3])
+    u = 0.5 + 0.5 * wp.sign(lin[0, a_w]) * p_world[a_w] / wp.max(prm[0], 1.0e-30)
+    v = 0.5 + 0.5 * wp.sign(lin[1, a_l]) * p_world[a_l] / wp.max(prm[1], 1.0e-30)
+    return wp.vec2(u, v)
+
+
+# Per USD kind id: the canonical-frame solver and the texture coordinates of its hits.
 SOLVERS = (intersect_sphere, intersect_cube, intersect_cylinder, intersect_cone, intersect_capsule, intersect_plane)
 UV_FUNCS = (sphere_uv, cube_uv, capped_uv, capped_uv, capsule_uv, plane_uv)
-ALL_KINDS = tuple(range(len(KIND_IDS)))
+ALL_KINDS = tuple(range(SOLVER_KINDS))
+
+
+@wp.func
+def round_sphere_one(data: ShapesData, i: int, ro: wp.vec3, rd: wp.vec3, t_max: float) -> LocalHit:
+    """A sphere under a similarity transform, in world space (radius params[0] about center): the roots
+    come from the ray's closest approach to the centre, which stays precise for grazing rays; from over
+    1e3 radii away that approach is computed in float64. The hit carries the world offset and normal."""
+    h = no_hit(T_MISS)
+    r = data.params[i][0]
+    oc = ro - data.center[i]
+    rr = wp.max(wp.dot(rd, rd), _TINY)
+    t_c = -wp.dot(oc, rd) / rr
+    closest = oc + t_c * rd
+    if wp.dot(oc, oc) > 1.0e6 * r * r:
+        oc64 = wp.vec3d(ro) - wp.vec3d(data.center[i])
+        rd64 = wp.vec3d(rd)
+        t_c64 = -wp.dot(oc64, rd64) / wp.float64(rr)
+        closest = wp.vec3(oc64 + t_c64 * rd64)
+        t_c = float(t_c64)
+    disc = r * r - wp.dot(closest, closest)
+    if disc >= 0.0:
+        half = wp.sqrt(disc / rr)
+        t = t_c - half
+        if not (t > 0.0 and t < t_max):
+            t = t_c + half  # the near root is behind the origin (or beyond t_max): the origin is inside
+        if t > 0.0 and t < t_max:
+            p = oc + t * rd
+            h = local_hit(t, p, p)
+    return h
+
+
+@wp.func
+def axis_rect_one(data: ShapesData, i: int, ro: wp.vec3, rd: wp.vec3, t_max: float) -> LocalHit:
+    """An axis-aligned rectangle: the plane x[a] = center[a] with half extents params[0] (along axis
+    params[2]) and params[1] (along axis params[3]); a is the remaining axis. Hit from both sides; the
+    normal is the canonical +z (normal_to_world maps it), the point the world offset from the centre."""
+    h = no_hit(T_MISS)
+    prm = data.params[i]
+    a_w = int(prm[2])
+    a_l = int(prm[3])
+    a = 3 - a_w - a_l
+    if rd[a] != 0.0:
+        oc = ro - data.center[i]
+        t = -oc[a] / rd[a]
+        if t > 0.0 and t < t_max:
+            p = oc + t * rd
+            if wp.abs(p[a_w]) <= prm[0] and wp.abs(p[a_l]) <= prm[1]:
+                h = local_hit(t, wp.vec3(0.0, 0.0, 1.0), p)
+    return h
 
 
 @functools.cache
 def _intersect_one_for(kind: int):
-    """``intersect_one(data, i, ro, rd, t_max)`` for shapes of one kind (its solver compiled in)."""
+    """``intersect_one(data, i, ro, rd, t_max)`` for shapes of one solver kind (its solver compiled in)."""
+    if kind == ROUND_SPHERE:
+        return round_sphere_one
+    if kind == AXIS_RECT:
+        return axis_rect_one
     solve = SOLVERS[kind]
 
     @wp.func
@@ -637,23 +749,33 @@ def _occluded_chain(kinds: tuple[int, ...]):
 
 @functools.cache
 def _uv_chain(kinds: tuple[int, ...]):
-    """``uv(best, params) -> vec2``: the texture coordinates of the best hit, by its kind."""
+    """``uv(data, best) -> vec2``: the texture coordinates of the best hit, by its solver kind."""
     if not kinds:
 
         @wp.func
-        def uv_none(best: ShapeBest, prm: wp.vec4) -> wp.vec2:
+        def uv_none(data: ShapesData, best: ShapeBest) -> wp.vec2:
             return wp.vec2(0.0, 0.0)
 
         return uv_none
     kind = kinds[0]
-    uv_of_kind = UV_FUNCS[kind]
     rest = _uv_chain(kinds[1:])
+    if kind >= len(UV_FUNCS):
+        world_uv = round_sphere_uv if kind == ROUND_SPHERE else axis_rect_uv
+
+        @wp.func
+        def uv_world(data: ShapesData, best: ShapeBest) -> wp.vec2:
+            if best.kind == kind:
+                return world_uv(best.local.point, data.linear[best.index], data.params[best.index])
+            return rest(data, best)
+
+        return uv_world
+    uv_of_kind = UV_FUNCS[kind]
 
     @wp.func
-    def uv(best: ShapeBest, prm: wp.vec4) -> wp.vec2:
+    def uv(data: ShapesData, best: ShapeBest) -> wp.vec2:
         if best.kind == kind:
-            return uv_of_kind(best.local.point, best.local.normal, prm)
-        return rest(best, prm)
+            return uv_of_kind(best.local.point, best.local.normal, data.params[best.index])
+        return rest(data, best)
 
     return uv
 
@@ -686,7 +808,7 @@ def make_shape_funcs(kinds: tuple[int, ...] = ALL_KINDS, with_uv: bool = True):
             hit.t = best.t
             hit.normal = n
             hit.geo_normal = n
-            hit.uv = uv(best, data.params[i])
+            hit.uv = uv(data, best)
             hit.material = data.material[i]
         return hit
 
