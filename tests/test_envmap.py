@@ -365,6 +365,18 @@ def test_all_black_map_is_uniform():
     np.testing.assert_allclose(em.env_pdf_numpy(tables, d), 1.0 / (4 * np.pi), rtol=1e-5)
 
 
+def test_widest_supported_map_samples_its_last_column_and_wider_is_refused():
+    """The device guide table holds column indices in 16 bits: 65536 columns work, one more is an error."""
+    w = 65536
+    img = np.zeros((1, w, 3), dtype=np.float32)
+    img[0, -1] = 1.0  # all the light in the last column
+    dirs, _, pdf = em.sample_env(em.build_env_tables(Environment(image=img)), np.array([[0.3, 0.9], [0.7, 0.1]]))
+    u = (0.5 - np.arctan2(dirs[:, 0], dirs[:, 2]) / (2 * np.pi)) % 1.0
+    assert np.all(u >= (w - 1) / w - 1e-6) and np.all(pdf > 0)
+    with pytest.raises(ValueError, match="65536"):
+        em.upload_env(em.build_env_tables(Environment(image=np.ones((1, w + 1, 3), dtype=np.float32))), "cpu")
+
+
 def test_sanitizes_bad_texels():
     img = smooth_random_map(8, 16)
     img[0, 0] = np.nan

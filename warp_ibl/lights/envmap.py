@@ -240,7 +240,7 @@ class EnvData:
     cos_edges: wp.array(dtype=float)
     row_solid_angle: wp.array(dtype=float)  # solid angle of one texel of row i
     marginal_guide: wp.array(dtype=wp.int32)
-    conditional_guide: wp.array(dtype=wp.int32)
+    conditional_guide: wp.array(dtype=wp.uint16)  # 2 bytes a slot: the rows sampled most stay in L2
     width: int
     height: int
     world_from_dome: wp.mat33
@@ -268,7 +268,9 @@ def upload_env(tables: EnvTables, device=None) -> EnvData:
     d.cos_edges = wp.array(tables.cos_edges, dtype=float, device=device)
     d.row_solid_angle = wp.array(tables.texel_solid_angle.astype(np.float32), dtype=float, device=device)
     d.marginal_guide = wp.array(tables.marginal_guide, dtype=wp.int32, device=device)
-    d.conditional_guide = wp.array(tables.conditional_guide.ravel(), dtype=wp.int32, device=device)
+    if w > 65536:
+        raise ValueError(f"environment '{tables.name}': {w} columns; at most 65536 are supported")
+    d.conditional_guide = wp.array(tables.conditional_guide.ravel().astype(np.uint16), dtype=wp.uint16, device=device)
     d.width = w
     d.height = h
     r = tables.world_from_dome.astype(np.float32)
@@ -303,8 +305,8 @@ def _find_column_bin(env: EnvData, i: int, u: float) -> int:
     n = env.width
     row = i * (n + 1)
     k = wp.clamp(int(u * float(n)), 0, n - 1)
-    lo = env.conditional_guide[row + wp.max(k - 1, 0)]
-    hi = env.conditional_guide[row + wp.min(k + 2, n)]
+    lo = int(env.conditional_guide[row + wp.max(k - 1, 0)])
+    hi = int(env.conditional_guide[row + wp.min(k + 2, n)])
     while lo < hi:
         mid = (lo + hi + 1) // 2
         if env.texels[i, mid][3] <= u:
