@@ -17,7 +17,7 @@ import warp as wp
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from warp_ibl.geometry.shapes import KIND_IDS, ShapesData, make_shape_funcs, shape_kinds, upload_shapes  # noqa: E402
+from warp_ibl.geometry.shapes import AXIS_RECT, ROUND_SPHERE, ShapesData, make_shape_funcs, shape_kinds, upload_shapes  # noqa: E402
 from warp_ibl.lights.default_env import load_environment, make_default_environment  # noqa: E402
 from warp_ibl.lights.envmap import EnvData, build_env_tables, env_eval, env_sample, upload_env  # noqa: E402
 from warp_ibl.materials.bsdf import SurfaceParams, bsdf_eval_pdf, bsdf_sample, make_surface_params  # noqa: E402
@@ -83,8 +83,8 @@ def env_eval_body(env: EnvData, u: wp.vec3) -> wp.vec3:
     return e.radiance * e.pdf
 
 
-# The shape funcs the renderer compiles for race.usda: spheres and a plane, no texture coordinates.
-RACE_KINDS = (KIND_IDS["sphere"], KIND_IDS["plane"])
+# The shape funcs the renderer compiles for race.usda: round spheres and an axis-aligned rectangle, no uv.
+RACE_KINDS = (ROUND_SPHERE, AXIS_RECT)
 race_intersect, race_occluded = make_shape_funcs(RACE_KINDS, with_uv=False)
 
 
