@@ -1,0 +1,80 @@
+"""Paired A/B throughput: the working tree against a git revision, alternating in one process.
+
+    python scripts/bench_ab.py [--baseline REV] [--scene race.usda] [--pairs 20] [--spp 2] [--threads 1]
+
+These machines drift by up to 2x within minutes, so two benchmark runs minutes apart cannot tell a 5%
+change. Here the baseline's package (``git archive REV warp_ibl``, renamed to ``warp_ibl_base``) and the
+working tree's are imported side by side; each pair renders the same scene with both, back to back, and
+the median of the per-pair ratios is reported with its interquartile range.
+"""
+
+import argparse
+import re
+import statistics
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+BASE_NAME = "warp_ibl_base"
+
+
+def export_baseline(rev: str, dest: Path) -> None:
+    """Unpack ``warp_ibl`` at ``rev`` into dest/warp_ibl_base, with its absolute imports renamed."""
+    archive = subprocess.run(["git", "-C", str(ROOT), "archive", rev, "warp_ibl"], check=True, capture_output=True)
+    subprocess.run(["tar", "-x", "-C", str(dest)], input=archive.stdout, check=True)
+    (dest / "warp_ibl").rename(dest / BASE_NAME)
+    for path in (dest / BASE_NAME).rglob("*.py"):
+        path.write_text(re.sub(r"\bwarp_ibl\b", BASE_NAME, path.read_text()))
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--baseline", default="HEAD", help="git revision to compare against (default HEAD)")
+    ap.add_argument("--scene", default="race.usda", help="a scene in usd_scenes/")
+    ap.add_argument("--pairs", type=int, default=20)
+    ap.add_argument("--spp", type=int, default=2)
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--size", type=int, default=512)
+    ap.add_argument("--max-depth", type=int, default=8)
+    args = ap.parse_args()
+
+    with tempfile.TemporaryDirectory() as tmp:
+        export_baseline(args.baseline, Path(tmp))
+        sys.path.insert(0, tmp)
+        import warp_ibl.render.renderer as new_renderer
+        import warp_ibl.scene.usd_loader as new_loader
+
+        base_renderer = __import__(f"{BASE_NAME}.render.renderer", fromlist=["renderer"])
+        base_loader = __import__(f"{BASE_NAME}.scene.usd_loader", fromlist=["usd_loader"])
+
+        path = ROOT / "usd_scenes" / args.scene
+        sides = {}
+        for name, renderer, loader in (("base", base_renderer, base_loader), ("new", new_renderer, new_loader)):
+            prepared = renderer.PreparedScene(loader.load_scene(path), "cpu")
+            prepared.compile()
+            sides[name] = (renderer, prepared)
+
+        rates = {"base": [], "new": []}
+        for r in range(args.pairs):
+            for name, (renderer, prepared) in sides.items():
+                settings = renderer.RenderSettings(
+                    args.size, args.size, args.spp, None, args.max_depth, r, "cpu", args.threads
+                )
+                rates[name].append(renderer.render_prepared(prepared, settings).paths_per_second / 1e6)
+        ratios = sorted(n / b for n, b in zip(rates["new"], rates["base"], strict=True))
+        q1, q3 = ratios[len(ratios) // 4], ratios[(3 * len(ratios)) // 4]
+        print(
+            f"{args.scene}, {args.size}x{args.size}, {args.spp} spp x {args.pairs} pairs, {args.threads} thread(s): "
+            f"baseline {args.baseline} {statistics.median(rates['base']):.3f}, working tree "
+            f"{statistics.median(rates['new']):.3f} M paths/s (medians); new/base ratio median "
+            f"{statistics.median(ratios):.3f} [{q1:.3f}-{q3:.3f}]"
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
