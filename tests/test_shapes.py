@@ -23,31 +23,40 @@ SEED_OFFSET = 0  # change to re-run the randomized cases with other rays
 T_INF = 1.0e20
 
 
-@wp.kernel(enable_backward=False)
-def trace_kernel(
-    data: ShapesData,
-    ro: wp.array(dtype=wp.vec3),
-    rd: wp.array(dtype=wp.vec3),
-    t_max: wp.array(dtype=float),
-    t_out: wp.array(dtype=float),
-    n_out: wp.array(dtype=wp.vec3),
-    g_out: wp.array(dtype=wp.vec3),
-    uv_out: wp.array(dtype=wp.vec2),
-    mat_out: wp.array(dtype=int),
-    occ_out: wp.array(dtype=int),
-):
-    i = wp.tid()
-    h = intersect_shapes(data, ro[i], rd[i], t_max[i])
-    t_out[i] = h.t
-    n_out[i] = h.normal
-    g_out[i] = h.geo_normal
-    uv_out[i] = h.uv
-    mat_out[i] = h.material
-    occ_out[i] = wp.where(occluded_shapes(data, ro[i], rd[i], t_max[i]), 1, 0)
+def make_trace_kernel(intersect, occluded):
+    """A kernel running a pair of shape queries (``make_shape_funcs``) over a batch of rays."""
+
+    @wp.kernel(enable_backward=False, module="unique")
+    def trace_kernel(
+        data: ShapesData,
+        ro: wp.array(dtype=wp.vec3),
+        rd: wp.array(dtype=wp.vec3),
+        t_max: wp.array(dtype=float),
+        t_out: wp.array(dtype=float),
+        n_out: wp.array(dtype=wp.vec3),
+        g_out: wp.array(dtype=wp.vec3),
+        uv_out: wp.array(dtype=wp.vec2),
+        mat_out: wp.array(dtype=int),
+        occ_out: wp.array(dtype=int),
+    ):
+        i = wp.tid()
+        h = intersect(data, ro[i], rd[i], t_max[i])
+        t_out[i] = h.t
+        n_out[i] = h.normal
+        g_out[i] = h.geo_normal
+        uv_out[i] = h.uv
+        mat_out[i] = h.material
+        occ_out[i] = wp.where(occluded(data, ro[i], rd[i], t_max[i]), 1, 0)
+
+    return trace_kernel
 
 
-def trace(shapes, ro, rd, t_max=T_INF):
-    """Run intersect_shapes and occluded_shapes over a batch; returns a dict of numpy arrays."""
+GENERIC_TRACE = make_trace_kernel(intersect_shapes, occluded_shapes)
+
+
+def trace(shapes, ro, rd, t_max=T_INF, kernel=GENERIC_TRACE):
+    """Run intersect_shapes and occluded_shapes (or the queries of another trace kernel) over a batch;
+    returns a dict of numpy arrays."""
     n = len(ro)
     data = upload_shapes(shapes, "cpu")
     tm = np.broadcast_to(np.asarray(t_max, dtype=np.float32), (n,)).copy()
@@ -60,7 +69,7 @@ def trace(shapes, ro, rd, t_max=T_INF):
         "occ": wp.zeros(n, dtype=int),
     }
     wp.launch(
-        trace_kernel,
+        kernel,
         n,
         inputs=[
             data,
@@ -566,36 +575,15 @@ def test_specialized_funcs_match_the_generic_ones_and_never_share_a_kernel():
         shapes.append(Shape("sphere", radius=0.5, material=k, world_from_object=random_transform(rng, offset=1.5)))
     shapes.append(Shape("cube", size=1.0, world_from_object=np.diag([0.0, 1.0, 1.0, 1.0])))
     assert shape_kinds(shapes) == (KIND_IDS["sphere"], AXIS_RECT)
-    intersect, occluded = make_shape_funcs(shape_kinds(shapes), False)
-
-    @wp.kernel(enable_backward=False)
-    def specialized(
-        data: ShapesData,
-        ro: wp.array(dtype=wp.vec3),
-        rd: wp.array(dtype=wp.vec3),
-        t_out: wp.array(dtype=float),
-        mat_out: wp.array(dtype=int),
-        occ_out: wp.array(dtype=int),
-    ):
-        i = wp.tid()
-        h = intersect(data, ro[i], rd[i], 1.0e20)
-        t_out[i] = h.t
-        mat_out[i] = h.material
-        occ_out[i] = wp.where(occluded(data, ro[i], rd[i], 1.0e20), 1, 0)
-
+    specialized = make_trace_kernel(*make_shape_funcs(shape_kinds(shapes), False))
     lo, hi = shapes_bounds(shapes[:3])
     ro, rd = rays_at(rng, lo, hi, 800)
     want = trace(shapes, ro, rd)
-    n = len(ro)
-    t, mat, occ = wp.zeros(n, dtype=float), wp.zeros(n, dtype=int), wp.zeros(n, dtype=int)
-    wp.launch(
-        specialized, n, inputs=[upload_shapes(shapes, "cpu"), wp.array(ro, dtype=wp.vec3), wp.array(rd, dtype=wp.vec3)],
-        outputs=[t, mat, occ],
-    )  # fmt: skip
+    got = trace(shapes, ro, rd, kernel=specialized)
     assert (want["t"] < T_INF).sum() > 200
-    np.testing.assert_array_equal(t.numpy(), want["t"])
-    np.testing.assert_array_equal(mat.numpy(), want["mat"])
-    np.testing.assert_array_equal(occ.numpy(), want["occ"])
+    for key in ("t", "n", "mat", "occ"):
+        np.testing.assert_array_equal(got[key], want[key], err_msg=key)
+    assert not got["uv"].any()  # no texture coordinates without textures
 
     def one_shape_scene(kind):
         shape = Shape(kind, radius=1.0, size=2.0, width=4.0, length=4.0, axis="Z")
