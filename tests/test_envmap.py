@@ -181,7 +181,8 @@ SYNTHETIC = {
 HDRIS = ("forest", "city", "interior")
 FRAMES = ("aligned", "rotated")
 # Every chi-square test in this file, for the Sidak correction (family-wise alpha = 1%).
-N_CHI2 = (len(SYNTHETIC) + len(HDRIS)) * len(FRAMES) + 1
+POOL_CASES = ("seam_sun", "smooth_random")
+N_CHI2 = (len(SYNTHETIC) + len(HDRIS)) * len(FRAMES) + 1 + len(POOL_CASES)
 ALPHA = sidak_alpha(0.01, N_CHI2)
 
 
@@ -375,6 +376,41 @@ def test_widest_supported_map_samples_its_last_column_and_wider_is_refused():
     assert np.all(u >= (w - 1) / w - 1e-6) and np.all(pdf > 0)
     with pytest.raises(ValueError, match="65536"):
         em.upload_env(em.build_env_tables(Environment(image=np.ones((1, w + 1, 3), dtype=np.float32))), "cpu")
+
+
+@pytest.mark.parametrize("name", POOL_CASES)
+def test_chi2_light_pool(name):
+    """The renderer's per-pass light pool holds independent env_sample draws: the entries of pools with
+    different seeds, together, pass the chi-square test against the pdf (under a rotated dome), and each
+    entry's pdf and radiance are what env_eval gives for its direction."""
+    env = Environment(SYNTHETIC[name](), world_from_dome=random_rotation(17), name=name)
+    tables = em.build_env_tables(env)
+    n_pools = -(-N_SAMPLES // em.LIGHT_POOL_SIZE)
+    pools = [em.light_pool_numpy(em.light_pool(tables, seed)) for seed in range(n_pools)]
+    dirs = np.concatenate([p[0] for p in pools])
+    radiance = np.concatenate([p[1] for p in pools])
+    pdf = np.concatenate([p[2] for p in pools])
+    assert len(dirs) >= N_SAMPLES and np.all(pdf > 0.0)
+    dome = dirs.astype(np.float64) @ tables.world_from_dome  # rows: R^T d
+    result = chi2_directions(to_test(dome), exact_cell_pdf(tables), len(dirs))
+    assert result.passed(ALPHA), f"pool {name}: {result.message}"
+    rad2, pdf2 = em._eval_numpy(tables, dirs)
+    assert np.mean(pdf2 != pdf) < 1e-4 and np.mean(np.any(rad2 != radiance, axis=1)) < 1e-4
+
+
+def test_pooled_sample_picks_the_entry_at_u():
+    """pooled_sample(u) returns entry floor(u K) unchanged, for every u in [0, 1) including the ends, so a
+    uniform u picks each entry with probability 1 / K."""
+    tables = em.build_env_tables(Environment(smooth_random_map(), name="smooth"))
+    size = 64
+    pool = em.light_pool(tables, seed=3, size=size)
+    entries = em.light_pool_numpy(pool)
+    u = np.concatenate([(np.arange(size) + 0.5) / size, [0.0, np.nextafter(np.float32(1.0), np.float32(0.0))]])
+    got = em.pooled_sample_numpy(pool, u)
+    k = np.minimum((u.astype(np.float32) * size).astype(int), size - 1)
+    for g, e in zip(got, entries, strict=True):
+        np.testing.assert_array_equal(g, e[k])
+    assert len(set(map(tuple, entries[0]))) == size  # the draws differ
 
 
 def test_sanitizes_bad_texels():

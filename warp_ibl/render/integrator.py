@@ -18,7 +18,7 @@ import warp as wp
 from ..geometry.hit import T_MISS, Hit, miss, offset_origin
 from ..geometry.meshes import MeshesData
 from ..geometry.shapes import ShapesData, make_shape_funcs
-from ..lights.envmap import EnvData, EnvSample, env_eval, env_radiance, env_sample
+from ..lights.envmap import EnvData, EnvSample, env_eval, env_radiance, env_sample, pooled_sample
 from ..materials.bsdf import bsdf_eval_pdf, bsdf_has_smooth_lobe, bsdf_sample
 from ..materials.preview_surface import MaterialRecord
 from ..materials.textures import TextureData, make_surface_at
@@ -214,8 +214,12 @@ def _build_trace_kernel(features: Features, mesh_funcs, sdf_geometry):
         return False
 
     @wp.func
-    def light_sample(env: EnvData, u: wp.vec2) -> EnvSample:
+    def light_sample(env: EnvData, pool: wp.array(dtype=wp.vec4), u: wp.vec2, from_pool: int) -> EnvSample:
+        """An NEE direction: importance-sampled from the pass's light pool (or, for a low-discrepancy point,
+        by inverting the CDFs at that point), or uniform over the sphere."""
         if wp.static(env_importance):
+            if from_pool != 0:
+                return pooled_sample(pool, u[0])
             return env_sample(env, u)
         ls = EnvSample()
         ls.direction = uniform_sphere(u)
@@ -255,6 +259,7 @@ def _build_trace_kernel(features: Features, mesh_funcs, sdf_geometry):
         max_depth: int,
         accum: wp.array2d(dtype=wp.vec3),
         nonfinite: wp.array(dtype=int),
+        light_pool: wp.array(dtype=wp.vec4),
     ):
         ty, x = wp.tid()
         y = row_start + ty * row_step
@@ -302,15 +307,17 @@ def _build_trace_kernel(features: Features, mesh_funcs, sdf_geometry):
 
             u_light = wp.vec2(wp.randf(rng), wp.randf(rng))
             u_bsdf = wp.vec3(wp.randf(rng), wp.randf(rng), wp.randf(rng))
+            from_pool = int(1)
             if wp.static(low_discrepancy):
                 if depth == 0:
                     u_light = ld_light
+                    from_pool = 0  # a pool entry chosen by a low-discrepancy index would lose the stratification
                     # bsdf_sample picks the lobe with u.x and the direction with (u.y, u.z).
                     u_bsdf = wp.vec3(u_bsdf[0], ld_bsdf[0], ld_bsdf[1])
 
             # Next-event estimation towards the environment.
             if wp.static(use_nee) and bsdf_has_smooth_lobe(surface) != 0:
-                light = light_sample(env, u_light)
+                light = light_sample(env, light_pool, u_light, from_pool)
                 if light.pdf > 0.0:
                     f, light_bsdf_pdf = bsdf_eval_pdf(surface, hit.normal, wo, light.direction)
                     # The light must leave on the side the BSDF scatters to, judged by the true

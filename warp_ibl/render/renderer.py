@@ -151,8 +151,11 @@ class PreparedScene:
     def compile(self, settings: RenderSettings | None = None) -> float:
         """Load the trace kernel's module on the main thread (workers must not compile). Returns seconds."""
         s = settings or RenderSettings()
+        from ..lights.envmap import fill_light_pool
+
         t0 = time.perf_counter()
         wp.load_module(self.kernels(s.strategy, s.env_sampling, s.sampler)[0].module, device=self.device)
+        wp.load_module(fill_light_pool.module, device=self.device)
         return time.perf_counter() - t0
 
     def trace_inputs(self, cam, width, height, row_start, row_step, seed, sample_index, max_depth, accum, nonfinite):
@@ -214,12 +217,23 @@ def render_prepared(prepared: PreparedScene, settings: RenderSettings, camera: C
     is_cpu = wp.get_device(device).is_cpu
     threads = max(1, min(settings.threads or os.cpu_count() or 1, height)) if is_cpu else 1
 
+    from ..lights.envmap import LIGHT_POOL_SIZE, fill_light_pool
+
+    # NEE draws from a pool of environment samples made afresh each pass (see warp_ibl.lights.envmap).
+    # Each thread fills its own copy with the same draws, so the image does not depend on the thread count.
+    uses_pool = settings.env_sampling == "importance" and settings.strategy != "bsdf"
+    pools = [wp.empty(2 * LIGHT_POOL_SIZE if uses_pool else 2, dtype=wp.vec4, device=device) for _ in range(threads)]
+
     def launch_rows(row_start: int, pass_index: int):
         rows = (height - row_start + threads - 1) // threads
+        pool = pools[row_start]
+        if uses_pool:
+            pool_seed = _hash32(settings.seed, pass_index, 0x9E3779B9)
+            wp.launch(fill_light_pool, dim=LIGHT_POOL_SIZE, inputs=[prepared.env, pool_seed, pool], device=device)
         inputs = prepared.trace_inputs(
             cam, width, height, row_start, threads, settings.seed, pass_index, settings.max_depth, accum, nonfinite
         )
-        wp.launch(trace_kernel, dim=(rows, width), inputs=inputs, device=device)
+        wp.launch(trace_kernel, dim=(rows, width), inputs=[*inputs, pool], device=device)
 
     def run_passes(first: int, count: int):
         if threads == 1:
