@@ -59,6 +59,10 @@ class RenderResult:
         return w * h * self.spp / max(self.seconds, 1e-9)
 
 
+# Mixed into the light pool's seed so its random stream differs from the paths' (seeded _hash32(seed, pass)).
+POOL_STREAM = 0x9E3779B9
+
+
 def _hash32(*values: int) -> int:
     """A 31-bit mix of integers (per-pass RNG seeds; Warp's rand_init takes a signed 32-bit seed)."""
     h = 0x811C9DC5
@@ -158,11 +162,13 @@ class PreparedScene:
         wp.load_module(fill_light_pool.module, device=self.device)
         return time.perf_counter() - t0
 
-    def trace_inputs(self, cam, width, height, row_start, row_step, seed, sample_index, max_depth, accum, nonfinite):
+    def trace_inputs(
+        self, cam, width, height, row_start, row_step, seed, sample_index, max_depth, accum, nonfinite, light_pool
+    ):
         return [
             cam, self.env, self.materials, self.textures, self.shapes, self.meshes, self.sdf,
             width, height, row_start, row_step, seed & 0x7FFFFFFF, _hash32(seed, sample_index), sample_index,
-            max_depth, accum, nonfinite,
+            max_depth, accum, nonfinite, light_pool,
         ]  # fmt: skip
 
     def coverage(self, width: int, height: int, camera: Camera | None = None) -> np.ndarray:
@@ -228,12 +234,13 @@ def render_prepared(prepared: PreparedScene, settings: RenderSettings, camera: C
         rows = (height - row_start + threads - 1) // threads
         pool = pools[row_start]
         if uses_pool:
-            pool_seed = _hash32(settings.seed, pass_index, 0x9E3779B9)
+            pool_seed = _hash32(settings.seed, pass_index, POOL_STREAM)
             wp.launch(fill_light_pool, dim=LIGHT_POOL_SIZE, inputs=[prepared.env, pool_seed, pool], device=device)
         inputs = prepared.trace_inputs(
-            cam, width, height, row_start, threads, settings.seed, pass_index, settings.max_depth, accum, nonfinite
-        )
-        wp.launch(trace_kernel, dim=(rows, width), inputs=[*inputs, pool], device=device)
+            cam, width, height, row_start, threads, settings.seed, pass_index, settings.max_depth, accum, nonfinite,
+            pool,
+        )  # fmt: skip
+        wp.launch(trace_kernel, dim=(rows, width), inputs=inputs, device=device)
 
     def run_passes(first: int, count: int):
         if threads == 1:
