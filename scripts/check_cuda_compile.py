@@ -2,7 +2,8 @@
 
     python scripts/check_cuda_compile.py [SCENE ...] [--arch 90]
 
-Each scene's path-tracing and coverage kernels are compiled for the given SM architecture to PTX. This
+Each scene's path-tracing and coverage kernels, and the light-pool fill the renderer launches before each
+pass, are compiled for the given SM architecture to PTX. This
 catches CPU-only constructs before a GPU run; running the kernels still needs a GPU (``--device cuda:0``).
 """
 
@@ -19,6 +20,7 @@ import warp as wp
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from warp_ibl.lights.envmap import fill_light_pool  # noqa: E402
 from warp_ibl.render.renderer import PreparedScene  # noqa: E402
 from warp_ibl.scene.usd_loader import load_scene  # noqa: E402
 
@@ -29,19 +31,25 @@ def main() -> int:
     ap.add_argument("--arch", type=int, default=90)
     args = ap.parse_args()
     failures = 0
+
+    def check(label: str, kernel, out: str) -> None:
+        nonlocal failures
+        t0 = time.perf_counter()
+        try:
+            wp.compile_aot_module(kernel.module, arch=args.arch, module_dir=out, use_ptx=True)
+            status = "ok"
+        except Exception as exc:  # report every kernel, then fail
+            status = f"FAILED: {exc}"
+            failures += 1
+        seconds = time.perf_counter() - t0
+        print(f"{label:<22} {kernel.key:<44} sm_{args.arch} {seconds:6.1f} s  {status}")
+
     with tempfile.TemporaryDirectory() as out:
+        check("(every scene)", fill_light_pool, out)
         for path in args.scenes:
             prepared = PreparedScene(load_scene(path), "cpu")
             for kernel in prepared.kernels():
-                t0 = time.perf_counter()
-                try:
-                    wp.compile_aot_module(kernel.module, arch=args.arch, module_dir=out, use_ptx=True)
-                    status = "ok"
-                except Exception as exc:  # report every scene, then fail
-                    status = f"FAILED: {exc}"
-                    failures += 1
-                seconds = time.perf_counter() - t0
-                print(f"{Path(path).name:<22} {kernel.key:<44} sm_{args.arch} {seconds:6.1f} s  {status}")
+                check(Path(path).name, kernel, out)
     return 1 if failures else 0
 
 

@@ -161,3 +161,23 @@ def test_shared_teapot_renders_with_its_texture(shared_dir):
     assert diff[covered].mean() > 0.01
     # Same seed, same paths: the background is untouched except edge pixels whose jittered samples hit it.
     assert np.median(diff[~covered]) < 1e-6
+
+
+def test_race_kernels_and_light_pool_compile_for_cuda(tmp_path):
+    """The benchmark scene's specialized kernels and the per-pass light-pool fill build for CUDA (NVRTC, to
+    PTX, no GPU needed): the same kernels run there in one launch."""
+    from pathlib import Path
+
+    from warp_ibl.lights.envmap import fill_light_pool
+    from warp_ibl.scene.usd_loader import load_scene
+
+    race = Path(__file__).resolve().parents[1] / "usd_scenes" / "race.usda"
+    kernels = [*PreparedScene(load_scene(race)).kernels(), fill_light_pool]
+    for kernel in kernels:
+        try:
+            out = wp.compile_aot_module(kernel.module, arch=90, module_dir=tmp_path, use_ptx=True)
+        except RuntimeError as e:
+            if "nvrtc" in str(e).lower() or "not supported" in str(e).lower():
+                pytest.skip(f"no CUDA compiler in this warp build: {e}")
+            raise
+        assert out and all(p.stat().st_size > 0 for p in out)
