@@ -19,7 +19,15 @@ sys.path.insert(0, str(ROOT))
 
 from warp_ibl.geometry.shapes import AXIS_RECT, ROUND_SPHERE, ShapesData, make_shape_funcs, shape_kinds, upload_shapes  # noqa: E402
 from warp_ibl.lights.default_env import load_environment, make_default_environment  # noqa: E402
-from warp_ibl.lights.envmap import EnvData, build_env_tables, env_eval, env_sample, upload_env  # noqa: E402
+from warp_ibl.lights.envmap import (  # noqa: E402
+    EnvData,
+    build_env_tables,
+    env_eval,
+    env_sample,
+    light_pool,
+    pooled_sample,
+    upload_env,
+)
 from warp_ibl.materials.bsdf import SurfaceParams, bsdf_eval_pdf, bsdf_sample, make_surface_params  # noqa: E402
 from warp_ibl.scene.usd_loader import load_scene  # noqa: E402
 
@@ -74,6 +82,12 @@ def bsdf_eval_pdf_body(s: SurfaceParams, u: wp.vec3) -> wp.vec3:
 @wp.func
 def env_sample_body(env: EnvData, u: wp.vec3) -> wp.vec3:
     ls = env_sample(env, wp.vec2(u[0], u[1]))
+    return ls.radiance / ls.pdf
+
+
+@wp.func
+def pooled_sample_body(pool: wp.array(dtype=wp.vec4), u: wp.vec3) -> wp.vec3:
+    ls = pooled_sample(pool, u[0])
     return ls.radiance / ls.pdf
 
 
@@ -134,6 +148,9 @@ def main() -> int:
         rows.append((f"bsdf_sample, {name}", time_kernel(loop_kernel(SurfaceParams, bsdf_sample_body), [s])))
         rows.append((f"bsdf_eval_pdf, {name}", time_kernel(loop_kernel(SurfaceParams, bsdf_eval_pdf_body), [s])))
     rows.append((f"env_sample ({env_desc.name})", time_kernel(loop_kernel(EnvData, env_sample_body), [env])))
+    pool = light_pool(env, seed=1)
+    pool_type = wp.array(dtype=wp.vec4)
+    rows.append((f"light pool pick ({env_desc.name})", time_kernel(loop_kernel(pool_type, pooled_sample_body), [pool])))
     rows.append((f"env_eval ({env_desc.name})", time_kernel(loop_kernel(EnvData, env_eval_body), [env])))
     race = "race: 3 spheres + plane"
     rows.append((f"shapes intersect ({race})", time_kernel(loop_kernel(ShapesData, intersect_body), [shapes])))
