@@ -17,9 +17,13 @@ Robustness:
 - All shapes but the plane are convex, so the nearest valid root over the surface pieces (side, caps,
   hemispheres) is the exact first crossing, also for rays that start inside (they get the far side).
 
-Scenes hold few implicit shapes, so the shapes are tested linearly (no BVH), sorted by kind: the funcs
-from ``make_shape_funcs`` compile one loop per kind the scene has, with that kind's solver inlined, and no
-texture coordinates when the scene has no textures.
+Two common cases skip the canonical frame (chosen at upload): a sphere under a similarity transform is
+solved in world space from the ray's closest approach to its centre (ROUND_SPHERE), and a plane whose axes
+map onto world axes is an axis-aligned rectangle (AXIS_RECT, one division).
+
+Scenes hold few implicit shapes, so the shapes are tested linearly (no BVH), sorted by solver kind: the
+funcs from ``make_shape_funcs`` compile one loop per kind the scene has, with that kind's solver inlined,
+and no texture coordinates when the scene has no textures.
 """
 
 from __future__ import annotations
@@ -782,7 +786,7 @@ def _uv_chain(kinds: tuple[int, ...]):
 
 @functools.cache
 def make_shape_funcs(kinds: tuple[int, ...] = ALL_KINDS, with_uv: bool = True):
-    """``(intersect, occluded)`` funcs for scenes whose shapes are of these kind ids only.
+    """``(intersect, occluded)`` funcs for scenes whose shapes are of these solver kinds only.
 
     Each kind's loop runs over its slice of the kind-sorted arrays with its own solver compiled in (no
     per-shape dispatch); ``with_uv=False`` leaves out the texture coordinates (atan2/asin per hit) for

@@ -424,7 +424,8 @@ def env_sample(env: EnvData, u: wp.vec2) -> EnvSample:
 # same for the same reason.) The low-discrepancy first bounce still inverts the CDFs at its point.
 
 # Entries of a pool (two vec4 each: 32 bytes): 256 KB, which stays in a core's L2 cache while the map does not.
-# (Each thread fills its own copy every pass: 8192 draws cost ~3% of a 512 x 512 pass; 16384 measured slower.)
+# (Each thread fills its own copy every pass: 8192 draws at ~140 ns are ~1.2 ms, about 1.5% of a 512 x 512 pass
+# on 2 threads; 16384 entries measured slower, 4096 no faster.)
 LIGHT_POOL_SIZE = 8192
 
 

@@ -45,7 +45,7 @@ class Features:
     """What the scene contains; one compiled kernel per distinct value (with the identity of the mesh and
     SDF funcs, which their modules already specialize and cache)."""
 
-    shape_kinds: tuple[int, ...]  # kind ids of the implicit shapes (warp_ibl.geometry.shapes), () without any
+    shape_kinds: tuple[int, ...]  # solver kinds of the implicit shapes (geometry.shapes.shape_kinds), () if none
     has_textures: bool
     sdf_key: str | None  # topology key of the generated SDF code, None without SDF solids
     strategy: str = "mis"  # "mis": NEE + BSDF sampling, power heuristic; "nee": NEE only; "bsdf": BSDF only
