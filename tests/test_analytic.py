@@ -107,11 +107,16 @@ def plane_scene(image, dome, albedo=(0.6, 0.6, 0.6)) -> Scene:
     return Scene(camera=cam, environment=env, materials=[lambert(albedo)], shapes=[floor])
 
 
-def test_diffuse_plane_matches_summed_irradiance():
+@pytest.mark.parametrize("light_pool", [True, False], ids=["light-pool", "direct-nee"])
+def test_diffuse_plane_matches_summed_irradiance(light_pool, monkeypatch):
     """A Lambertian plane (albedo 0.6) under a rotated sky with a sun: radiance = albedo / pi * E, E from
-    summing texels x cos x solid angle. Nothing occludes the plane, so this is exact.
+    summing texels x cos x solid angle. Nothing occludes the plane, so this is exact. NEE from the per-pass
+    light pool and NEE inverting the CDFs itself must both get it.
 
     Tolerance: the mean over the image within 2% (32x32 pixels, 32 spp, sun ~2000x the sky)."""
+    import warp_ibl.render.renderer as renderer
+
+    monkeypatch.setattr(renderer, "POOL_MIN_PIXELS_PER_THREAD", 0 if light_pool else 1 << 40)
     image = sky_with_sun()
     dome = rotate_y(30.0) @ rotate_x(15.0)
     e = irradiance(image, dome, np.array([0.0, 1.0, 0.0]))

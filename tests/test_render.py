@@ -110,13 +110,21 @@ def test_dome_rotation_moves_the_sun():
     assert back > 20 * max(front, 1e-4), (front, back)
 
 
-def test_same_seed_same_image_and_threads_do_not_matter():
+@pytest.mark.parametrize("light_pool", [True, False], ids=["light-pool", "direct-nee"])
+def test_same_seed_same_image_and_threads_do_not_matter(light_pool, monkeypatch):
+    """Bit-identical for one seed whatever the thread count (each thread's light pool holds the same draws);
+    the pool and direct NEE are different random draws of the same estimator."""
+    import warp_ibl.render.renderer as renderer
+
+    monkeypatch.setattr(renderer, "POOL_MIN_PIXELS_PER_THREAD", 0 if light_pool else 1 << 40)
     scene = sphere_scene(sun_env(0.3, 0.3, sky=0.2))
     a = render_scene(scene, spp=4, size=24, seed=7, threads=1).image
     b = render_scene(scene, spp=4, size=24, seed=7, threads=2).image
     c = render_scene(scene, spp=4, size=24, seed=8, threads=2).image
     assert np.array_equal(a, b)
     assert not np.array_equal(a, c)
+    monkeypatch.setattr(renderer, "POOL_MIN_PIXELS_PER_THREAD", 1 << 40 if light_pool else 0)
+    assert not np.array_equal(a, render_scene(scene, spp=4, size=24, seed=7, threads=1).image)
 
 
 def test_time_budget_stops_rendering():

@@ -421,7 +421,8 @@ def env_sample(env: EnvData, u: wp.vec2) -> EnvSample:
 # pdf, so every pixel's estimate is unbiased with unchanged variance; pools of different passes are
 # independent. Paths of one pass share the pool, but two given NEE picks coincide with probability
 # 1 / LIGHT_POOL_SIZE, so their correlation is negligible. (Light tiles in Wyman and Panteleev 2021 do the
-# same for the same reason.) The low-discrepancy first bounce still inverts the CDFs at its point.
+# same for the same reason.) The low-discrepancy first bounce still inverts the CDFs at its point, and
+# renders too small to repay the fill do not use a pool (renderer.POOL_MIN_PIXELS_PER_THREAD).
 
 # Entries of a pool (two vec4 each: 32 bytes): 256 KB, which stays in a core's L2 cache while the map does not.
 # (Each thread fills its own copy every pass: 8192 draws at ~140 ns are ~1.2 ms, about 1.5% of a 512 x 512 pass

@@ -260,6 +260,7 @@ def _build_trace_kernel(features: Features, mesh_funcs, sdf_geometry):
         accum: wp.array2d(dtype=wp.vec3),
         nonfinite: wp.array(dtype=int),
         light_pool: wp.array(dtype=wp.vec4),
+        use_light_pool: int,
     ):
         ty, x = wp.tid()
         y = row_start + ty * row_step
@@ -307,7 +308,7 @@ def _build_trace_kernel(features: Features, mesh_funcs, sdf_geometry):
 
             u_light = wp.vec2(wp.randf(rng), wp.randf(rng))
             u_bsdf = wp.vec3(wp.randf(rng), wp.randf(rng), wp.randf(rng))
-            from_pool = int(1)
+            from_pool = use_light_pool
             if wp.static(low_discrepancy):
                 if depth == 0:
                     u_light = ld_light

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 import warp as wp
 
+from ..lights.envmap import LIGHT_POOL_SIZE, fill_light_pool
 from ..scene.description import Camera, Scene
 from .camera import film_window
 from .progress import Progress
@@ -61,6 +62,10 @@ class RenderResult:
 
 # Mixed into the light pool's seed so its random stream differs from the paths' (seeded _hash32(seed, pass)).
 POOL_STREAM = 0x9E3779B9
+# The light pool is used when each thread traces at least this many pixels per pass. Filling it costs
+# LIGHT_POOL_SIZE env samples; each pick saves ~0.85 of one (bench_components), and a pass makes ~1.3 NEE
+# picks per pixel on the race scene, so at twice the pool size the fill costs under half what it saves.
+POOL_MIN_PIXELS_PER_THREAD = 2 * LIGHT_POOL_SIZE
 
 
 def _hash32(*values: int) -> int:
@@ -116,6 +121,7 @@ class PreparedScene:
         tables = build_env_tables(environment)
         self.warnings += tables.warnings
         self.env = upload_env(tables, device)
+        self._no_pool = wp.zeros(2, dtype=wp.vec4, device=device)  # the pool argument when NEE samples directly
         self.materials = build_material_array(scene.materials, device)
         self.textures = upload_textures(scene.textures, device)
 
@@ -155,8 +161,6 @@ class PreparedScene:
     def compile(self, settings: RenderSettings | None = None) -> float:
         """Load the trace kernel's module on the main thread (workers must not compile). Returns seconds."""
         s = settings or RenderSettings()
-        from ..lights.envmap import fill_light_pool
-
         t0 = time.perf_counter()
         wp.load_module(self.kernels(s.strategy, s.env_sampling, s.sampler)[0].module, device=self.device)
         wp.load_module(fill_light_pool.module, device=self.device)
@@ -165,10 +169,12 @@ class PreparedScene:
     def trace_inputs(
         self, cam, width, height, row_start, row_step, seed, sample_index, max_depth, accum, nonfinite, light_pool
     ):
+        """The trace kernel's arguments; ``light_pool`` None makes NEE invert the CDFs itself."""
+        pool = light_pool if light_pool is not None else self._no_pool
         return [
             cam, self.env, self.materials, self.textures, self.shapes, self.meshes, self.sdf,
             width, height, row_start, row_step, seed & 0x7FFFFFFF, _hash32(seed, sample_index), sample_index,
-            max_depth, accum, nonfinite, light_pool,
+            max_depth, accum, nonfinite, pool, int(light_pool is not None),
         ]  # fmt: skip
 
     def coverage(self, width: int, height: int, camera: Camera | None = None) -> np.ndarray:
@@ -223,17 +229,20 @@ def render_prepared(prepared: PreparedScene, settings: RenderSettings, camera: C
     is_cpu = wp.get_device(device).is_cpu
     threads = max(1, min(settings.threads or os.cpu_count() or 1, height)) if is_cpu else 1
 
-    from ..lights.envmap import LIGHT_POOL_SIZE, fill_light_pool
-
     # NEE draws from a pool of environment samples made afresh each pass (see warp_ibl.lights.envmap).
     # Each thread fills its own copy with the same draws, so the image does not depend on the thread count.
-    uses_pool = settings.env_sampling == "importance" and settings.strategy != "bsdf"
-    pools = [wp.empty(2 * LIGHT_POOL_SIZE if uses_pool else 2, dtype=wp.vec4, device=device) for _ in range(threads)]
+    # A thread with few pixels per pass would spend more on filling it than it saves: it samples directly.
+    uses_pool = (
+        settings.env_sampling == "importance"
+        and settings.strategy != "bsdf"
+        and width * height >= threads * POOL_MIN_PIXELS_PER_THREAD
+    )
+    pools = [wp.empty(2 * LIGHT_POOL_SIZE, dtype=wp.vec4, device=device) if uses_pool else None for _ in range(threads)]
 
     def launch_rows(row_start: int, pass_index: int):
         rows = (height - row_start + threads - 1) // threads
         pool = pools[row_start]
-        if uses_pool:
+        if pool is not None:
             pool_seed = _hash32(settings.seed, pass_index, POOL_STREAM)
             wp.launch(fill_light_pool, dim=LIGHT_POOL_SIZE, inputs=[prepared.env, pool_seed, pool], device=device)
         inputs = prepared.trace_inputs(
