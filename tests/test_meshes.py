@@ -10,7 +10,7 @@ import functools
 
 import numpy as np
 import pytest
-import warp as wp
+from queries import query_kernel, run_queries
 from scipy.spatial.transform import Rotation
 
 from warp_ibl.geometry.meshes import MeshesData, build_meshes
@@ -24,56 +24,11 @@ def _kernel(has_world: bool, has_inst: bool):
     """One trace kernel per specialization (at most four compiles for the whole file)."""
     from warp_ibl.geometry.meshes import make_mesh_funcs
 
-    intersect, occluded = make_mesh_funcs(has_world, has_inst)
-
-    @wp.kernel(enable_backward=False, module="unique")
-    def trace_kernel(
-        data: MeshesData,
-        ro: wp.array(dtype=wp.vec3),
-        rd: wp.array(dtype=wp.vec3),
-        t_max: wp.array(dtype=float),
-        t_out: wp.array(dtype=float),
-        n_out: wp.array(dtype=wp.vec3),
-        g_out: wp.array(dtype=wp.vec3),
-        uv_out: wp.array(dtype=wp.vec2),
-        mat_out: wp.array(dtype=int),
-        occ_out: wp.array(dtype=int),
-    ):
-        i = wp.tid()
-        h = intersect(data, ro[i], rd[i], t_max[i])
-        t_out[i] = h.t
-        n_out[i] = h.normal
-        g_out[i] = h.geo_normal
-        uv_out[i] = h.uv
-        mat_out[i] = h.material
-        occ_out[i] = wp.where(occluded(data, ro[i], rd[i], t_max[i]), 1, 0)
-
-    return trace_kernel
+    return query_kernel(MeshesData, *make_mesh_funcs(has_world, has_inst))
 
 
 def trace(geo, ro, rd, t_max=T_INF):
-    n = len(ro)
-    tm = np.broadcast_to(np.asarray(t_max, dtype=np.float32), (n,)).copy()
-    out = {
-        "t": wp.zeros(n, dtype=float),
-        "n": wp.zeros(n, dtype=wp.vec3),
-        "g": wp.zeros(n, dtype=wp.vec3),
-        "uv": wp.zeros(n, dtype=wp.vec2),
-        "mat": wp.zeros(n, dtype=int),
-        "occ": wp.zeros(n, dtype=int),
-    }
-    wp.launch(
-        _kernel(geo.has_world_mesh, geo.has_instances),
-        n,
-        inputs=[
-            geo.data,
-            wp.array(np.asarray(ro, np.float32), dtype=wp.vec3),
-            wp.array(np.asarray(rd, np.float32), dtype=wp.vec3),
-            wp.array(tm, dtype=float),
-        ],
-        outputs=list(out.values()),
-    )
-    res = {k: v.numpy() for k, v in out.items()}
+    res = run_queries(_kernel(geo.has_world_mesh, geo.has_instances), geo.data, ro, rd, t_max)
     for key in ("t", "n", "g", "uv"):
         assert np.all(np.isfinite(res[key])), f"non-finite {key}"
     hit = res["t"] < T_INF

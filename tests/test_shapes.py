@@ -12,7 +12,7 @@ import zlib
 
 import numpy as np
 import pytest
-import warp as wp
+from queries import query_kernel, run_queries
 from scipy.spatial.transform import Rotation
 
 from warp_ibl.geometry.shapes import ShapesData, intersect_shapes, occluded_shapes, shapes_bounds, upload_shapes
@@ -25,30 +25,7 @@ T_INF = 1.0e20
 
 def make_trace_kernel(intersect, occluded):
     """A kernel running a pair of shape queries (``make_shape_funcs``) over a batch of rays."""
-
-    @wp.kernel(enable_backward=False, module="unique")
-    def trace_kernel(
-        data: ShapesData,
-        ro: wp.array(dtype=wp.vec3),
-        rd: wp.array(dtype=wp.vec3),
-        t_max: wp.array(dtype=float),
-        t_out: wp.array(dtype=float),
-        n_out: wp.array(dtype=wp.vec3),
-        g_out: wp.array(dtype=wp.vec3),
-        uv_out: wp.array(dtype=wp.vec2),
-        mat_out: wp.array(dtype=int),
-        occ_out: wp.array(dtype=int),
-    ):
-        i = wp.tid()
-        h = intersect(data, ro[i], rd[i], t_max[i])
-        t_out[i] = h.t
-        n_out[i] = h.normal
-        g_out[i] = h.geo_normal
-        uv_out[i] = h.uv
-        mat_out[i] = h.material
-        occ_out[i] = wp.where(occluded(data, ro[i], rd[i], t_max[i]), 1, 0)
-
-    return trace_kernel
+    return query_kernel(ShapesData, intersect, occluded)
 
 
 GENERIC_TRACE = make_trace_kernel(intersect_shapes, occluded_shapes)
@@ -57,29 +34,7 @@ GENERIC_TRACE = make_trace_kernel(intersect_shapes, occluded_shapes)
 def trace(shapes, ro, rd, t_max=T_INF, kernel=GENERIC_TRACE):
     """Run intersect_shapes and occluded_shapes (or the queries of another trace kernel) over a batch;
     returns a dict of numpy arrays."""
-    n = len(ro)
-    data = upload_shapes(shapes, "cpu")
-    tm = np.broadcast_to(np.asarray(t_max, dtype=np.float32), (n,)).copy()
-    arrs = {
-        "t": wp.zeros(n, dtype=float),
-        "n": wp.zeros(n, dtype=wp.vec3),
-        "g": wp.zeros(n, dtype=wp.vec3),
-        "uv": wp.zeros(n, dtype=wp.vec2),
-        "mat": wp.zeros(n, dtype=int),
-        "occ": wp.zeros(n, dtype=int),
-    }
-    wp.launch(
-        kernel,
-        n,
-        inputs=[
-            data,
-            wp.array(np.asarray(ro, np.float32), dtype=wp.vec3),
-            wp.array(np.asarray(rd, np.float32), dtype=wp.vec3),
-            wp.array(tm, dtype=float),
-        ],
-        outputs=list(arrs.values()),
-    )
-    return {k: v.numpy() for k, v in arrs.items()}
+    return run_queries(kernel, upload_shapes(shapes, "cpu"), ro, rd, t_max)
 
 
 # ----------------------------------------------------------------------------------------- reference
