@@ -512,19 +512,22 @@ def _device_of(data: EnvData):
     return data.texels.device
 
 
-def sample_env(env, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Run ``env_sample`` on n points u (n, 2) in [0, 1)^2: (dirs (n, 3), radiance (n, 3), pdf (n,))."""
-    data = _as_data(env)
-    dev = _device_of(data)
-    u = np.ascontiguousarray(u, dtype=np.float32).reshape(-1, 2)
-    n = len(u)
-    u_wp = wp.array(u, dtype=wp.vec2, device=dev)
+def _run_sampler(kernel, source, u: wp.array) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Launch a batch sampler kernel (source, u) -> (dirs, radiance, pdf) and return NumPy arrays."""
+    n, dev = u.shape[0], u.device
     dirs = wp.empty(n, dtype=wp.vec3, device=dev)
     rad = wp.empty(n, dtype=wp.vec3, device=dev)
     pdf = wp.empty(n, dtype=float, device=dev)
     if n:
-        wp.launch(_sample_kernel, dim=n, inputs=[data, u_wp], outputs=[dirs, rad, pdf], device=dev)
+        wp.launch(kernel, dim=n, inputs=[source, u], outputs=[dirs, rad, pdf], device=dev)
     return dirs.numpy().reshape(n, 3), rad.numpy().reshape(n, 3), pdf.numpy()
+
+
+def sample_env(env, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Run ``env_sample`` on n points u (n, 2) in [0, 1)^2: (dirs (n, 3), radiance (n, 3), pdf (n,))."""
+    data = _as_data(env)
+    u = np.ascontiguousarray(u, dtype=np.float32).reshape(-1, 2)
+    return _run_sampler(_sample_kernel, data, wp.array(u, dtype=wp.vec2, device=_device_of(data)))
 
 
 def _eval_numpy(env, dirs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -582,11 +585,4 @@ def _pooled_kernel(
 def pooled_sample_numpy(pool: wp.array, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``pooled_sample`` for each u in [0, 1): (dirs, radiance, pdf)."""
     u = np.ascontiguousarray(u, dtype=np.float32).ravel()
-    n = len(u)
-    dev = pool.device
-    dirs = wp.empty(n, dtype=wp.vec3, device=dev)
-    rad = wp.empty(n, dtype=wp.vec3, device=dev)
-    pdf = wp.empty(n, dtype=float, device=dev)
-    if n:
-        wp.launch(_pooled_kernel, dim=n, inputs=[pool, wp.array(u, dtype=float, device=dev)], outputs=[dirs, rad, pdf])
-    return dirs.numpy().reshape(n, 3), rad.numpy().reshape(n, 3), pdf.numpy()
+    return _run_sampler(_pooled_kernel, pool, wp.array(u, dtype=float, device=pool.device))
