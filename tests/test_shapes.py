@@ -486,13 +486,25 @@ def offset_origin_np(p, n, d):
 
 @pytest.mark.parametrize("far", [False, True])
 def test_secondary_rays_do_not_self_intersect(far):
-    """From offset hit points: outward rays never return to a convex shape; inward ones exit through it."""
+    """From offset hit points: outward rays never return to a convex shape; inward ones exit through it.
+    Every canonical-frame solver, and the world-space ones (round sphere, axis rectangle)."""
+    from warp_ibl.geometry.shapes import AXIS_RECT, ROUND_SPHERE, shape_kinds
+
     rng = np.random.default_rng(13)
+    shapes = []
     for base in SHAPE_CASES:
         shape = Shape(base.kind, radius=base.radius, height=base.height, size=base.size, width=base.width)
         shape.length, shape.axis = base.length, base.axis
         shape.world_from_object = random_transform(rng)
+        shapes.append(shape)
+    similarity = np.eye(4)
+    similarity[:3, :3] = Rotation.random(random_state=rng).as_matrix() * 1.7
+    shapes.append(Shape("sphere", radius=0.8, world_from_object=similarity))
+    shapes.append(Shape("plane", width=2.5, length=1.5, axis="Y", world_from_object=axis_permuting_transform(rng)))
+    assert shape_kinds(shapes[-2:]) == (ROUND_SPHERE, AXIS_RECT)
+    for shape in shapes:
         if far:
+            shape.world_from_object = shape.world_from_object.copy()
             shape.world_from_object[:3, 3] += [1.0e3, -2.0e3, 5.0e2]
         lo, hi = shapes_bounds([shape])
         ro, rd = rays_at(rng, lo, hi, 400)

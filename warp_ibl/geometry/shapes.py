@@ -37,13 +37,6 @@ import warp as wp
 from warp_ibl.geometry.hit import T_MISS, Hit, miss
 from warp_ibl.scene.description import Shape
 
-SPHERE = wp.constant(0)
-CUBE = wp.constant(1)
-CYLINDER = wp.constant(2)
-CONE = wp.constant(3)
-CAPSULE = wp.constant(4)
-PLANE = wp.constant(5)
-
 KIND_IDS = {"sphere": 0, "cube": 1, "cylinder": 2, "cone": 3, "capsule": 4, "plane": 5}
 # Solver kinds beyond the USD ones, picked at upload for the common cases, solved in world space without the
 # canonical transform: a sphere under a similarity transform (translate, rotate, uniform scale) and a plane
