@@ -9,6 +9,8 @@ the median of the per-pair ratios is reported with its interquartile range.
 """
 
 import argparse
+import dataclasses
+import importlib
 import re
 import statistics
 import subprocess
@@ -17,7 +19,6 @@ import tempfile
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
 BASE_NAME = "warp_ibl_base"
 
@@ -29,6 +30,26 @@ def export_baseline(rev: str, dest: Path) -> None:
     (dest / "warp_ibl").rename(dest / BASE_NAME)
     for path in (dest / BASE_NAME).rglob("*.py"):
         path.write_text(re.sub(r"\bwarp_ibl\b", BASE_NAME, path.read_text()))
+
+
+# (renderer module, loader module) in each package layout the baseline may have.
+LAYOUTS = (("renderer.passes", "usd.loader"), ("render.renderer", "scene.usd_loader"))
+
+
+def import_side(package: str):
+    """The renderer and loader modules of ``package``, whichever layout its revision has."""
+    for renderer, loader in LAYOUTS:
+        try:
+            return importlib.import_module(f"{package}.{renderer}"), importlib.import_module(f"{package}.{loader}")
+        except ModuleNotFoundError:
+            continue
+    raise SystemExit(f"{package}: no known renderer layout")
+
+
+def make_settings(renderer, **values):
+    """``RenderSettings`` from keywords, dropping those this revision does not have (e.g. the old ``device``)."""
+    known = {f.name for f in dataclasses.fields(renderer.RenderSettings)}
+    return renderer.RenderSettings(**{k: v for k, v in values.items() if k in known})
 
 
 def main() -> int:
@@ -45,11 +66,8 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         export_baseline(args.baseline, Path(tmp))
         sys.path.insert(0, tmp)
-        import warp_ibl.render.renderer as new_renderer
-        import warp_ibl.scene.usd_loader as new_loader
-
-        base_renderer = __import__(f"{BASE_NAME}.render.renderer", fromlist=["renderer"])
-        base_loader = __import__(f"{BASE_NAME}.scene.usd_loader", fromlist=["usd_loader"])
+        new_renderer, new_loader = import_side("warp_ibl")
+        base_renderer, base_loader = import_side(BASE_NAME)
 
         path = ROOT / "usd_scenes" / args.scene
         sides = {}
@@ -61,9 +79,10 @@ def main() -> int:
         rates = {"base": [], "new": []}
         for r in range(args.pairs):
             for name, (renderer, prepared) in sides.items():
-                settings = renderer.RenderSettings(
-                    args.size, args.size, args.spp, None, args.max_depth, r, "cpu", args.threads
-                )
+                settings = make_settings(
+                    renderer, width=args.size, height=args.size, spp=args.spp, max_depth=args.max_depth, seed=r,
+                    device="cpu", threads=args.threads,
+                )  # fmt: skip
                 rates[name].append(renderer.render_prepared(prepared, settings).paths_per_second / 1e6)
         ratios = sorted(n / b for n, b in zip(rates["new"], rates["base"], strict=True))
         q1, q3 = ratios[len(ratios) // 4], ratios[(3 * len(ratios)) // 4]

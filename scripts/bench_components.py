@@ -29,7 +29,7 @@ from warp_ibl.lights.envmap import (  # noqa: E402
     upload_env,
 )
 from warp_ibl.materials.bsdf import SurfaceParams, bsdf_eval_pdf, bsdf_sample, make_surface_params  # noqa: E402
-from warp_ibl.scene.usd_loader import load_scene  # noqa: E402
+from warp_ibl.usd.loader import load_scene  # noqa: E402
 
 CALLS = 100
 

@@ -20,7 +20,7 @@ and ``docs/bench_error_spp.png`` (log-log, one line per renderer/configuration).
 ``.bench_cache/`` keyed by scene content + settings (sha1); delete it or pass --refresh-refs to re-render.
 
 Mitsuba 3 (optional ``bench`` extra) renders the scenes it can express (race, Teapot, furnace), converted
-from the same loaded Scene by scripts/mitsuba_scene.py, against its own reference at equal wall time.
+from the same loaded Scene by warp_ibl/testing/mitsuba_scene.py, against its own reference at equal wall time.
 Three scenes both express exactly (a white mirror ball, a white rough-metal ball, a glass ball under
 forest.exr) are also rendered converged by both, and their difference is compared with the noise.
 """
@@ -41,11 +41,9 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "scripts"))
-sys.path.insert(0, str(ROOT / "tests"))  # the chi-square harness, tests/chi2.py
 
-from warp_ibl.render.camera import camera_from_fov  # noqa: E402
-from warp_ibl.render.renderer import PreparedScene, RenderSettings, render_prepared  # noqa: E402
+from warp_ibl.renderer.camera import camera_from_fov  # noqa: E402
+from warp_ibl.renderer.passes import PreparedScene, RenderSettings, render_prepared  # noqa: E402
 from warp_ibl.scene.description import Environment, Material, Scene, Shape  # noqa: E402
 
 SHARED = ROOT.parent / "shared"
@@ -92,7 +90,8 @@ STATIC_NOTES = [
     "of up to ref_spp/2 samples each, a half stopping early at the time cap; the References table gives the spp "
     "reached and the time taken. They are cached in .bench_cache/ (never committed) under a sha1 of the scene "
     "files' content and the settings; `--refresh-refs` re-renders them.",
-    "Mitsuba sees the same loaded Scene (scripts/mitsuba_scene.py): camera, dome orientation, spheres and meshes "
+    "Mitsuba sees the same loaded Scene (warp_ibl/testing/mitsuba_scene.py): camera, dome orientation, spheres and "
+    "meshes "
     "convert exactly; the lat-long map is resampled 2x onto Mitsuba's grid (it interpolates bilinearly, warp_ibl "
     "takes the nearest texel). Materials: Lambert -> diffuse and glass -> dielectric are exact; metals use a "
     "constant Fresnel = base colour in Mitsuba (warp_ibl: Schlick) and separable Smith G (warp_ibl: "
@@ -151,7 +150,7 @@ def furnace_scene() -> Scene:
 
 def usd_scene(path: Path, hdri: str | None = None):
     def build() -> Scene:
-        from warp_ibl.scene.usd_loader import load_scene
+        from warp_ibl.usd.loader import load_scene
 
         scene = load_scene(path)
         if hdri:
@@ -323,7 +322,7 @@ def analytic_reference(value: float, size: int) -> Reference:
 def warp_settings(size, spp=None, time_limit=None, seed=0, cfg=None) -> RenderSettings:
     full = {**DEFAULT_CONFIG, **(cfg or {})}
     return RenderSettings(
-        width=size, height=size, spp=spp, time_limit=time_limit, max_depth=MAX_DEPTH, seed=seed, device="cpu", **full
+        width=size, height=size, spp=spp, time_limit=time_limit, max_depth=MAX_DEPTH, seed=seed, **full
     )
 
 
@@ -335,7 +334,7 @@ def warp_half(prepared, size, spp, seed, cap) -> tuple[np.ndarray, int]:
 
 def mitsuba_half(conv, spp, seed, cap) -> tuple[np.ndarray, int]:
     """Half a Mitsuba reference in chunks of 32 spp until spp or the time cap."""
-    from mitsuba_scene import render_mitsuba
+    from warp_ibl.testing.mitsuba_scene import render_mitsuba
 
     acc, done, t0, k = None, 0, time.perf_counter(), 0
     while done < spp and (cap is None or time.perf_counter() - t0 < cap):
@@ -368,7 +367,7 @@ def run_mitsuba_line(conv, size, times, ref, seed_base) -> list[dict]:
     """Mitsuba at equal wall time: each budget renders chunks (about a sixth of the budget each, sized
     from the last measured speed) while the next chunk still fits, like warp_ibl's time_limit. The
     reported seconds and spp are the measured ones."""
-    from mitsuba_scene import render_mitsuba
+    from warp_ibl.testing.mitsuba_scene import render_mitsuba
 
     render_mitsuba(conv, 1, seed=12345)  # JIT compile outside the clock
     t16 = min(render_mitsuba(conv, 16, seed=12346 + i)[1] for i in range(2))
@@ -412,9 +411,8 @@ def cross_scenes() -> dict:
 
 
 def run_cross(mode: dict, refresh: bool) -> list[dict]:
-    from mitsuba_scene import scene_to_mitsuba
-
     from warp_ibl.lights.default_env import load_environment
+    from warp_ibl.testing.mitsuba_scene import scene_to_mitsuba
 
     size, spp, cap = mode["cross_size"], mode["cross_spp"], mode["ref_cap_s"]
     out = []
@@ -484,8 +482,9 @@ def env_texel_chi2(dirs, pdf, shape, n_requested, sub=2, min_expected=5.0):
     The environment pdf is constant per texel, so expected counts are exact (n * pdf * solid angle):
     the (phi, cos theta) cells of tests/chi2.py do not line up with lat-long rows and their midpoint
     rule is off by more than the noise next to a bright texel. USD convention, identity dome."""
-    from chi2 import Chi2Result
     from scipy import stats
+
+    from warp_ibl.testing.chi2 import Chi2Result
 
     h, w = shape
     d = np.asarray(dirs, np.float64)
@@ -530,10 +529,9 @@ def env_texel_chi2(dirs, pdf, shape, n_requested, sub=2, min_expected=5.0):
 
 def run_chi2(n: int) -> list[dict]:
 
-    from chi2 import chi2_directions, sidak_alpha  # tests/chi2.py
-
     from warp_ibl.lights.envmap import build_env_tables, env_pdf_numpy, sample_env
     from warp_ibl.materials.bsdf import make_surface_params, pdf_batch, sample_batch
+    from warp_ibl.testing.chi2 import chi2_directions, sidak_alpha  # tests/chi2.py
 
     rng = np.random.default_rng(7)
     cases = []
@@ -844,7 +842,7 @@ def main() -> int:
     variant = None
     if not args.no_mitsuba:
         try:
-            from mitsuba_scene import setup_mitsuba
+            from warp_ibl.testing.mitsuba_scene import setup_mitsuba
 
             _, variant = setup_mitsuba()
         except ImportError:
@@ -905,7 +903,7 @@ def main() -> int:
                 f"relMSE {last['relmse']:.3g} (trimmed {last['relmse_trimmed']:.3g}), FLIP {last['flip']:.3g}"
             )
         if bs.mitsuba and variant:
-            from mitsuba_scene import scene_to_mitsuba
+            from warp_ibl.testing.mitsuba_scene import scene_to_mitsuba
 
             conv = scene_to_mitsuba(scene, prepared.camera, size, size, max_depth=MAX_DEPTH)
             if conv.skipped:

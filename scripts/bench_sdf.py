@@ -25,7 +25,7 @@ SCENES = ["seed_csg", "seed_curve", "sdf_primitives"]
 
 
 def camera_rays(camera, width, height):
-    from warp_ibl.render.camera import film_window
+    from warp_ibl.renderer.camera import film_window
 
     w = film_window(camera, width, height)
     px, py = np.meshgrid(np.arange(width) + 0.5, np.arange(height) + 0.5)

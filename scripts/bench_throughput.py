@@ -5,7 +5,7 @@
 Each scene is prepared (loaded, uploaded, compiled) once; compile time is reported separately. Rounds
 alternate between scenes and the median is reported, since these machines are noisy (+-25%).
 With ``--mitsuba`` (the optional ``bench`` extra), Mitsuba 3 renders the race scene converted from the same
-Scene (scripts/mitsuba_scene.py) at the same size, spp and depth, in the same rounds.
+Scene (warp_ibl/testing/mitsuba_scene.py) at the same size, spp and depth, in the same rounds.
 """
 
 from __future__ import annotations
@@ -20,8 +20,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from warp_ibl.render.renderer import PreparedScene, RenderSettings, render_prepared  # noqa: E402
-from warp_ibl.scene.usd_loader import load_scene  # noqa: E402
+from warp_ibl.renderer.passes import PreparedScene, RenderSettings, render_prepared  # noqa: E402
+from warp_ibl.usd.loader import load_scene  # noqa: E402
 
 
 def main() -> int:
@@ -51,8 +51,7 @@ def main() -> int:
 
     peers = {}
     if args.mitsuba:
-        sys.path.insert(0, str(ROOT / "scripts"))
-        from mitsuba_scene import render_mitsuba, scene_to_mitsuba
+        from warp_ibl.testing.mitsuba_scene import render_mitsuba, scene_to_mitsuba
 
         race = prepared.get("race.usda") or PreparedScene(load_scene(ROOT / "usd_scenes" / "race.usda"), "cpu")
         conv = scene_to_mitsuba(race.scene, race.camera, args.size, args.size, max_depth=args.max_depth)
@@ -66,7 +65,7 @@ def main() -> int:
     for r in range(args.rounds):
         for name in args.scenes:
             settings = RenderSettings(
-                args.size, args.size, args.spp, None, args.max_depth, r, args.device, args.threads
+                width=args.size, height=args.size, spp=args.spp, max_depth=args.max_depth, seed=r, threads=args.threads
             )
             res = render_prepared(prepared[name], settings)
             rates[name].append(res.paths_per_second / 1e6)

@@ -21,8 +21,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from warp_ibl.lights.envmap import fill_light_pool  # noqa: E402
-from warp_ibl.render.renderer import PreparedScene  # noqa: E402
-from warp_ibl.scene.usd_loader import load_scene  # noqa: E402
+from warp_ibl.renderer.passes import PreparedScene  # noqa: E402
+from warp_ibl.usd.loader import load_scene  # noqa: E402
 
 
 def main() -> int:

@@ -2,8 +2,8 @@
 
 import numpy as np
 
-from warp_ibl.render.camera import camera_from_fov
-from warp_ibl.render.renderer import PreparedScene, RenderSettings, render_prepared
+from warp_ibl.renderer.camera import camera_from_fov
+from warp_ibl.renderer.passes import PreparedScene, RenderSettings, render_prepared
 from warp_ibl.scene.description import Environment, Material, Scene, Shape
 
 
@@ -59,5 +59,5 @@ def sphere_scene(env: Environment, albedo=(1, 1, 1), camera=None) -> Scene:
 def render_scene(scene: Scene, spp=16, size=32, max_depth=8, seed=0, threads=None, **options):
     """Render on the CPU; returns the RenderResult."""
     w, h = size if isinstance(size, tuple) else (size, size)
-    settings = RenderSettings(w, h, spp, None, max_depth, seed, "cpu", threads, **options)
+    settings = RenderSettings(width=w, height=h, spp=spp, max_depth=max_depth, seed=seed, threads=threads, **options)
     return render_prepared(PreparedScene(scene, "cpu"), settings)

@@ -14,9 +14,9 @@ import pytest
 import warp as wp
 from scenes import lambert, rotate_x, rotate_y, translate, usd_direction
 
-from warp_ibl.render.camera import camera_from_fov, primary_ray
-from warp_ibl.render.integrator import power_heuristic
-from warp_ibl.render.renderer import PreparedScene, RenderSettings, render_prepared
+from warp_ibl.renderer.camera import camera_from_fov, primary_ray
+from warp_ibl.renderer.integrator import power_heuristic
+from warp_ibl.renderer.passes import PreparedScene, RenderSettings, render_prepared
 from warp_ibl.scene.description import Environment, Material, Scene, Shape
 
 WHITE_MIRROR = Material(diffuse_color=(1, 1, 1), metallic=1.0, roughness=0.0)  # Schlick F0 = 1: F = 1
@@ -25,7 +25,7 @@ CLEAR_GLASS = Material(diffuse_color=(1, 1, 1), opacity=0.0, roughness=0.0, ior=
 
 def render(scene, size, spp, max_depth=8, seed=0, **features):
     w, h = size if isinstance(size, tuple) else (size, size)
-    settings = RenderSettings(width=w, height=h, spp=spp, max_depth=max_depth, seed=seed, device="cpu", **features)
+    settings = RenderSettings(width=w, height=h, spp=spp, max_depth=max_depth, seed=seed, **features)
     result = render_prepared(PreparedScene(scene, "cpu"), settings)
     assert result.nonfinite_samples == 0
     assert np.isfinite(result.image).all()
@@ -114,7 +114,7 @@ def test_diffuse_plane_matches_summed_irradiance(light_pool, monkeypatch):
     light pool and NEE inverting the CDFs itself must both get it.
 
     Tolerance: the mean over the image within 2% (32x32 pixels, 32 spp, sun ~2000x the sky)."""
-    import warp_ibl.render.renderer as renderer
+    import warp_ibl.renderer.passes as renderer
 
     monkeypatch.setattr(renderer, "POOL_MIN_PIXELS_PER_THREAD", 0 if light_pool else 1 << 40)
     image = sky_with_sun()

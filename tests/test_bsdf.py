@@ -10,11 +10,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import warp as wp
-from chi2 import chi2_directions, sidak_alpha
 from scipy import stats
 
 from warp_ibl.materials import bsdf as B
 from warp_ibl.materials import sampling as S
+from warp_ibl.testing.chi2 import chi2_directions, sidak_alpha
 
 wp.config.quiet = True
 

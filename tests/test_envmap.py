@@ -14,8 +14,8 @@ import zlib
 
 import numpy as np
 import pytest
-from chi2 import chi2_directions, sidak_alpha
 
+from warp_ibl.images import write_exr
 from warp_ibl.lights import envmap as em
 from warp_ibl.lights.default_env import (
     _default_image,
@@ -24,7 +24,7 @@ from warp_ibl.lights.default_env import (
     sun_direction,
 )
 from warp_ibl.scene.description import Environment
-from warp_ibl.scene.images import write_exr
+from warp_ibl.testing.chi2 import chi2_directions, sidak_alpha
 
 LUM = np.array([0.2126, 0.7152, 0.0722])
 N_SAMPLES = 200_000

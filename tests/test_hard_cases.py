@@ -11,8 +11,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from warp_ibl.render.camera import camera_from_fov, look_at
-from warp_ibl.render.renderer import PreparedScene, RenderSettings, render_prepared
+from warp_ibl.renderer.camera import camera_from_fov, look_at
+from warp_ibl.renderer.passes import PreparedScene, RenderSettings, render_prepared
 from warp_ibl.scene.description import Camera, Environment, Material, MeshInstance, Scene, Shape, TriangleMesh
 
 LAMBERT_08 = Material(diffuse_color=(0.8, 0.8, 0.8), use_specular_workflow=True, specular_color=(0, 0, 0))
@@ -26,7 +26,8 @@ def translate(x, y, z):
 
 
 def run(scene, size=24, spp=8, max_depth=6):
-    result = render_prepared(PreparedScene(scene, "cpu"), RenderSettings(size, size, spp, None, max_depth, 0, "cpu"))
+    settings = RenderSettings(width=size, height=size, spp=spp, max_depth=max_depth)
+    result = render_prepared(PreparedScene(scene, "cpu"), settings)
     img = result.image
     assert result.nonfinite_samples == 0, result.nonfinite_samples
     assert np.isfinite(img).all()
@@ -45,7 +46,7 @@ def sphere_scene(env, material=LAMBERT_08, cam=None) -> Scene:
 
 def sphere_pixels(size=24):
     """Pixels whose centre ray hits the unit sphere seen from (0, 0, 4) with a 30 degree field of view."""
-    from warp_ibl.render.camera import primary_ray
+    from warp_ibl.renderer.camera import primary_ray
 
     cam = camera_from_fov((0, 0, 4), (0, 0, 0), 30.0)
     mask = np.zeros((size, size), bool)

@@ -10,11 +10,11 @@ import functools
 
 import numpy as np
 import pytest
-from queries import query_kernel, run_queries
 from scipy.spatial.transform import Rotation
 
 from warp_ibl.geometry.meshes import MeshesData, build_meshes
 from warp_ibl.scene.description import MeshInstance, Scene, TriangleMesh
+from warp_ibl.testing.queries import query_kernel, run_queries
 
 T_INF = 1.0e20
 

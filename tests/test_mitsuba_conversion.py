@@ -1,4 +1,4 @@
-"""Scene -> Mitsuba 3 conversion (scripts/mitsuba_scene.py): dome orientation, camera, geometry, materials.
+"""Scene -> Mitsuba 3 conversion (warp_ibl/testing/mitsuba_scene.py): dome orientation, camera, geometry, materials.
 
 Mitsuba is the optional ``bench`` extra: every test here skips without it. The truths are the USD
 DomeLight spec (computed directly in NumPy) and warp_ibl's own renders of the same Scene.
@@ -6,7 +6,6 @@ DomeLight spec (computed directly in NumPy) and warp_ibl's own renders of the sa
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -15,13 +14,12 @@ import pytest
 pytest.importorskip("mitsuba")
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "scripts"))
 
 import mitsuba_scene as ms  # noqa: E402
 from scenes import rotate_x, rotate_y, usd_direction  # noqa: E402
 
-from warp_ibl.render.camera import camera_from_fov, look_at  # noqa: E402
-from warp_ibl.render.renderer import PreparedScene, RenderSettings, render_prepared  # noqa: E402
+from warp_ibl.renderer.camera import camera_from_fov, look_at  # noqa: E402
+from warp_ibl.renderer.passes import PreparedScene, RenderSettings, render_prepared  # noqa: E402
 from warp_ibl.scene.description import (  # noqa: E402
     Camera,
     Environment,
@@ -41,7 +39,8 @@ def mi():
 
 def warp_render(scene, camera, w, h, spp, max_depth=4):
     prepared = PreparedScene(scene, "cpu")
-    return render_prepared(prepared, RenderSettings(w, h, spp, None, max_depth, 0, "cpu"), camera=camera).image
+    settings = RenderSettings(width=w, height=h, spp=spp, max_depth=max_depth)
+    return render_prepared(prepared, settings, camera=camera).image
 
 
 def mitsuba_render(scene, camera, w, h, spp, max_depth=4, upsample=4):
@@ -159,7 +158,7 @@ def test_race_scene_converts_and_agrees_in_the_mean(mi, shared_dir):
     """The race scene (three spheres, a floor mesh, forest.exr): everything converts, materials map to
     the expected Mitsuba plugins, and block averages of the two renders agree within noise and the
     remaining model differences (Schlick vs constant metal Fresnel, Smith G)."""
-    from warp_ibl.scene.usd_loader import load_scene
+    from warp_ibl.usd.loader import load_scene
 
     scene = load_scene(ROOT / "usd_scenes" / "race.usda")
     prepared = PreparedScene(scene, "cpu")
@@ -168,7 +167,7 @@ def test_race_scene_converts_and_agrees_in_the_mean(mi, shared_dir):
     kinds = {k.rsplit("/", 1)[-1]: v for k, v in conv.material_kinds.items()}
     assert kinds["RoughGold"] == "conductor" and kinds["Glass"] == "dielectric"
     assert kinds["RedDiffuse"] == "lambert" and kinds["GreyDiffuse"] == "lambert"
-    a = render_prepared(prepared, RenderSettings(48, 48, 32, None, 8, 0, "cpu")).image
+    a = render_prepared(prepared, RenderSettings(width=48, height=48, spp=32, max_depth=8)).image
     b = ms.render_mitsuba(conv, 32)[0]
     # Clip fireflies (caustics through the glass ball onto the floor) so one sample cannot decide a block.
     blocks_a = np.minimum(a, 4.0).reshape(4, 12, 4, 12, 3).mean(axis=(1, 3, 4))

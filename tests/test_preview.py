@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from warp_ibl.render.camera import look_at, primary_ray
+from warp_ibl.renderer.camera import look_at, primary_ray
 from warp_ibl.scene.description import (
     Camera,
     Environment,
@@ -94,7 +94,7 @@ def _torus_solid(major=0.8, minor=0.25, axis=2) -> SdfSolid:
 
 
 def test_dome_direction_follows_the_usd_spec():
-    from warp_ibl.preview import dome_direction
+    from warp_ibl.viewer import dome_direction
 
     # u = 0 at -Z, 0.25 at +X, 0.5 at +Z, 0.75 at -X; v = 0 top pole (+Y), v = 1 bottom.
     expect = {(0.0, 0.5): (0, 0, -1), (0.25, 0.5): (1, 0, 0), (0.5, 0.5): (0, 0, 1), (0.75, 0.5): (-1, 0, 0)}
@@ -126,7 +126,7 @@ def test_env_lookup_and_sun_direction_match_the_renderer():
     """The preview's nearest-texel lookup and brightest direction agree with warp_ibl.lights.envmap
     (the renderer's own lookup) under a rotated, scaled, translated dome."""
     from warp_ibl.lights.envmap import build_env_tables, env_radiance_numpy
-    from warp_ibl.preview import brightest_direction, env_lookup
+    from warp_ibl.viewer import brightest_direction, env_lookup
 
     rng = np.random.default_rng(2)
     img = rng.random((16, 32, 3)).astype(np.float32)
@@ -146,7 +146,7 @@ def test_env_lookup_and_sun_direction_match_the_renderer():
 
 
 def test_brightest_direction_of_a_black_or_broken_map():
-    from warp_ibl.preview import brightest_direction, env_background_image
+    from warp_ibl.viewer import brightest_direction, env_background_image
 
     assert brightest_direction(Environment(image=np.zeros((4, 8, 3), np.float32))) is None
     img = np.full((4, 8, 3), np.nan, np.float32)
@@ -162,7 +162,7 @@ def test_brightest_direction_of_a_black_or_broken_map():
 
 
 def test_grid_adapts_to_the_bounds():
-    from warp_ibl.preview import grid_for_bounds
+    from warp_ibl.viewer import grid_for_bounds
 
     cube = grid_for_bounds((-1, -1, -1), (1, 1, 1), 64)
     assert cube.dims[0] == cube.dims[1] == cube.dims[2]
@@ -192,7 +192,7 @@ def test_grid_adapts_to_the_bounds():
 def test_narrow_band_sampling_gives_the_full_isosurface():
     """Evaluating only near the surface (Lipschitz test on a coarse pass) changes no extracted vertex,
     and evaluates far fewer points than the grid holds."""
-    from warp_ibl.preview import grid_for_bounds, isosurface, sample_field
+    from warp_ibl.viewer import grid_for_bounds, isosurface, sample_field
 
     centres = np.array([[-0.5, 0.0, 0.0], [0.6, 0.2, -0.1]])
 
@@ -211,7 +211,7 @@ def test_narrow_band_sampling_gives_the_full_isosurface():
 
 
 def test_base_color_uses_texture_mean_and_srgb():
-    from warp_ibl.preview import base_color
+    from warp_ibl.viewer import base_color
 
     tex = np.zeros((2, 2, 3), np.float32)
     tex[0, 0] = (1.0, 0.0, 0.0)
@@ -239,7 +239,7 @@ def _distance_to_torus(p, major, minor):
 def test_isosurface_within_one_cell_of_the_analytic_surface(which):
     from scipy.spatial import cKDTree
 
-    from warp_ibl.preview import sdf_solid_polydata
+    from warp_ibl.viewer import sdf_solid_polydata
 
     stats: dict = {}
     if which == "sphere":
@@ -276,7 +276,7 @@ def test_isosurface_within_one_cell_of_the_analytic_surface(which):
 def test_unbounded_solid_is_clipped_to_the_scene():
     """An SDF half-space (a floor) is drawn over a region around the bounded geometry, not over the
     +-1e6 box its bounds report, and the framing bounds stay finite and small."""
-    from warp_ibl.preview import drawing_region, scene_bounds, sdf_solid_polydata
+    from warp_ibl.viewer import drawing_region, scene_bounds, sdf_solid_polydata
 
     floor = SdfSolid(root=SdfNode("plane", params={"normal": (0.0, 1.0, 0.0), "offset": -0.5}), name="floor")
     sc = Scene(sdf_solids=[_sphere_solid(), floor])
@@ -311,7 +311,7 @@ def _analytic_camera(width, height) -> Camera:
 def test_from_camera_silhouette_matches_analytic_ray_casts(offscreen):
     """The VTK camera is the renderer's pinhole (film window, offsets, conform): the preview's
     silhouette of a sphere and a cube equals closed-form ray casts through primary_ray."""
-    from warp_ibl.preview import geometry_mask, preview
+    from warp_ibl.viewer import geometry_mask, preview
 
     w, h = 160, 100
     cam = _analytic_camera(w, h)
@@ -348,7 +348,7 @@ def test_from_camera_sdf_silhouette_matches_brute_force_field_sampling(offscreen
     """Independent of the renderer's sphere tracer: a pixel is covered when the field, sampled densely
     along its primary ray, goes negative. The isosurface preview must agree (smooth CSG cavity, torus)."""
     from warp_ibl.geometry.sdf import evaluate_field
-    from warp_ibl.preview import geometry_mask, preview
+    from warp_ibl.viewer import geometry_mask, preview
 
     cavity = SdfNode(
         "subtraction",
@@ -387,8 +387,8 @@ def test_from_camera_sdf_silhouette_matches_brute_force_field_sampling(offscreen
 def test_sky_background_matches_the_environment_lookup(offscreen):
     """Background pixels of a from-camera preview show the tone-mapped environment in the direction of
     the pixel's primary ray (rotated dome): the sky texture's orientation is the renderer's."""
-    from warp_ibl.preview import dome_direction, env_exposure, env_lookup, preview, preview_info
-    from warp_ibl.scene.images import tonemap
+    from warp_ibl.images import tonemap
+    from warp_ibl.viewer import dome_direction, env_exposure, env_lookup, preview, preview_info
 
     # A smooth map (colour = the dome-frame direction), so texture filtering barely matters.
     H, W = 128, 256
@@ -417,7 +417,7 @@ def test_sky_background_matches_the_environment_lookup(offscreen):
 
 
 def test_instances_share_one_polydata_and_get_their_materials(offscreen):
-    from warp_ibl.preview import preview, preview_info
+    from warp_ibl.viewer import preview, preview_info
 
     pts = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], np.float32)
     tris = np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3], [0, 0, 1]], np.int32)  # one degenerate
@@ -451,7 +451,7 @@ def test_instances_share_one_polydata_and_get_their_materials(offscreen):
 def test_cli_writes_a_screenshot(offscreen, tmp_path):
     import argparse
 
-    from warp_ibl.preview import add_preview_arguments, run_preview
+    from warp_ibl.viewer import add_preview_arguments, run_preview
 
     parser = argparse.ArgumentParser()
     add_preview_arguments(parser)
@@ -470,7 +470,7 @@ def test_cli_writes_a_screenshot(offscreen, tmp_path):
 
 
 def _read_png(path: Path) -> np.ndarray:
-    from warp_ibl.scene.images import read_image
+    from warp_ibl.images import read_image
 
     return read_image(path, linearize=False)
 
@@ -489,7 +489,7 @@ def scene_path(request):
 
 
 def test_screenshot_written_and_not_blank(offscreen, scene_path, tmp_path):
-    from warp_ibl.preview import BACKGROUND, preview, preview_info
+    from warp_ibl.viewer import BACKGROUND, preview, preview_info
 
     out = tmp_path / f"{scene_path.stem}.png"
     plotter = preview(scene_path, screenshot=out, width=320, height=240, sdf_resolution=64)
@@ -511,8 +511,8 @@ def test_screenshot_written_and_not_blank(offscreen, scene_path, tmp_path):
 def test_from_camera_silhouette_matches_render_coverage(offscreen, scene_path):
     """IoU of the from-camera preview's silhouette and the renderer's first-hit mask >= 0.95."""
     from warp_ibl import load_scene
-    from warp_ibl.preview import geometry_mask, preview
-    from warp_ibl.render.renderer import coverage_mask
+    from warp_ibl.renderer.passes import coverage_mask
+    from warp_ibl.viewer import geometry_mask, preview
 
     scene = load_scene(scene_path)
     w, h = 160, 120

@@ -6,8 +6,8 @@ import warp as wp
 from pxr import Gf, Usd, UsdGeom
 from scenes import constant_env, render_scene, rotate_y, sphere_scene, sun_env, translate
 
-from warp_ibl.render.camera import camera_from_fov, film_window, primary_ray
-from warp_ibl.render.renderer import PreparedScene, RenderSettings, camera_data, render_prepared
+from warp_ibl.renderer.camera import camera_from_fov, film_window, primary_ray
+from warp_ibl.renderer.passes import PreparedScene, RenderSettings, camera_data, render_prepared
 from warp_ibl.scene.description import Camera, Shape
 
 # --- camera ---------------------------------------------------------------------------------------
@@ -51,7 +51,7 @@ def test_camera_conform_expands_aperture():
 
 def test_kernel_camera_matches_host_camera():
     """The kernel's camera_ray_direction equals render.camera.primary_ray (same conform, same y flip)."""
-    from warp_ibl.render.integrator import CameraData, camera_ray_direction
+    from warp_ibl.renderer.integrator import CameraData, camera_ray_direction
 
     @wp.kernel(enable_backward=False, module="unique")
     def rays(cam: CameraData, uv: wp.array(dtype=wp.vec2), out: wp.array(dtype=wp.vec3)):
@@ -114,7 +114,7 @@ def test_dome_rotation_moves_the_sun():
 def test_same_seed_same_image_and_threads_do_not_matter(light_pool, monkeypatch):
     """Bit-identical for one seed whatever the thread count (each thread's light pool holds the same draws);
     the pool and direct NEE are different random draws of the same estimator."""
-    import warp_ibl.render.renderer as renderer
+    import warp_ibl.renderer.passes as renderer
 
     monkeypatch.setattr(renderer, "POOL_MIN_PIXELS_PER_THREAD", 0 if light_pool else 1 << 40)
     scene = sphere_scene(sun_env(0.3, 0.3, sky=0.2))
@@ -129,7 +129,7 @@ def test_same_seed_same_image_and_threads_do_not_matter(light_pool, monkeypatch)
 
 def test_time_budget_stops_rendering():
     prepared = PreparedScene(sphere_scene(constant_env(0.5)), "cpu")
-    result = render_prepared(prepared, RenderSettings(16, 16, None, 0.5, 4, 0, "cpu", None))
+    result = render_prepared(prepared, RenderSettings(width=16, height=16, spp=None, time_limit=0.5, max_depth=4))
     assert result.spp >= 1
     assert result.seconds < 1.5
 
@@ -153,7 +153,7 @@ def test_shared_teapot_renders_with_its_texture(shared_dir):
     render with each texture replaced by its mean colour differs on the teapot."""
     import dataclasses
 
-    from warp_ibl.scene import load_scene
+    from warp_ibl.usd import load_scene
 
     stage = Usd.Stage.Open(str(shared_dir / "usd_assets/Teapot/Teapot.usd"))
     stage.GetPrimAtPath("/Teapot").GetVariantSet("modelVariant").SetVariantSelection("Fancy")
@@ -177,7 +177,7 @@ def test_race_kernels_and_light_pool_compile_for_cuda(tmp_path):
     from pathlib import Path
 
     from warp_ibl.lights.envmap import fill_light_pool
-    from warp_ibl.scene.usd_loader import load_scene
+    from warp_ibl.usd.loader import load_scene
 
     race = Path(__file__).resolve().parents[1] / "usd_scenes" / "race.usda"
     kernels = [*PreparedScene(load_scene(race)).kernels(), fill_light_pool]

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from warp_ibl.scene.schema import OPERATION_TYPES, PRIM_TYPES, register
+from warp_ibl.usd.schema import OPERATION_TYPES, PRIM_TYPES, register
 
 REGISTERED = register()  # at import: before any stage is opened in this process
 
@@ -15,7 +15,7 @@ from pxr import Gf, Usd, UsdGeom  # noqa: E402
 
 from warp_ibl.geometry.sdf import evaluate_field, solid_bounds  # noqa: E402
 from warp_ibl.scene.errors import SceneError  # noqa: E402
-from warp_ibl.scene.sdf_prims import _FALLBACKS, is_sdf_prim, read_sdf_solid  # noqa: E402
+from warp_ibl.usd.sdf_prims import _FALLBACKS, is_sdf_prim, read_sdf_solid  # noqa: E402
 
 SCENES = Path(__file__).resolve().parents[1] / "usd_scenes"
 

@@ -12,11 +12,11 @@ import zlib
 
 import numpy as np
 import pytest
-from queries import query_kernel, run_queries
 from scipy.spatial.transform import Rotation
 
 from warp_ibl.geometry.shapes import ShapesData, intersect_shapes, occluded_shapes, shapes_bounds, upload_shapes
 from warp_ibl.scene.description import Shape
+from warp_ibl.testing.queries import query_kernel, run_queries
 
 AXES = {"X": 0, "Y": 1, "Z": 2}
 SEED_OFFSET = 0  # change to re-run the randomized cases with other rays
@@ -531,8 +531,8 @@ def test_specialized_funcs_match_the_generic_ones_and_never_share_a_kernel():
     """The per-scene funcs (only the kinds present, no uv) give the generic funcs' hits, and scenes with
     different kinds get different compiled kernels (a shared cached kernel would test the wrong kinds)."""
     from warp_ibl.geometry.shapes import AXIS_RECT, KIND_IDS, make_shape_funcs, shape_kinds
-    from warp_ibl.render.camera import camera_from_fov
-    from warp_ibl.render.renderer import PreparedScene, coverage_mask
+    from warp_ibl.renderer.camera import camera_from_fov
+    from warp_ibl.renderer.passes import PreparedScene, coverage_mask
     from warp_ibl.scene.description import Scene
 
     rng = np.random.default_rng(21)

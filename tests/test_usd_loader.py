@@ -8,9 +8,10 @@ import math
 import numpy as np
 import pytest
 
-from warp_ibl.scene import SceneError, load_scene  # registers the schema before pxr.Usd is used
-from warp_ibl.scene.images import write_exr
-from warp_ibl.scene.usd_loader import Z_UP_TO_Y_UP, smooth_vertex_normals
+from warp_ibl.images import write_exr
+from warp_ibl.scene import SceneError
+from warp_ibl.usd import load_scene  # registers the schema before pxr.Usd is used
+from warp_ibl.usd.loader import Z_UP_TO_Y_UP, smooth_vertex_normals
 
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdShade, Vt  # isort: skip
 
@@ -662,7 +663,7 @@ def test_teapot_every_variant_loads(shared_dir):
     assert seen == 7  # Utah x 6 ceramic colours + Fancy x PorcelainFlowers
 
 
-# ---- SDF prims (read by warp_ibl.scene.sdf_prims) ------------------------------------------------------------------
+# ---- SDF prims (read by warp_ibl.usd.sdf_prims) ------------------------------------------------------------------
 def test_sdf_roots_become_solids_with_material_and_world_matrix():
     stage = new_stage(up="Z")
     group = UsdGeom.Xform.Define(stage, "/G")

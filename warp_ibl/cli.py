@@ -59,8 +59,9 @@ def add_render_arguments(p: argparse.ArgumentParser) -> None:
 def run_render(args: argparse.Namespace) -> int:
     import warp as wp
 
-    from .render.renderer import PreparedScene, RenderSettings, as_scene, default_scene_path, render_prepared
-    from .scene.images import write_exr, write_png
+    from .api import as_scene, default_scene_path, with_environment
+    from .images import write_exr, write_png
+    from .renderer.passes import PreparedScene, RenderSettings, render_prepared
 
     scene_path = Path(args.scene) if args.scene else default_scene_path()
     if not scene_path.is_file():
@@ -70,11 +71,7 @@ def run_render(args: argparse.Namespace) -> int:
             wp.get_device(args.device)
         except Exception as exc:
             raise _UserError(f"device {args.device!r} is not available: {exc}") from None
-    scene = as_scene(scene_path)
-    if args.env:
-        from .lights.default_env import load_environment
-
-        scene.environment = load_environment(args.env)
+    scene = with_environment(as_scene(scene_path), args.env)
     prepared = PreparedScene(scene, args.device)
     for w in prepared.warnings:
         print(f"warning: {w}", file=sys.stderr)
@@ -85,7 +82,6 @@ def run_render(args: argparse.Namespace) -> int:
         time_limit=args.time,
         max_depth=args.max_depth,
         seed=args.seed,
-        device=args.device,
         threads=args.threads,
         progress=not args.quiet and sys.stderr.isatty(),
         strategy=args.strategy,
@@ -117,7 +113,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     add_render_arguments(sub.add_parser("render", help="render a USD stage to EXR + PNG"))
     try:
-        from .preview import add_preview_arguments
+        from .viewer import add_preview_arguments
     except ImportError:
         add_preview_arguments = None
     if add_preview_arguments is not None:
@@ -133,7 +129,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "render":
             return run_render(args)
         if args.command == "preview":
-            from .preview import run_preview
+            from .viewer import run_preview
 
             return run_preview(args)
         raise AssertionError(args.command)

@@ -97,12 +97,7 @@ def make_default_environment(width: int = 512, height: int = 256) -> Environment
 
 def load_environment(path: str | Path, name: str | None = None) -> Environment:
     """Read an EXR/HDR lat-long map (USD DomeLight convention) into an Environment (scale 1, no rotation)."""
-    from ..scene.images import read_image
+    from ..images import expand_channels, read_image
 
-    img = read_image(path)
-    if img.shape[2] == 1:
-        img = np.repeat(img, 3, axis=2)
-    elif img.shape[2] == 2:
-        img = np.concatenate([img, img[..., :1]], axis=2)
-    img = np.ascontiguousarray(img[..., :3], dtype=np.float32)
+    img = expand_channels(read_image(path))
     return Environment(image=img, name=name if name is not None else Path(path).stem)

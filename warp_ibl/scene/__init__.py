@@ -1,7 +1,5 @@
-"""Scene input: the plain description (``Scene`` and friends) and the USD loader that fills it in.
-
-Importing this package registers warp_ibl's SDF schema plugin with USD (it must happen before any stage
-is opened), so import ``warp_ibl.scene`` before using ``pxr.Usd``.
+"""The plain scene description between USD and the kernels: dataclasses and NumPy arrays, no ``pxr``, no
+``warp``. ``warp_ibl.usd`` fills it in from a stage; ``warp_ibl.renderer`` and ``warp_ibl.viewer`` read it.
 """
 
 from .description import (
@@ -18,7 +16,6 @@ from .description import (
     TriangleMesh,
 )
 from .errors import SceneError
-from .usd_loader import load_scene
 
 __all__ = [
     "SHAPE_KINDS",
@@ -33,5 +30,4 @@ __all__ = [
     "Shape",
     "Texture",
     "TriangleMesh",
-    "load_scene",
 ]

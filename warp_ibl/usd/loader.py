@@ -16,27 +16,13 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+from pxr import Sdf, Usd, UsdGeom, UsdLux, UsdShade
 
-# The SDF schema plugin must be registered before anything touches Usd.SchemaRegistry (see NOTES.md).
-try:
-    from .schema import register as _register_schema
-except ImportError:  # pragma: no cover - the schema package ships with warp_ibl
-    _register_schema = None
-if _register_schema is not None:
-    _register_schema()
-
-from pxr import Sdf, Usd, UsdGeom, UsdLux, UsdShade  # noqa: E402
-
-from .description import Camera, Environment, MeshInstance, Scene, Shape, TriangleMesh  # noqa: E402
-from .errors import SceneError  # noqa: E402
-from .images import read_image  # noqa: E402
-from .materials_usd import MaterialReader, asset_file, attribute_file, prim_file  # noqa: E402
-
-try:
-    from .sdf_prims import is_sdf_prim, read_sdf_solid
-except ImportError:  # until the SDF prims reader exists, nothing is an SDF prim
-    is_sdf_prim = None
-    read_sdf_solid = None
+from ..images import expand_channels, read_image
+from ..scene.description import Camera, Environment, MeshInstance, Scene, Shape, TriangleMesh
+from ..scene.errors import SceneError
+from .materials import MaterialReader, asset_file, attribute_file, prim_file
+from .sdf_prims import is_sdf_prim, read_sdf_solid
 
 __all__ = ["load_scene"]
 
@@ -244,7 +230,7 @@ class _Loader:
             if self._hidden(prim):
                 it.PruneChildren()
                 continue
-            if is_sdf_prim is not None and is_sdf_prim(prim):
+            if is_sdf_prim(prim):
                 m = self._matrix(prim, relative_to)
                 material = self.materials.index_for(prim)
                 solid = read_sdf_solid(prim, m, material)
@@ -620,12 +606,7 @@ class _Loader:
                     path,
                 )
                 return None
-            image = read_image(resolved)
-            if image.shape[2] == 1:
-                image = np.repeat(image, 3, axis=2)
-            elif image.shape[2] == 2:
-                image = np.repeat(image[..., :1], 3, axis=2)
-            image = np.ascontiguousarray(image[..., :3], dtype=np.float32)
+            image = expand_channels(read_image(resolved))
             name = resolved
         else:  # no texture: a uniform dome of radiance `scale`
             image = np.ones((8, 16, 3), dtype=np.float32)

@@ -16,9 +16,9 @@ from functools import cache
 import numpy as np
 from pxr import Sdf, Sdr, Usd, UsdGeom, UsdShade
 
-from .description import Material, Scene, Texture
-from .errors import SceneError
-from .images import read_image
+from ..images import expand_channels, read_image
+from ..scene.description import Material, Scene, Texture
+from ..scene.errors import SceneError
 
 _DEFAULT_TIME = Usd.TimeCode.Default()
 
@@ -280,14 +280,8 @@ class MaterialReader:
         key = (path, linearize)
         if key not in self._images:
             img = read_image(path, linearize=linearize)
-            c = img.shape[2]
-            if c == 1:
-                img = np.repeat(img, 3, axis=2)
-            elif c == 2:  # luminance + alpha
-                img = np.concatenate([np.repeat(img[..., :1], 3, axis=2), img[..., 1:2]], axis=2)
-            elif c > 4:
-                img = img[..., :4]
-            self._images[key] = np.ascontiguousarray(img, dtype=np.float32)
+            # RGB, or RGBA where the file has alpha (an RGB file's alpha reads as 1 without a channel).
+            self._images[key] = expand_channels(img, alpha=img.shape[2] == 2 or img.shape[2] >= 4)
         return self._images[key], linearize
 
     def _texture(self, tex: UsdShade.Shader, output: str, n: int, input_where: str):

@@ -1,6 +1,6 @@
 """Convert a loaded warp_ibl ``Scene`` into a Mitsuba 3 scene, so both renderers see the same scene.
 
-    from mitsuba_scene import setup_mitsuba, scene_to_mitsuba, render_mitsuba
+    from warp_ibl.testing.mitsuba_scene import setup_mitsuba, scene_to_mitsuba, render_mitsuba
     mi, variant = setup_mitsuba()            # llvm_ad_rgb when Debian's libllvm19 is present, else scalar_rgb
     conv = scene_to_mitsuba(scene, camera, width, height, max_depth=8)
     image, seconds = render_mitsuba(conv, spp=64, seed=0)
@@ -10,7 +10,7 @@ The conversion starts from the ``Scene`` (not from USD again). What maps exactly
 - Camera: USD cameras look down -Z with +X to the right; Mitsuba's look down +Z with +X to the LEFT
   (its ``look_at`` builds the frame (left, up, forward)). So Mitsuba's to_world is
   ``world_from_camera @ diag(-1, 1, -1, 1)``. The film window is conformed exactly like warp_ibl
-  (``warp_ibl.render.camera.film_window``, USD's expandAperture); the horizontal field of view goes into
+  (``warp_ibl.renderer.camera.film_window``, USD's expandAperture); the horizontal field of view goes into
   ``fov`` with ``fov_axis = "x"`` and a window offset into ``principal_point_offset_x/y`` (in units of the
   film width/height).
 - Dome: Mitsuba's ``envmap`` uses u = atan2(x, -z) / 2pi, v = acos(y) / pi in its local frame, which is
@@ -39,19 +39,14 @@ from __future__ import annotations
 
 import glob
 import os
-import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
-
-from warp_ibl.render.camera import film_window  # noqa: E402
-from warp_ibl.scene.description import Camera, Environment, Material, Scene  # noqa: E402
+from ..renderer.camera import film_window
+from ..scene.description import Camera, Environment, Material, Scene
 
 # Where Debian's libllvm19 puts its library (Dr.Jit's LLVM backend crashes with the system LLVM 14/15).
 LLVM19_CANDIDATES = (

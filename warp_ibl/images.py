@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import SceneError
+from .scene.errors import SceneError
 
 
 def srgb_to_linear(x: np.ndarray) -> np.ndarray:
@@ -16,6 +16,23 @@ def srgb_to_linear(x: np.ndarray) -> np.ndarray:
 def linear_to_srgb(x: np.ndarray) -> np.ndarray:
     x = np.clip(x, 0.0, 1.0)
     return np.where(x <= 0.0031308, x * 12.92, 1.055 * np.power(x, 1.0 / 2.4) - 0.055)
+
+
+def expand_channels(image: np.ndarray, *, alpha: bool = False) -> np.ndarray:
+    """The one channel rule for every image warp_ibl reads (textures and environments alike).
+
+    1 channel: grey (Y -> Y, Y, Y); 2 channels: luminance + alpha (Y, A -> Y, Y, Y, A); 3: RGB; 4: RGB +
+    alpha; more: the first four. Returns float32 (H, W, 3), or (H, W, 4) with ``alpha`` (opaque where the
+    file has no alpha).
+    """
+    c = image.shape[2]
+    grey = c <= 2
+    rgb = np.repeat(image[..., :1], 3, axis=2) if grey else image[..., :3]
+    if not alpha:
+        return np.ascontiguousarray(rgb, dtype=np.float32)
+    has_alpha = c == 2 or c >= 4
+    a = image[..., (1 if c == 2 else 3) : (2 if c == 2 else 4)] if has_alpha else np.ones_like(image[..., :1])
+    return np.ascontiguousarray(np.concatenate([rgb, a], axis=2), dtype=np.float32)
 
 
 def read_image(path: str | Path, *, linearize: bool | None = None) -> np.ndarray:

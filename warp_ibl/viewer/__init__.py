@@ -7,7 +7,7 @@ the renderer's own generated Warp distance code, the render camera's frustum, ax
 environment map as the background plus a marker at its brightest direction (where the sun is).
 
 ``from_camera=True`` looks through the render camera with the renderer's exact pinhole model
-(``warp_ibl.render.camera.film_window``), so a preview and a render of the same size agree pixel for
+(``warp_ibl.renderer.camera.film_window``), so a preview and a render of the same size agree pixel for
 pixel; ``geometry_mask(plotter)`` gives the preview's silhouette for that comparison.
 
 Headless machines render offscreen through EGL (Debian ``libegl1 libgl1-mesa-dri``); this module sets
@@ -25,9 +25,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .render.camera import film_window
-from .scene.description import Camera, Environment, Material, Scene, SdfSolid, Shape, TriangleMesh
-from .scene.images import linear_to_srgb, tonemap
+from ..images import linear_to_srgb, tonemap
+from ..renderer.camera import film_window
+from ..scene.description import Camera, Environment, Material, Scene, SdfSolid, Shape, TriangleMesh
 
 LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
 BACKGROUND = (0.32, 0.34, 0.38)  # shown where there is no environment (and behind it while it loads)
@@ -358,7 +358,7 @@ def sdf_solid_polydata(
     (a large floor), estimated from the coarse pass (triangle count grows as 1 / cell^2)."""
     import pyvista as pv
 
-    from .geometry.sdf import evaluate_field, solid_bounds
+    from ..geometry.sdf import evaluate_field, solid_bounds
 
     lo, hi = (np.asarray(b, dtype=np.float64) for b in solid_bounds(solid))
     if clip is not None:
@@ -418,7 +418,7 @@ def sdf_bounds(scene: Scene) -> tuple[np.ndarray, np.ndarray] | None:
     """Merged ``solid_bounds`` of the SDF solids, unclipped (what the renderer frames)."""
     if not scene.sdf_solids:
         return None
-    from .geometry.sdf import solid_bounds
+    from ..geometry.sdf import solid_bounds
 
     return _merge_bounds(solid_bounds(s) for s in scene.sdf_solids)
 
@@ -432,7 +432,7 @@ def drawing_region(scene: Scene) -> tuple[np.ndarray, np.ndarray]:
     by its largest extent on every side (a floor reaches well past the objects standing on it)."""
     parts = [mesh_bounds(scene), shape_bounds(scene)]
     if scene.sdf_solids:
-        from .geometry.sdf import solid_bounds
+        from ..geometry.sdf import solid_bounds
 
         parts += [solid_bounds(s) for s in scene.sdf_solids]
     box = _merge_bounds(b for b in parts if _bounded(b))
@@ -453,7 +453,7 @@ def _item_boxes(scene: Scene) -> list:
     for shape in scene.shapes:
         boxes.append(shape_bounds(Scene(shapes=[shape])))
     if scene.sdf_solids:
-        from .geometry.sdf import solid_bounds
+        from ..geometry.sdf import solid_bounds
 
         region = drawing_region(scene)
         for solid in scene.sdf_solids:
@@ -502,7 +502,7 @@ def dome_direction(u, v) -> np.ndarray:
 
 def _rotation(m: np.ndarray) -> np.ndarray:
     """The orthogonal factor of a transform's linear part (the renderer's convention for the dome)."""
-    from .lights.envmap import rotation_part
+    from ..lights.envmap import rotation_part
 
     return rotation_part(m)
 
@@ -595,7 +595,7 @@ def preview_camera(scene: Scene, width: int, height: int) -> Camera:
     """The render camera, or the renderer's default framing of the bounds when the stage has none."""
     if scene.camera is not None:
         return scene.camera
-    from .render.framing import default_camera
+    from ..renderer.framing import default_camera
 
     return default_camera(scene, [b for b in (mesh_bounds(scene), sdf_bounds(scene)) if b])
 
@@ -763,7 +763,7 @@ def _add_sdf_solids(plotter, scene: Scene, info: PreviewInfo, resolution: int) -
 def _add_environment(plotter, scene: Scene, info: PreviewInfo, pv) -> None:
     env = scene.environment
     if env is None:
-        from .lights.default_env import make_default_environment
+        from ..lights.default_env import make_default_environment
 
         env = make_default_environment()  # the renderer lights stages without a dome with this sky
     from vtkmodules.vtkRenderingCore import vtkSkybox  # not `import vtk`: that loads every module (0.8 s)
@@ -818,7 +818,7 @@ def preview(
         warnings.warn("no display: rendering offscreen", RuntimeWarning, stacklevel=2)
         off_screen = True  # VTK would abort trying to open an X window
     pv = _import_pyvista(off_screen)
-    from .render.renderer import as_scene
+    from ..api import as_scene
 
     scene = as_scene(stage_or_path_or_scene)
     t_loaded = time.perf_counter()

@@ -12,12 +12,12 @@ import os
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
-from pathlib import Path
 
 import numpy as np
 import warp as wp
 
 from ..lights.envmap import LIGHT_POOL_SIZE, fill_light_pool
+from ..runtime import quiet_warp
 from ..scene.description import Camera, Scene
 from .camera import film_window
 from .progress import Progress
@@ -28,7 +28,7 @@ DEFAULT_MAX_DEPTH = 8
 SDF_CONE_FRACTION = 0.25  # sphere-tracing hit epsilon, as a fraction of the pixel footprint
 
 
-@dataclass
+@dataclass(kw_only=True)
 class RenderSettings:
     width: int = DEFAULT_WIDTH
     height: int = DEFAULT_HEIGHT
@@ -36,10 +36,9 @@ class RenderSettings:
     time_limit: float | None = None  # seconds; when set, render passes until the next would not fit
     max_depth: int = DEFAULT_MAX_DEPTH
     seed: int = 0
-    device: str = "cpu"
-    threads: int | None = None  # CPU worker threads; default os.cpu_count()
+    threads: int | None = None  # CPU worker threads; default os.cpu_count() (the device is the PreparedScene's)
     progress: bool = False
-    strategy: str = "mis"  # light-transport variant, see warp_ibl.render.integrator.Features
+    strategy: str = "mis"  # light-transport variant, see warp_ibl.renderer.integrator.Features
     env_sampling: str = "importance"
     sampler: str = "independent"
 
@@ -104,6 +103,7 @@ def camera_data(camera: Camera, width: int, height: int):
 class PreparedScene:
     """A scene uploaded to one device, with its kernels compiled. Reused across renders."""
 
+    @quiet_warp()
     def __init__(self, scene: Scene, device: str = "cpu"):
         from ..geometry.meshes import MeshesData, build_meshes
         from ..geometry.shapes import ShapesData, shape_kinds, upload_shapes
@@ -158,6 +158,7 @@ class PreparedScene:
         features = replace(self.features, strategy=strategy, env_sampling=env_sampling, sampler=sampler)
         return make_trace_kernel(features, self._mesh_funcs, self.sdf_geometry)
 
+    @quiet_warp()
     def compile(self, settings: RenderSettings | None = None) -> float:
         """Load the trace kernel's module on the main thread (workers must not compile). Returns seconds."""
         s = settings or RenderSettings()
@@ -187,30 +188,7 @@ class PreparedScene:
         return mask.numpy().astype(bool)
 
 
-def as_scene(stage_or_path) -> Scene:
-    """A ``Scene`` as is; a path or ``Usd.Stage`` loaded; None: the bundled default scene."""
-    if isinstance(stage_or_path, Scene):
-        return stage_or_path
-    from ..scene.usd_loader import load_scene
-
-    if stage_or_path is None:
-        stage_or_path = default_scene_path()
-    return load_scene(stage_or_path)
-
-
-SCENES_DIR = Path(__file__).resolve().parents[2] / "usd_scenes"
-
-
-def default_scene_path() -> Path:
-    """The bundled default scene, ``usd_scenes/default.usda`` in the source tree (install with ``pip install -e``)."""
-    path = SCENES_DIR / "default.usda"
-    if not path.is_file():
-        from ..scene.errors import SceneError
-
-        raise SceneError("the bundled default scene is missing (install warp_ibl from its source tree)", file=str(path))
-    return path
-
-
+@quiet_warp()
 def render_prepared(prepared: PreparedScene, settings: RenderSettings, camera: Camera | None = None) -> RenderResult:
     """Render passes of one sample per pixel until ``settings.spp`` or ``settings.time_limit`` is reached."""
     width, height, device = settings.width, settings.height, prepared.device
@@ -302,8 +280,8 @@ def render_prepared(prepared: PreparedScene, settings: RenderSettings, camera: C
     return RenderResult(image.astype(np.float32), done, seconds, threads, device, bad, warnings)
 
 
-def render(
-    stage_or_path=None,
+def render_scene(
+    scene: Scene,
     *,
     spp: int | None = 64,
     time_limit: float | None = None,
@@ -313,33 +291,26 @@ def render(
     seed: int = 0,
     device: str = "cpu",
     threads: int | None = None,
-    environment=None,
     progress: bool = False,
     strategy: str = "mis",
     env_sampling: str = "importance",
     sampler: str = "independent",
-    return_result: bool = False,
-):
-    """Render a USD stage (path or ``Usd.Stage``), a ``Scene``, or the default scene (None).
+) -> RenderResult:
+    """Render a ``Scene`` once (upload, compile, passes); ``warp_ibl.render`` is the USD-facing wrapper.
 
-    Returns the linear float32 (H, W, 3) image, or the full ``RenderResult`` with ``return_result``.
-    ``environment`` (an ``Environment`` or an image path) replaces the stage's dome light.
     ``strategy`` ("mis", "nee", "bsdf"), ``env_sampling`` ("importance", "uniform") and ``sampler``
-    ("independent", "lowdiscrepancy") pick the integrator variant (see warp_ibl.render.integrator).
+    ("independent", "lowdiscrepancy") pick the integrator variant (see warp_ibl.renderer.integrator).
     """
-    scene = as_scene(stage_or_path)
-    if environment is not None:
-        from ..lights.default_env import load_environment
-
-        scene.environment = load_environment(environment) if isinstance(environment, (str, Path)) else environment
+    if not isinstance(scene, Scene):
+        raise TypeError(f"render_scene takes a warp_ibl.scene.Scene, got {type(scene).__name__}")
     prepared = PreparedScene(scene, device)
     settings = RenderSettings(
-        width, height, spp, time_limit, max_depth, seed, device, threads, progress, strategy, env_sampling, sampler
-    )
-    result = render_prepared(prepared, settings)
-    return result if return_result else result.image
+        width=width, height=height, spp=spp, time_limit=time_limit, max_depth=max_depth, seed=seed, threads=threads,
+        progress=progress, strategy=strategy, env_sampling=env_sampling, sampler=sampler,
+    )  # fmt: skip
+    return render_prepared(prepared, settings)
 
 
-def coverage_mask(scene, width: int, height: int, device: str = "cpu") -> np.ndarray:
+def coverage_mask(scene: Scene, width: int, height: int, device: str = "cpu") -> np.ndarray:
     """First-hit mask (True where the camera ray through the pixel centre hits geometry)."""
-    return PreparedScene(as_scene(scene), device).coverage(width, height)
+    return PreparedScene(scene, device).coverage(width, height)

@@ -28,8 +28,8 @@ import math
 import numpy as np
 from pxr import Usd, UsdGeom
 
-from .description import SdfNode, SdfSolid
-from .errors import SceneError
+from ..scene.description import SdfNode, SdfSolid
+from ..scene.errors import SceneError
 from .schema import OPERATION_TYPES, PRIM_TYPES
 
 _AXES = {"X": 0, "Y": 1, "Z": 2}

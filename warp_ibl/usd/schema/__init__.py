@@ -35,7 +35,7 @@ def register() -> bool:
     """Register the plugin with USD (idempotent). Returns True when the schema types are known to USD.
 
     Returns False (and warns) when the registry was built before this call: the prims still open, but
-    without fallbacks; import warp_ibl.scene before opening any stage to avoid it.
+    without fallbacks; import warp_ibl.usd before opening any stage to avoid it.
     """
     global _registered
     if _registered is not None:
@@ -50,7 +50,7 @@ def register() -> bool:
 
         warnings.warn(
             "warp_ibl SDF schema registered after Usd.SchemaRegistry was built: its fallbacks are unavailable "
-            "(import warp_ibl.scene before any pxr.Usd use)",
+            "(import warp_ibl.usd before any pxr.Usd use)",
             RuntimeWarning,
             stacklevel=2,
         )
