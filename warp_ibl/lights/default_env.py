@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from ..scene.description import Environment
+from .latlong import uv_to_direction
 
 # Sun placement: elevation above the horizon and direction in the horizontal plane (world = dome frame).
 SUN_ELEVATION_DEG = 35.0
@@ -30,14 +31,6 @@ def sun_direction() -> np.ndarray:
     return np.array([math.cos(e) * ax / n, math.sin(e), math.cos(e) * az / n])
 
 
-def _directions(u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Dome-frame directions for lat-long coordinates (the inverse of warp_ibl.lights.envmap's lookup)."""
-    phi = 2.0 * np.pi * u
-    theta = np.pi * v
-    s = np.sin(theta)
-    return np.stack([s * np.sin(phi), np.cos(theta), -s * np.cos(phi)], axis=-1)
-
-
 def _sky(d: np.ndarray) -> np.ndarray:
     """Radiance of the sky dome and ground without the sun: (..., 3)."""
     y = d[..., 1:2]
@@ -54,7 +47,7 @@ def _sky(d: np.ndarray) -> np.ndarray:
 @functools.cache
 def _default_image(width: int, height: int) -> np.ndarray:
     jj, ii = np.meshgrid(np.arange(width), np.arange(height))
-    d = _directions((jj + 0.5) / width, (ii + 0.5) / height)
+    d = uv_to_direction((jj + 0.5) / width, (ii + 0.5) / height)
     image = _sky(d)
 
     # Sun disc coverage per texel by supersampling the texels near it (exact enough, deterministic).
@@ -64,7 +57,7 @@ def _default_image(width: int, height: int) -> np.ndarray:
     ni, nj = np.nonzero(near)
     s = (np.arange(SUPERSAMPLE) + 0.5) / SUPERSAMPLE
     su, sv = np.meshgrid(s, s)
-    sub = _directions((nj[:, None] + su.ravel()) / width, (ni[:, None] + sv.ravel()) / height)
+    sub = uv_to_direction((nj[:, None] + su.ravel()) / width, (ni[:, None] + sv.ravel()) / height)
     # Weight sub-samples by sin(theta) so coverage is a fraction of the texel's solid angle.
     sin_t = np.sin(np.pi * (ni[:, None] + sv.ravel()) / height)
     inside = (sub @ sun > cos_r) * sin_t

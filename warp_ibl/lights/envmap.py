@@ -1,11 +1,6 @@
 """Importance-sampled lat-long environment maps (USD DomeLight convention).
 
-Convention (USD spec, dome local frame): +Y is the top pole; u = 0 at -Z, u = 0.25 at +X, u = 0.5 at
-+Z; v = 0 is the top image row. For a direction d::
-
-    u = 0.5 - atan2(d.x, d.z) / (2 pi)   (wrapped to [0, 1))
-    v = acos(d.y) / pi = 0.5 - asin(d.y) / pi   (theta = pi v, measured from +Y)
-
+The convention (USD DomeLight: +Y up, u = 0 at -Z, 0.25 at +X, v = 0 the top row) is ``lights.latlong``'s.
 Pixel (row i, column j) covers u in [j/W, (j+1)/W) and v in [i/H, (i+1)/H); radiance is the nearest
 texel's value (piecewise constant over the sphere), times the dome's ``scale``.
 
@@ -30,19 +25,16 @@ pdf 1 / (4 pi) everywhere.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
 import warp as wp
 
 from ..scene.description import Environment
+from .latlong import INV_PI, TWO_PI, latlong_cos_theta, latlong_direction, latlong_u
 
 LUMINANCE = (0.2126, 0.7152, 0.0722)  # Rec.709 / sRGB primaries
 
-INV_TWO_PI = wp.constant(1.0 / (2.0 * math.pi))
-INV_PI = wp.constant(1.0 / math.pi)
-TWO_PI = wp.constant(2.0 * math.pi)
 U_MAX = wp.constant(0.99999994)  # largest float32 below 1
 
 
@@ -327,13 +319,9 @@ def _texel_pdf(env: EnvData, i: int, c0: float, c1: float) -> float:
 def env_texel(env: EnvData, d: wp.vec3) -> wp.vec2i:
     """(row, column) of the texel seen in world direction d (any length; the zero vector is finite)."""
     local = env.dome_from_world * d
-    # u in [0, 1]: atan2 returns [-pi, pi]; u = 1 (from atan2 = -pi) wraps to column 0 via the clamp below.
-    u = 0.5 - wp.atan2(local[0], local[2]) * INV_TWO_PI
-    len_d = wp.length(local)
-    cos_t = float(1.0)
-    if len_d > 0.0:
-        cos_t = wp.clamp(local[1] / len_d, -1.0, 1.0)
-    v = wp.acos(cos_t) * INV_PI
+    # u in [0, 1]: u = 1 (from atan2 = -pi) wraps to column 0 below.
+    u = latlong_u(local)
+    v = wp.acos(latlong_cos_theta(local)) * INV_PI
     j = int(u * float(env.width))
     if j >= env.width:
         j = j - env.width
@@ -398,10 +386,8 @@ def env_sample(env: EnvData, u: wp.vec2) -> EnvSample:
 
     # Uniform in solid angle inside the texel: cos theta linear between the row's edges.
     cos_t = wp.lerp(env.cos_edges[i], env.cos_edges[i + 1], tv)
-    sin_t = wp.sqrt(wp.max(1.0 - cos_t * cos_t, 0.0))
     phi = TWO_PI * (float(j) + tu) / float(w)
-    # Inverse of u = 0.5 - atan2(x, z) / (2 pi): atan2(x, z) = pi - phi, so x = sin(phi), z = -cos(phi).
-    local = wp.vec3(sin_t * wp.sin(phi), cos_t, -sin_t * wp.cos(phi))
+    local = latlong_direction(cos_t, phi)
 
     s = EnvSample()
     s.direction = env.world_from_dome * local
