@@ -31,7 +31,7 @@ import numpy as np
 import warp as wp
 
 from ..scene.description import Environment
-from .latlong import INV_PI, TWO_PI, latlong_cos_theta, latlong_direction, latlong_u
+from .latlong import INV_PI, TWO_PI, latlong_cos_theta, latlong_direction, latlong_u, texel_of
 
 LUMINANCE = (0.2126, 0.7152, 0.0722)  # Rec.709 / sRGB primaries
 
@@ -92,6 +92,14 @@ def rotation_part(m: np.ndarray) -> np.ndarray:
     if s[-1] <= 1e-12 * max(s[0], 1e-300):
         return np.eye(3)
     return u @ vt
+
+
+def radiance_host(tables: EnvTables, world_dirs: np.ndarray) -> np.ndarray:
+    """Nearest-texel radiance (dome scale included) for world directions (..., 3), in NumPy on the host:
+    the same texel ``env_radiance`` picks on the device (for the viewer's sky and host-side checks)."""
+    local = np.asarray(world_dirs, dtype=np.float64) @ tables.world_from_dome  # rows: dome_from_world @ d
+    i, j = texel_of(local, tables.width, tables.height)
+    return tables.radiance[i, j]
 
 
 def _cdf_from_weights(w: np.ndarray) -> np.ndarray:
