@@ -4,6 +4,10 @@ from pathlib import Path
 
 import pytest
 
+# warp_ibl's SDF schema must be registered before any test touches pxr.Usd (usd-core builds its schema
+# registry once); importing warp_ibl.usd registers it. Test modules that build stages with pxr rely on this.
+import warp_ibl.usd  # noqa: F401
+
 SHARED = Path(__file__).resolve().parents[1].parent / "shared"
 
 

@@ -7,7 +7,8 @@ from pxr import Gf, Usd, UsdGeom
 from scenes import constant_env, render_scene, rotate_y, sphere_scene, sun_env, translate
 
 from warp_ibl.renderer.camera import camera_from_fov, film_window, primary_ray
-from warp_ibl.renderer.passes import PreparedScene, RenderSettings, camera_data, render_prepared
+from warp_ibl.renderer.camera_rays import camera_data
+from warp_ibl.renderer.passes import PreparedScene, RenderSettings, render_prepared
 from warp_ibl.scene.description import Camera, Shape
 
 # --- camera ---------------------------------------------------------------------------------------
@@ -51,7 +52,7 @@ def test_camera_conform_expands_aperture():
 
 def test_kernel_camera_matches_host_camera():
     """The kernel's camera_ray_direction equals render.camera.primary_ray (same conform, same y flip)."""
-    from warp_ibl.renderer.integrator import CameraData, camera_ray_direction
+    from warp_ibl.renderer.camera_rays import CameraData, camera_ray_direction
 
     @wp.kernel(enable_backward=False, module="unique")
     def rays(cam: CameraData, uv: wp.array(dtype=wp.vec2), out: wp.array(dtype=wp.vec3)):

@@ -31,6 +31,8 @@ import warp as wp
 from warp_ibl.geometry.hit import Hit, miss
 from warp_ibl.scene.description import Scene, TriangleMesh
 
+from .interface import GeometryUpload
+
 
 @wp.struct
 class MeshesData:
@@ -329,6 +331,18 @@ def build_meshes(scene: Scene, device=None, instance_threshold: int = 2) -> Mesh
     )
 
 
+def upload_mesh_geometry(scene: Scene, device) -> GeometryUpload | None:
+    """The scene's meshes as a geometry kind (``geometry.interface``), None when no triangle is placed."""
+    if not scene.instances:
+        return None
+    geo = build_meshes(scene, device)
+    if not (geo.has_world_mesh or geo.has_instances):
+        return None
+    intersect, occluded = mesh_queries(geo.has_world_mesh, geo.has_instances)
+    key = (geo.has_world_mesh, geo.has_instances)
+    return GeometryUpload("meshes", geo.data, intersect, occluded, geo.bounds, key, keep_alive=[geo])
+
+
 # ------------------------------------------------------------------------------------------- device side
 
 
@@ -440,3 +454,19 @@ def make_mesh_funcs(has_world_mesh: bool, has_instances: bool):
         return False
 
     return intersect, occluded
+
+
+@functools.cache
+def mesh_queries(has_world_mesh: bool, has_instances: bool):
+    """``make_mesh_funcs`` in the geometry interface's signature ``(data, ro, rd, t_max, cone)``."""
+    intersect, occluded = make_mesh_funcs(has_world_mesh, has_instances)
+
+    @wp.func
+    def meshes_intersect(data: MeshesData, ro: wp.vec3, rd: wp.vec3, t_max: float, cone: float) -> Hit:
+        return intersect(data, ro, rd, t_max)
+
+    @wp.func
+    def meshes_occluded(data: MeshesData, ro: wp.vec3, rd: wp.vec3, t_max: float, cone: float) -> bool:
+        return occluded(data, ro, rd, t_max)
+
+    return meshes_intersect, meshes_occluded

@@ -35,7 +35,9 @@ import numpy as np
 import warp as wp
 
 from warp_ibl.geometry.hit import T_MISS, Hit, miss
-from warp_ibl.scene.description import Shape
+from warp_ibl.scene.description import Scene, Shape
+
+from .interface import GeometryUpload
 
 KIND_IDS = {"sphere": 0, "cube": 1, "cylinder": 2, "cone": 3, "capsule": 4, "plane": 5}
 # Solver kinds beyond the USD ones, picked at upload for the common cases, solved in world space without the
@@ -145,16 +147,17 @@ def _invertible(m: np.ndarray) -> bool:
 
 
 def shapes_bounds(shapes: list[Shape]) -> tuple[np.ndarray, np.ndarray]:
-    """World AABB (lo, hi) of all shapes, float64 (tight for spheres, else the transformed local box).
+    """World AABB (lo, hi) of the drawn shapes, float64 (tight for spheres, else the transformed local box).
 
     Empty input gives lo = +inf, hi = -inf.
     """
+    return _drawn_bounds(_renderable(shapes))
+
+
+def _drawn_bounds(drawn: list[tuple[Shape, np.ndarray, int]]) -> tuple[np.ndarray, np.ndarray]:
     lo = np.full(3, np.inf)
     hi = np.full(3, -np.inf)
-    for s in shapes:
-        m = _world_from_canonical(s)
-        if not _invertible(m):
-            continue
+    for s, m, _ in drawn:
         prm = _params(s)
         if s.kind == "sphere":
             # tight: the half extent of an affine image of a ball along world axis i is r * |row i of A|
@@ -212,11 +215,27 @@ def shape_kinds(shapes: list[Shape]) -> tuple[int, ...]:
     return tuple(sorted({k for _, _, k in _renderable(shapes)}))
 
 
+def upload_shape_geometry(scene: Scene, device) -> GeometryUpload | None:
+    """The scene's implicit shapes as a geometry kind (``geometry.interface``): one pass over them gives the
+    device data, the bounds and the solver kinds the queries are specialized to; None if none is drawn."""
+    drawn = _renderable(scene.shapes)
+    if not drawn:
+        return None
+    kinds = tuple(sorted({k for _, _, k in drawn}))
+    with_uv = bool(scene.textures)
+    intersect, occluded = shape_queries(kinds, with_uv)
+    return GeometryUpload("shapes", _pack(drawn, device), intersect, occluded, _drawn_bounds(drawn), (kinds, with_uv))
+
+
 def upload_shapes(shapes: list[Shape], device=None) -> ShapesData:
     """Pack shapes into a ShapesData on ``device``, sorted by solver kind. Shapes with singular transforms are
     left out."""
+    return _pack(_renderable(shapes), device)
+
+
+def _pack(drawn: list[tuple[Shape, np.ndarray, int]], device) -> ShapesData:
     kinds, centers, linears, radii, n_t_w, params, mats = [], [], [], [], [], [], []
-    for s, m, kind in _renderable(shapes):
+    for s, m, kind in drawn:
         inv = np.linalg.inv(m)
         prm = _params(s)
         lo, hi = _canonical_bounds(s.kind, prm)
@@ -810,6 +829,22 @@ def make_shape_funcs(kinds: tuple[int, ...] = ALL_KINDS, with_uv: bool = True):
         return hit
 
     return intersect, _occluded_chain(kinds)
+
+
+@functools.cache
+def shape_queries(kinds: tuple[int, ...], with_uv: bool):
+    """``make_shape_funcs`` in the geometry interface's signature ``(data, ro, rd, t_max, cone)``."""
+    intersect, occluded = make_shape_funcs(kinds, with_uv)
+
+    @wp.func
+    def shapes_intersect(data: ShapesData, ro: wp.vec3, rd: wp.vec3, t_max: float, cone: float) -> Hit:
+        return intersect(data, ro, rd, t_max)
+
+    @wp.func
+    def shapes_occluded(data: ShapesData, ro: wp.vec3, rd: wp.vec3, t_max: float, cone: float) -> bool:
+        return occluded(data, ro, rd, t_max)
+
+    return shapes_intersect, shapes_occluded
 
 
 # Every kind, with texture coordinates: for tests and tools that take any ShapesData.

@@ -25,10 +25,16 @@ def framed_bounds(scene: Scene, boxes=()) -> tuple[np.ndarray, np.ndarray]:
 
 
 def default_camera(scene: Scene, boxes=(), aspect: float = 1.0) -> Camera:
-    """Look at the bounds' centre from +Z and a little above, far enough that the bounding sphere fits.
+    """``frame_bounds`` of ``framed_bounds(scene, boxes)``: the meshes' and SDF solids' boxes plus the shapes'."""
+    return frame_bounds(*framed_bounds(scene, boxes), aspect)
 
-    ``boxes``: world (lo, hi) boxes of the meshes and SDF solids, as in ``framed_bounds``."""
-    lo, hi = framed_bounds(scene, boxes)
+
+def frame_bounds(lo, hi, aspect: float = 1.0) -> Camera:
+    """Look at the box's centre from +Z and a little above, far enough that the bounding sphere fits; a unit
+    box at the origin stands in for an empty (lo = +inf) or non-finite box."""
+    lo, hi = np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64)
+    if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+        lo, hi = np.full(3, -1.0), np.full(3, 1.0)
     center = 0.5 * (lo + hi)
     radius = max(0.5 * float(np.linalg.norm(hi - lo)), 1e-3)
     direction = np.array([0.0, 0.35, 1.0])

@@ -11,21 +11,28 @@ from __future__ import annotations
 import os
 import time
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 import warp as wp
 
+from ..geometry.scene_geometry import make_scene_queries, upload_geometry
+from ..lights.environment import EnvironmentData, EnvironmentOptions, upload_environment_light, with_options
 from ..lights.envmap import LIGHT_POOL_SIZE, fill_light_pool
+from ..lights.light import LightUpload
+from ..materials.preview_surface import build_material_array
+from ..materials.textures import upload_textures
 from ..runtime import quiet_warp
 from ..scene.description import Camera, Scene
-from .camera import film_window
+from .camera_rays import camera_data
+from .framing import frame_bounds
+from .integrator import Features, make_trace_kernel
+from .launch import PassInputs, scene_inputs
 from .progress import Progress
 
 DEFAULT_WIDTH = 512
 DEFAULT_HEIGHT = 512
 DEFAULT_MAX_DEPTH = 8
-SDF_CONE_FRACTION = 0.25  # sphere-tracing hit epsilon, as a fraction of the pixel footprint
 
 
 @dataclass(kw_only=True)
@@ -82,81 +89,49 @@ def _hash32(*values: int) -> int:
     return h & 0x7FFFFFFF
 
 
-def camera_data(camera: Camera, width: int, height: int):
-    from .integrator import CameraData
-
-    win = film_window(camera, width, height)
-    m = np.asarray(camera.world_from_camera, dtype=np.float64)
-    rot = m[:3, :3]
-    cam = CameraData()
-    cam.origin = wp.vec3(*m[:3, 3].astype(np.float32))
-    cam.world_from_camera = wp.mat33(*rot.astype(np.float32).ravel())
-    cam.window_min = wp.vec2(win.left, win.bottom)
-    cam.window_size = wp.vec2(win.right - win.left, win.top - win.bottom)
-    # SDF hit tolerance per unit distance: a quarter of a pixel's footprint (a full pixel would fatten
-    # silhouettes by up to a pixel), scaled by the camera's scale (if any).
-    scale = float(np.cbrt(abs(np.linalg.det(rot)))) or 1.0
-    cam.pixel_cone = float(SDF_CONE_FRACTION * (win.top - win.bottom) / height / scale)
-    return cam
-
-
 class PreparedScene:
-    """A scene uploaded to one device, with its kernels compiled. Reused across renders."""
+    """A scene uploaded to one device, with its kernels compiled on first use. Reused across renders.
+
+    Preparing is one pass over the scene: the geometry kinds (``geometry.scene_geometry``), the light
+    (``lights.environment``), the materials and textures; the default camera frames the geometry's bounds.
+    """
 
     @quiet_warp()
     def __init__(self, scene: Scene, device: str = "cpu"):
-        from ..geometry.meshes import MeshesData, build_meshes
-        from ..geometry.shapes import ShapesData, shape_kinds, upload_shapes
-        from ..lights.default_env import make_default_environment
-        from ..lights.envmap import build_env_tables, upload_env
-        from ..materials.preview_surface import build_material_array
-        from ..materials.textures import upload_textures
-        from .framing import default_camera
-        from .integrator import Features
-
         self.scene = scene
         self.device = device
-        self.warnings = list(scene.warnings)
-        environment = scene.environment or make_default_environment()
-        tables = build_env_tables(environment)
-        self.warnings += tables.warnings
-        self.env = upload_env(tables, device)
-        self._no_pool = wp.zeros(2, dtype=wp.vec4, device=device)  # the pool argument when NEE samples directly
+        self.geometry = upload_geometry(scene, device)
         self.materials = build_material_array(scene.materials, device)
         self.textures = upload_textures(scene.textures, device)
+        self._lights: dict[EnvironmentOptions, LightUpload] = {}
+        self.warnings = list(scene.warnings) + self.light().warnings
+        self.camera = scene.camera or frame_bounds(*self.geometry.bounds)
 
-        self.shapes = upload_shapes(scene.shapes, device) if scene.shapes else ShapesData()
-        mesh_geometry = build_meshes(scene, device) if scene.instances else None
-        self.mesh_geometry = mesh_geometry
-        self.meshes = mesh_geometry.data if mesh_geometry else MeshesData()
-        sdf_geometry = None
-        if scene.sdf_solids:
-            from ..geometry.sdf import make_sdf_geometry
+    def light(self, env_sampling: str = "importance") -> LightUpload:
+        """The environment light with these sampling options (its tables are uploaded once)."""
+        options = EnvironmentOptions(env_sampling)
+        if options not in self._lights:
+            first = next(iter(self._lights.values()), None)
+            self._lights[options] = (
+                upload_environment_light(self.scene, self.device, options) if first is None
+                else with_options(first, options)
+            )  # fmt: skip
+        return self._lights[options]
 
-            sdf_geometry = make_sdf_geometry(scene.sdf_solids, device)
-        self.sdf_geometry = sdf_geometry
-        if sdf_geometry is not None:
-            self.sdf = sdf_geometry.data
-        else:
-            from .integrator import NoSdfData
-
-            self.sdf = NoSdfData()
-
-        boxes = [g.bounds for g in (mesh_geometry, sdf_geometry) if g is not None]
-        self.camera = scene.camera or default_camera(scene, boxes)
-        self.features = Features(
-            shape_kinds=shape_kinds(scene.shapes),
-            has_textures=bool(scene.textures),
-            sdf_key=sdf_geometry.key if sdf_geometry else None,
+    def features(self, strategy: str = "mis", env_sampling: str = "importance", sampler: str = "independent"):
+        return Features(
+            geometry_key=self.geometry.key,
+            light_key=self.light(env_sampling).key,
+            has_textures=bool(self.scene.textures),
+            strategy=strategy,
+            sampler=sampler,
         )
-        self._mesh_funcs = (mesh_geometry.intersect, mesh_geometry.occluded) if mesh_geometry else None
 
     def kernels(self, strategy: str = "mis", env_sampling: str = "importance", sampler: str = "independent"):
         """(trace, coverage) kernels for this scene and these integrator options (built once, then cached)."""
-        from .integrator import make_trace_kernel
-
-        features = replace(self.features, strategy=strategy, env_sampling=env_sampling, sampler=sampler)
-        return make_trace_kernel(features, self._mesh_funcs, self.sdf_geometry)
+        light = self.light(env_sampling)
+        features = self.features(strategy, env_sampling, sampler)
+        return make_trace_kernel(features, make_scene_queries(self.geometry), (light.sample, light.eval_escaped))
 
     @quiet_warp()
     def compile(self, settings: RenderSettings | None = None) -> float:
@@ -167,24 +142,21 @@ class PreparedScene:
         wp.load_module(fill_light_pool.module, device=self.device)
         return time.perf_counter() - t0
 
-    def trace_inputs(
-        self, cam, width, height, row_start, row_step, seed, sample_index, max_depth, accum, nonfinite, light_pool
-    ):
-        """The trace kernel's arguments; ``light_pool`` None makes NEE invert the CDFs itself."""
-        pool = light_pool if light_pool is not None else self._no_pool
-        return [
-            cam, self.env, self.materials, self.textures, self.shapes, self.meshes, self.sdf,
-            width, height, row_start, row_step, seed & 0x7FFFFFFF, _hash32(seed, sample_index), sample_index,
-            max_depth, accum, nonfinite, pool, int(light_pool is not None),
-        ]  # fmt: skip
+    def inputs(self, camera: Camera, width: int, height: int, env_sampling: str = "importance", pool=None):
+        """The kernels' ``SceneInputs`` for one render; ``pool`` (a light-pool array) makes NEE read from it."""
+        light = self.light(env_sampling).data
+        environment = EnvironmentData()
+        environment.env = light.env
+        environment.pool = pool if pool is not None else light.pool
+        environment.use_pool = int(pool is not None)
+        cam = camera_data(camera, width, height)
+        return scene_inputs(cam, self.geometry.data, environment, self.materials, self.textures)
 
+    @quiet_warp()
     def coverage(self, width: int, height: int, camera: Camera | None = None) -> np.ndarray:
-        cam = camera_data(camera or self.camera, width, height)
         mask = wp.zeros((height, width), dtype=wp.int32, device=self.device)
-        wp.launch(
-            self.kernels()[1], dim=(height, width),
-            inputs=[cam, self.shapes, self.meshes, self.sdf, width, height, mask], device=self.device,
-        )  # fmt: skip
+        inputs = self.inputs(camera or self.camera, width, height)
+        wp.launch(self.kernels()[1], dim=(height, width), inputs=[inputs, width, height, mask], device=self.device)
         return mask.numpy().astype(bool)
 
 
@@ -200,7 +172,7 @@ def render_prepared(prepared: PreparedScene, settings: RenderSettings, camera: C
         raise ValueError("max_depth must be at least 1")
     prepared.compile(settings)
     trace_kernel = prepared.kernels(settings.strategy, settings.env_sampling, settings.sampler)[0]
-    cam = camera_data(camera or prepared.camera, width, height)
+    camera = camera or prepared.camera
     accum = wp.zeros((height, width), dtype=wp.vec3, device=device)
     nonfinite = wp.zeros(1, dtype=int, device=device)
 
@@ -216,18 +188,21 @@ def render_prepared(prepared: PreparedScene, settings: RenderSettings, camera: C
         and width * height >= threads * POOL_MIN_PIXELS_PER_THREAD
     )
     pools = [wp.empty(2 * LIGHT_POOL_SIZE, dtype=wp.vec4, device=device) if uses_pool else None for _ in range(threads)]
+    env = prepared.light(settings.env_sampling).data.env
+    inputs = [prepared.inputs(camera, width, height, settings.env_sampling, pool) for pool in pools]
+    seed = settings.seed & 0x7FFFFFFF
 
     def launch_rows(row_start: int, pass_index: int):
-        rows = (height - row_start + threads - 1) // threads
         pool = pools[row_start]
         if pool is not None:
             pool_seed = _hash32(settings.seed, pass_index, POOL_STREAM)
-            wp.launch(fill_light_pool, dim=LIGHT_POOL_SIZE, inputs=[prepared.env, pool_seed, pool], device=device)
-        inputs = prepared.trace_inputs(
-            cam, width, height, row_start, threads, settings.seed, pass_index, settings.max_depth, accum, nonfinite,
-            pool,
-        )  # fmt: skip
-        wp.launch(trace_kernel, dim=(rows, width), inputs=inputs, device=device)
+            wp.launch(fill_light_pool, dim=LIGHT_POOL_SIZE, inputs=[env, pool_seed, pool], device=device)
+        frame = PassInputs()
+        frame.width, frame.height, frame.row_start, frame.row_step = width, height, row_start, threads
+        frame.seed, frame.pass_seed, frame.sample_index = seed, _hash32(settings.seed, pass_index), pass_index
+        frame.max_depth, frame.accum, frame.nonfinite = settings.max_depth, accum, nonfinite
+        rows = (height - row_start + threads - 1) // threads
+        wp.launch(trace_kernel, dim=(rows, width), inputs=[inputs[row_start], frame], device=device)
 
     def run_passes(first: int, count: int):
         if threads == 1:

@@ -25,8 +25,9 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
-from ...scene.description import SdfSolid
+from ...scene.description import Scene, SdfSolid
 from ..hit import Hit, miss
+from ..interface import GeometryUpload
 from .codegen import (
     BIG,
     SOLID_BLOCK,
@@ -417,6 +418,14 @@ def make_sdf_geometry(solids: list[SdfSolid], device=None) -> SdfGeometry:
         params=params,
         curves=curves_arr,
     )
+
+
+def upload_sdf_geometry(scene: Scene, device) -> GeometryUpload | None:
+    """The scene's SDF solids as a geometry kind (``geometry.interface``), keyed by their topology."""
+    if not scene.sdf_solids:
+        return None
+    geo = make_sdf_geometry(scene.sdf_solids, device)
+    return GeometryUpload("sdf", geo.data, geo.intersect, geo.occluded, geo.bounds, (geo.key,), keep_alive=[geo])
 
 
 def solid_bounds(solid: SdfSolid) -> tuple[np.ndarray, np.ndarray]:

@@ -1,0 +1,57 @@
+"""The geometry interface: what every geometry kind gives the renderer.
+
+A geometry kind (implicit shapes in ``shapes``, triangle meshes in ``meshes``, SDF solids in ``sdf``) has one
+upload function, ``upload_<kind>_geometry(scene, device) -> GeometryUpload | None``, which uploads the kind's
+part of the scene once and returns:
+
+- ``data``: its device data (a ``wp.struct``);
+- ``intersect(data, ro, rd, t_max, cone) -> Hit`` and ``occluded(data, ro, rd, t_max, cone) -> bool``: the
+  kernel queries, ``wp.func``s specialized to what the scene holds (``cone`` is the pixel footprint per unit
+  distance, which only sphere tracing uses);
+- ``bounds``: the world box (lo, hi) of what it uploaded, for the default camera;
+- ``key``: a hashable value naming the query code (kernels are cached by it, never by ``id()``).
+
+``geometry.scene_geometry`` runs every kind once and chains their queries into the scene's.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from ..scene.description import Scene
+
+
+@dataclass
+class GeometryUpload:
+    """One kind's geometry on the device (see the module docstring)."""
+
+    kind: str  # its slot in renderer-side ``GeometryData`` ("shapes", "meshes", "sdf")
+    data: object  # the kind's wp.struct instance
+    intersect: object  # wp.func (data, ro, rd, t_max, cone) -> Hit, nearest hit with t < t_max
+    occluded: object  # wp.func (data, ro, rd, t_max, cone) -> bool, any hit with t < t_max
+    bounds: tuple[np.ndarray, np.ndarray]
+    key: tuple
+    keep_alive: list = field(default_factory=list)  # Warp objects (meshes, BVHs) the data's ids point to
+
+
+class GeometryKind(Protocol):
+    """A geometry kind's upload function: its part of ``scene`` on ``device`` (called on the main thread,
+    where Warp builds meshes), or None when the scene has nothing of this kind to draw."""
+
+    def __call__(self, scene: Scene, device) -> GeometryUpload | None: ...
+
+
+def empty_bounds() -> tuple[np.ndarray, np.ndarray]:
+    return np.full(3, np.inf), np.full(3, -np.inf)
+
+
+def union_bounds(boxes) -> tuple[np.ndarray, np.ndarray]:
+    """The box holding every (lo, hi) in ``boxes``; empty boxes (lo = +inf) add nothing."""
+    lo, hi = empty_bounds()
+    for b_lo, b_hi in boxes:
+        lo = np.minimum(lo, np.asarray(b_lo, dtype=np.float64))
+        hi = np.maximum(hi, np.asarray(b_hi, dtype=np.float64))
+    return lo, hi

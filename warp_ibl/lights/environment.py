@@ -1,0 +1,108 @@
+"""The environment (a lat-long DomeLight or the built-in sky) as a ``Light`` (``lights.light``).
+
+Options (``EnvironmentOptions``):
+
+- ``sampling``: ``"importance"`` draws NEE directions from the map's CDFs (``envmap.env_sample``: pdf
+  proportional to luminance x solid angle); ``"uniform"`` draws them uniformly over the sphere (pdf 1/4pi),
+  for the speed-vs-error report.
+
+With importance sampling, NEE may read its draws from a per-pass *light pool* (``envmap.fill_light_pool``):
+``EnvironmentData.pool`` holds the pass's draws and ``use_pool`` says whether it is filled. A uniformly
+chosen entry is distributed exactly as a fresh ``env_sample`` with the same pdf, so the estimate is
+unchanged in mean and variance; the pool stays in L2 where the CDFs do not. ``exact_u`` bypasses it.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import warp as wp
+
+from ..geometry.hit import T_MISS
+from ..scene.description import Scene
+from .default_env import make_default_environment
+from .envmap import LUMINANCE, EnvData, build_env_tables, env_eval, env_radiance, env_sample, pooled_sample, upload_env
+from .light import LightSample, LightUpload
+
+SAMPLINGS = ("importance", "uniform")
+INV_4PI = wp.constant(1.0 / (4.0 * math.pi))
+
+
+@dataclass(frozen=True)
+class EnvironmentOptions:
+    sampling: str = "importance"
+
+
+@wp.struct
+class EnvironmentData:
+    env: EnvData
+    pool: wp.array(dtype=wp.vec4)  # the pass's light pool (see envmap.fill_light_pool), or a dummy
+    use_pool: int  # 1 when ``pool`` holds this pass's draws
+
+
+@wp.func
+def uniform_sphere(u: wp.vec2) -> wp.vec3:
+    """Uniform direction on the unit sphere (pdf 1 / 4 pi): y = 1 - 2 u.x, phi = 2 pi u.y about +Y."""
+    y = 1.0 - 2.0 * u[0]
+    r = wp.sqrt(wp.max(0.0, 1.0 - y * y))
+    phi = 2.0 * wp.pi * u[1]
+    return wp.vec3(r * wp.cos(phi), y, r * wp.sin(phi))
+
+
+@wp.func
+def _at_infinity(direction: wp.vec3, radiance: wp.vec3, pdf: float) -> LightSample:
+    s = LightSample()
+    s.direction = direction
+    s.radiance = radiance
+    s.pdf = pdf
+    s.distance = T_MISS
+    return s
+
+
+@functools.cache
+def environment_funcs(options: EnvironmentOptions):
+    """``(sample, eval_escaped)`` for these options (one pair per distinct options, compiled once)."""
+    if options.sampling not in SAMPLINGS:
+        raise ValueError(f"env_sampling must be one of {SAMPLINGS}, got {options.sampling!r}")
+    importance = options.sampling == "importance"
+
+    @wp.func
+    def sample(data: EnvironmentData, p: wp.vec3, u: wp.vec2, exact_u: int) -> LightSample:
+        if wp.static(importance):
+            if data.use_pool != 0 and exact_u == 0:
+                s = pooled_sample(data.pool, u[0])
+                return _at_infinity(s.direction, s.radiance, s.pdf)
+            s = env_sample(data.env, u)
+            return _at_infinity(s.direction, s.radiance, s.pdf)
+        d = uniform_sphere(u)
+        return _at_infinity(d, env_radiance(data.env, d), INV_4PI)
+
+    @wp.func
+    def eval_escaped(data: EnvironmentData, d: wp.vec3) -> LightSample:
+        seen = env_eval(data.env, d)  # radiance and the importance pdf from one texel lookup
+        if wp.static(importance):
+            return _at_infinity(d, seen.radiance, seen.pdf)
+        return _at_infinity(d, seen.radiance, INV_4PI)
+
+    return sample, eval_escaped
+
+
+def upload_environment_light(scene: Scene, device, options: EnvironmentOptions) -> LightUpload:
+    """The scene's environment (or the built-in sky when it has none) on ``device``."""
+    tables = build_env_tables(scene.environment or make_default_environment())
+    data = EnvironmentData()
+    data.env = upload_env(tables, device)
+    data.pool = wp.zeros(2, dtype=wp.vec4, device=device)  # replaced by a filled pool per pass
+    data.use_pool = 0
+    sample, eval_escaped = environment_funcs(options)
+    power = float(np.asarray(LUMINANCE) @ tables.radiance_integral)
+    return LightUpload("environment", data, sample, eval_escaped, power, (options,), list(tables.warnings))
+
+
+def with_options(light: LightUpload, options: EnvironmentOptions) -> LightUpload:
+    """The same uploaded environment with other sampling options (no second upload of its tables)."""
+    sample, eval_escaped = environment_funcs(options)
+    return LightUpload(light.kind, light.data, sample, eval_escaped, light.power, (options,), light.warnings)
