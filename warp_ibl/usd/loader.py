@@ -3,9 +3,10 @@
 What is read: the first (or a chosen) ``UsdGeom.Camera``; the first ``UsdLux.DomeLight`` as the lat-long
 environment; ``UsdGeom.Mesh`` as triangle meshes (instanceable prims and ``PointInstancer`` prototypes
 share one ``TriangleMesh`` among many ``MeshInstance``\\ s); the implicit gprims as ``Shape``; warp_ibl's SDF
-prims and ``BasisCurves`` through ``sdf_prims``; materials through ``materials_usd``. Composition
+prims and ``BasisCurves`` through ``sdf_prims``; materials through ``materials``. Composition
 (references, payloads, variants, instancing) is USD's: we only traverse the composed stage. Anything not
-supported is reported once per kind in ``Scene.warnings`` and skipped.
+supported is reported once per kind in ``Scene.warnings`` and skipped or approximated: every kind is a row of
+``support.FEATURES`` (docs/usd_support.md), and its text comes from ``support.warning``.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from ..scene.description import Camera, Environment, MeshInstance, Scene, Shape,
 from ..scene.errors import SceneError
 from .materials import MaterialReader, asset_file, attribute_file, prim_file
 from .sdf_prims import is_sdf_prim, read_sdf_solid
+from .support import warning
 
 __all__ = ["load_scene"]
 
@@ -162,7 +164,7 @@ class _Loader:
         if self.domes:
             self.scene.environment = self._environment(self.domes[0])
             for extra in self.domes[1:]:
-                self.warnings.add("more than one DomeLight: only the first is used", str(extra.GetPath()))
+                self.warnings.add(warning("extra-dome"), str(extra.GetPath()))
         self.scene.warnings.extend(self.warnings.lines())
         return self.scene
 
@@ -177,9 +179,7 @@ class _Loader:
         """
         det = np.linalg.det(m[:3, :3])
         if not abs(det) > 1e-18 * max(1.0, float(np.abs(m[:3, :3]).max()) ** 3):
-            self.warnings.add(
-                "prims with a singular (zero-scale) transform skipped", obj[2] if kind == "mesh" else obj.name
-            )
+            self.warnings.add(warning("singular-transform"), obj[2] if kind == "mesh" else obj.name)
             return
         if kind == "mesh":
             mesh, material, name = obj
@@ -248,10 +248,11 @@ class _Loader:
                 if top:
                     self.domes.append(prim)
                 else:
-                    self.warnings.add("DomeLight inside a PointInstancer prototype ignored", str(prim.GetPath()))
+                    self.warnings.add(warning("dome-in-prototype"), str(prim.GetPath()))
                 continue
             if prim.HasAPI(UsdLux.LightAPI):
-                self.warnings.add(f"unsupported light {prim.GetTypeName() or 'LightAPI'} ignored", str(prim.GetPath()))
+                light = prim.GetTypeName() or "LightAPI"
+                self.warnings.add(warning("unsupported-light", type=light), str(prim.GetPath()))
                 if not prim.IsA(UsdGeom.Gprim):
                     continue  # a mesh light's geometry is still rendered, without emission
             if prim.IsA(UsdGeom.PointInstancer):
@@ -269,12 +270,12 @@ class _Loader:
                     items.append(("shape", shape, self._matrix(prim, relative_to)))
                 continue
             if prim.IsA(UsdGeom.Gprim):
-                self.warnings.add(f"unsupported {prim.GetTypeName()} ignored", str(prim.GetPath()))
+                self.warnings.add(warning("unsupported-gprim", type=prim.GetTypeName()), str(prim.GetPath()))
                 continue
             if prim.GetTypeName() and not prim.IsA(Usd.Typed):
-                self.warnings.add(f"unknown prim type {prim.GetTypeName()} ignored", str(prim.GetPath()))
+                self.warnings.add(warning("unknown-type", type=prim.GetTypeName()), str(prim.GetPath()))
             elif prim.GetTypeName() == "SkelRoot":
-                self.warnings.add("UsdSkel skinning not applied (meshes at their rest pose)", str(prim.GetPath()))
+                self.warnings.add(warning("skel"), str(prim.GetPath()))
         return items
 
     # ---- meshes ---------------------------------------------------------------------------------------------
@@ -332,17 +333,17 @@ class _Loader:
             raise SceneError(f"vertex index out of range [0, {len(points)})", **self._where(prim, "faceVertexIndices"))
         n_faces = len(counts)
         if np.any(counts < 3):
-            self.warnings.add("faces with fewer than 3 vertices skipped", path)
+            self.warnings.add(warning("degenerate-faces"), path)
         ntri = np.maximum(counts - 2, 0)
         holes = np.asarray(mesh.GetHoleIndicesAttr().Get(self.time) or [], dtype=np.int64)
         holes = holes[(holes >= 0) & (holes < n_faces)]
         ntri[holes] = 0
         if ntri.sum() == 0:
-            self.warnings.add("empty meshes skipped", path)
+            self.warnings.add(warning("empty-mesh"), path)
             return None
         scheme = mesh.GetSubdivisionSchemeAttr().Get(self.time)
         if scheme and scheme != UsdGeom.Tokens.none:
-            self.warnings.add(f"subdivision ({scheme}) not applied: cage rendered with smooth normals", path)
+            self.warnings.add(warning("subdivision", scheme=scheme), path)
 
         # Fan triangulation in face-vertex space: triangle t of face f uses corners (s, s+k, s+k+1).
         starts = np.cumsum(counts) - counts
@@ -463,8 +464,7 @@ class _Loader:
                 top = prim.GetAttribute("radiusTop").Get(self.time)
                 bottom = prim.GetAttribute("radiusBottom").Get(self.time)
                 if top != bottom:
-                    kind_name = f"{prim.GetTypeName()} with radiusTop != radiusBottom unsupported"
-                    self.warnings.add(kind_name, str(prim.GetPath()))
+                    self.warnings.add(warning("unequal-radii", type=prim.GetTypeName()), str(prim.GetPath()))
                     return False
                 kind = "cylinder" if prim.IsA(UsdGeom.Cylinder_1) else "capsule"
                 params["radius"] = self._positive(prim, "radiusTop", top)
@@ -486,7 +486,7 @@ class _Loader:
         if kind == "cone" or kind == "cylinder":
             sizes.append(params["height"])
         if any(v == 0.0 for v in sizes):
-            self.warnings.add("zero-size shapes skipped", str(prim.GetPath()))
+            self.warnings.add(warning("zero-size"), str(prim.GetPath()))
             return False
         material = self.materials.index_for(prim)
         return Shape(kind=kind, material=material, name=str(prim.GetPath()), **params)
@@ -524,7 +524,7 @@ class _Loader:
         for j, target in enumerate(targets):
             proto = self.stage.GetPrimAtPath(target)
             if not proto:
-                self.warnings.add("PointInstancer prototype not found (its instances skipped)", f"{path} -> {target}")
+                self.warnings.add(warning("missing-prototype"), f"{path} -> {target}")
                 continue
             key = str(target)
             if key not in self.proto_cache:
@@ -565,10 +565,10 @@ class _Loader:
                 raise SceneError(f"must be a finite positive number, got {v}", **self._where(prim, attr.GetName()))
             values[field] = v
         if cam.GetProjectionAttr().Get(self.time) == UsdGeom.Tokens.orthographic:
-            self.warnings.add("orthographic camera rendered as perspective", str(prim.GetPath()))
+            self.warnings.add(warning("orthographic"), str(prim.GetPath()))
         f_stop = cam.GetFStopAttr().Get(self.time)
         if f_stop and f_stop > 0.0:
-            self.warnings.add("depth of field (fStop) ignored: pinhole camera", str(prim.GetPath()))
+            self.warnings.add(warning("depth-of-field"), str(prim.GetPath()))
         world = self._world(self._matrix(prim, None))
         return Camera(world_from_camera=world, name=str(prim.GetPath()), **values)
 
@@ -588,10 +588,10 @@ class _Loader:
             raise SceneError(f"non-finite colour {color}", **self._where(prim, "inputs:color"))
         scale = tuple(intensity * 2.0**exposure * c for c in color)
         if light.GetEnableColorTemperatureAttr().Get(self.time):
-            self.warnings.add("DomeLight colour temperature ignored", path)
+            self.warnings.add(warning("color-temperature"), path)
         fmt = prim.GetAttribute("inputs:texture:format").Get(self.time)
         if fmt and fmt not in ("automatic", "latlong"):
-            self.warnings.add(f"DomeLight texture format {fmt} unsupported: read as latlong", path)
+            self.warnings.add(warning("dome-format", format=fmt), path)
         file_attr = prim.GetAttribute("inputs:texture:file")
         value = file_attr.Get(self.time) if file_attr else None
         if isinstance(value, Sdf.AssetPath) and value.path:
@@ -600,11 +600,7 @@ class _Loader:
                 # Like a missing texture elsewhere, this warns and the render goes on: the stage is lit by
                 # the default environment (the bundled race scene relies on it outside the workspace).
                 layer = attribute_file(file_attr, self.time)
-                self.warnings.add(
-                    f"DomeLight texture {value.path!r} not found (looked for {authored}, authored in {layer}, "
-                    "attribute inputs:texture:file): lit by the default environment instead",
-                    path,
-                )
+                self.warnings.add(warning("dome-texture-missing", file=value.path, looked=authored, layer=layer), path)
                 return None
             image = expand_channels(read_image(resolved))
             name = resolved

@@ -19,6 +19,7 @@ from pxr import Sdf, Sdr, Usd, UsdGeom, UsdShade
 from ..images import expand_channels, read_image
 from ..scene.description import Material, Scene, Texture
 from ..scene.errors import SceneError
+from .support import IGNORED_SURFACE_INPUTS, warning
 
 _DEFAULT_TIME = Usd.TimeCode.Default()
 
@@ -42,10 +43,6 @@ _SPEC_DEFAULTS = {
     },
 }
 
-# UsdPreviewSurface inputs a path tracer legitimately ignores (it computes occlusion itself) and those
-# the Material contract cannot express (reported once per kind when authored).
-_SILENT_INPUTS = {"occlusion", "opacityMode"}
-_UNSUPPORTED_INPUTS = ("normal", "displacement", "clearcoat", "clearcoatRoughness", "opacityThreshold")
 _CHANNELS = {"r": 0, "g": 1, "b": 2, "a": 3}
 _PRIMVAR_READERS = (
     "UsdPrimvarReader_float",
@@ -120,7 +117,8 @@ def _finite_tuple(value, n: int, where: tuple[str, str, str]) -> tuple[float, ..
 class MaterialReader:
     """Turns bound USD materials into indices into ``scene.materials`` (creating them once).
 
-    ``warn(kind, prim_path)`` collects warnings by kind (the loader reports each kind once).
+    ``warn(kind, prim_path)`` collects warnings by kind (the loader reports each kind once); every kind's text
+    comes from ``support.warning``.
     """
 
     def __init__(self, scene: Scene, warn: Callable[[str, str], None], time=_DEFAULT_TIME):
@@ -192,7 +190,7 @@ class MaterialReader:
         if values is None or len(values) == 0:
             return None
         if pv.GetInterpolation() != UsdGeom.Tokens.constant and len(values) > 1:
-            self.warn(f"varying primvars:{name} read as a constant (first value) by the material", str(gprim.GetPath()))
+            self.warn(warning("varying-primvar", name=name), str(gprim.GetPath()))
         return values[0]
 
     def _display_color_material(self, gprim: Usd.Prim) -> int:
@@ -214,18 +212,13 @@ class MaterialReader:
             if shader_id == "UsdPreviewSurface":
                 return shader
             if warn:
-                self.warn(
-                    f"unsupported surface shader {shader_id or '(no info:id)'} (default material used)",
-                    str(material.GetPath()),
-                )
+                shader_name = shader_id or "(no info:id)"
+                self.warn(warning("surface-shader", shader=shader_name), str(material.GetPath()))
             return None
         if warn:
             contexts = [o.GetBaseName() for o in material.GetSurfaceOutputs()]
             what = ", ".join(contexts) or "none"
-            self.warn(
-                f"material without a UsdPreviewSurface surface (outputs: {what}; default material used)",
-                str(material.GetPath()),
-            )
+            self.warn(warning("no-surface", outputs=what), str(material.GetPath()))
         return None
 
     def _source(self, shader: UsdShade.Shader, name: str):
@@ -257,7 +250,7 @@ class MaterialReader:
         if src[0] == "output":
             node = src[1]
             if node.GetShaderId() == "UsdTransform2d":
-                self.warn("UsdTransform2d ignored (texture coordinates used untransformed)", str(node.GetPath()))
+                self.warn(warning("transform2d"), str(node.GetPath()))
                 src = self._source(node, "in")
                 if src[0] != "output":
                     return "st"
@@ -296,10 +289,10 @@ class MaterialReader:
         fallback = _finite_tuple(self._value(tex, "UsdUVTexture", "fallback"), 4, ("", tex_path, "inputs:fallback"))
         channel = _CHANNELS.get(output, 0)
         if n == 3 and output != "rgb":
-            self.warn(f"colour input {input_where} connected to a single texture channel: rgb used", tex_path)
+            self.warn(warning("colour-from-channel", input=input_where), tex_path)
             channel = 0
         if n == 1 and output == "rgb":
-            self.warn(f"scalar input {input_where} connected to a texture's rgb: its r channel used", tex_path)
+            self.warn(warning("scalar-from-rgb", input=input_where), tex_path)
         file_attr = tex.GetInput("file")
         value = file_attr.Get(self.time) if file_attr else None
         resolved, authored = ("", "")
@@ -308,8 +301,7 @@ class MaterialReader:
         const = fallback[:3] if n == 3 else (fallback[channel],)
         udim = resolved == "" and isinstance(value, Sdf.AssetPath) and "<UDIM>" in value.path
         if not resolved or udim:
-            what = "UDIM textures unsupported" if udim else "texture file not found"
-            self.warn(f"{what} (UsdUVTexture fallback used)", f"{tex_path} ({authored or 'no file'})")
+            self.warn(warning("udim" if udim else "texture-missing"), f"{tex_path} ({authored or 'no file'})")
             return -1, channel, const
         color_space = str(self._value(tex, "UsdUVTexture", "sourceColorSpace") or "auto")
         img, linearize = self._image(resolved, color_space)
@@ -357,7 +349,7 @@ class MaterialReader:
                     index, channel, const = self._texture(node, src[2], n, attr_name)
                     if texture_field is None:
                         if index >= 0:
-                            self.warn(f"texture on {attr_name} unsupported (its mean value used)", shader_path)
+                            self.warn(warning("texture-on-input", input=attr_name), shader_path)
                         return const
                     out[texture_field] = index
                     if channel_field is not None:
@@ -373,15 +365,13 @@ class MaterialReader:
                         value = _sdr_default("UsdPreviewSurface", name)
                     where = (prim_file(gprim), str(gprim.GetPath()), f"primvars:{varname}")
                     return _finite_tuple(value, n, where)
-                self.warn(
-                    f"shader {node_id or '(no info:id)'} feeding UsdPreviewSurface unsupported (default used)",
-                    str(node.GetPath()),
-                )
+                shader_name = node_id or "(no info:id)"
+                self.warn(warning("shader-feeding", shader=shader_name), str(node.GetPath()))
             return _finite_tuple(_sdr_default("UsdPreviewSurface", name), n, ("", shader_path, attr_name))
 
         def clamp(name: str, v: float, lo: float, hi: float) -> float:
             if not lo <= v <= hi:
-                self.warn(f"inputs:{name} outside [{lo}, {hi}] clamped", shader_path)
+                self.warn(warning("clamped", name=name, lo=lo, hi=hi), shader_path)
             return min(max(v, lo), hi)
 
         diffuse = read("diffuseColor", 3, "diffuse_texture")
@@ -403,12 +393,12 @@ class MaterialReader:
         out["ior"] = ior
         out["opacity"] = clamp("opacity", read("opacity", 1)[0], 0.0, 1.0)
         out["emissive_color"] = tuple(max(c, 0.0) for c in read("emissiveColor", 3))
-        for name in _UNSUPPORTED_INPUTS:
+        for name in IGNORED_SURFACE_INPUTS:
             inp = shader.GetInput(name)
             if inp and (inp.HasConnectedSource() or inp.GetAttr().HasAuthoredValue()):
                 default = _sdr_default("UsdPreviewSurface", name)
                 if inp.HasConnectedSource() or inp.Get(self.time) != default:
-                    self.warn(f"UsdPreviewSurface inputs:{name} unsupported (ignored)", shader_path)
+                    self.warn(warning("surface-input-ignored", name=name), shader_path)
         return Material(**out), reads_primvars
 
 

@@ -1,0 +1,305 @@
+"""What warp_ibl reads from a USD stage: one table, the single source of truth.
+
+Each ``Feature`` row names a UsdGeom, UsdLux, UsdShade or custom-schema (warp_ibl's SDF prims) feature, its
+status (``supported``; ``approximated``: rendered, but not exactly as the schema says; ``warned-and-skipped``:
+left out with a warning) and a short note. A row whose ``warning`` is set is a *warning kind*: the loader
+(``loader.py``, ``materials.py``) builds every warning it emits with ``warning(key, **fields)`` from that
+template, and ``kind_of(line)`` maps a line of ``Scene.warnings`` back to its row. ``docs/usd_support.md``
+holds ``markdown_tables()``; ``update_doc()`` rewrites that block in place and
+``tests/test_docs.py`` checks that the two agree and that every warning the loader emits is a
+``warned-and-skipped`` or ``approximated`` kind.
+
+Sources for the behaviour stated: the UsdPreviewSurface spec (https://openusd.org/release/spec_usdpreviewsurface.html)
+and its Sdr definitions in the usd-core wheel (``pxr/pluginfo/usdShaders/resources/shaders/shaderDefs.usda``, where
+the loader takes unauthored inputs from), and the usdLux and usdGeom schemas in the same wheel
+(``pxr/pluginfo/usdLux/resources/usdLux/schema.usda``, ``pxr/pluginfo/usdGeom/resources/usdGeom/schema.usda``).
+"""
+
+from __future__ import annotations
+
+import re
+import string
+from dataclasses import dataclass
+from pathlib import Path
+
+SUPPORTED = "supported"
+APPROXIMATED = "approximated"
+SKIPPED = "warned-and-skipped"
+STATUSES = (SUPPORTED, APPROXIMATED, SKIPPED)
+FAMILIES = ("UsdGeom", "UsdLux", "UsdShade", "custom")
+
+# UsdPreviewSurface inputs the Material cannot express: reported (once per kind) when authored away from their
+# defaults or connected, and ignored.
+IGNORED_SURFACE_INPUTS = ("normal", "displacement", "clearcoat", "clearcoatRoughness", "opacityThreshold")
+
+# Link targets the notes use (Markdown reference links, defined in docs/usd_support.md).
+PREVIEW_SPEC = "[UsdPreviewSurface spec][preview-spec]"
+LUX_SCHEMA = "[usdLux schema][lux-schema]"
+GEOM_SCHEMA = "[usdGeom schema][geom-schema]"
+
+
+@dataclass(frozen=True)
+class Feature:
+    key: str  # stable identifier (for warning kinds: what ``warning()`` takes)
+    family: str  # one of FAMILIES
+    feature: str  # what a stage author writes (Markdown)
+    status: str  # one of STATUSES
+    note: str  # what warp_ibl does (Markdown)
+    warning: str = ""  # for a warning kind: the ``str.format`` template of the text before ": <prims>"
+
+
+def _f(key, family, feature, status, note, warning=""):
+    return Feature(key, family, feature, status, note, warning)
+
+
+G, L, S, C = FAMILIES
+# fmt: off
+FEATURES: tuple[Feature, ...] = (
+    # ---- UsdGeom ------------------------------------------------------------------------------------------------
+    _f("up-axis", G, "stage `upAxis` Y or Z", SUPPORTED,
+       "a Z-up stage is rotated to Y-up by -90 degrees about X (every world matrix, camera and dome included)"),
+    _f("xform", G, "`Xformable` ops, `resetXformStack`", SUPPORTED,
+       "world matrices from `UsdGeom.XformCache` at the chosen time code (`load_scene(..., time=)`)"),
+    _f("motion", G, "time samples over the shutter, `velocities`, `accelerations`", APPROXIMATED,
+       "the stage is read at one time code: no motion blur (no warning)"),
+    _f("visibility", G, "`visibility`, `purpose`", SUPPORTED,
+       "invisible prims and `guide`/`proxy` purposes are skipped with their subtree; inactive prims are not composed"),
+    _f("singular-transform", G, "gprims with a singular (zero-scale) world transform", SKIPPED,
+       "the renderer inverts every object matrix", "prims with a singular (zero-scale) transform skipped"),
+    _f("camera", G, "`Camera` (perspective)", SUPPORTED,
+       "the first in traversal order, or `camera=`: `focalLength`, apertures and aperture offsets, world matrix; the "
+       "aperture is conformed to the image by expanding it (UsdRender's `expandAperture`); no camera: the renderer "
+       "frames the scene's bounds"),
+    _f("camera-unread", G, "`Camera` `clippingRange`, `clippingPlanes`, `shutter:*`, `exposure*`", APPROXIMATED,
+       f"not read (no warning): nothing is clipped, and the image scale is 1, what the exposure fallbacks give "
+       f"({GEOM_SCHEMA})"),
+    _f("orthographic", G, "`Camera` `projection = \"orthographic\"`", APPROXIMATED,
+       "rendered as a perspective camera", "orthographic camera rendered as perspective"),
+    _f("depth-of-field", G, "`Camera` `fStop` > 0 (depth of field)", SKIPPED,
+       "pinhole camera", "depth of field (fStop) ignored: pinhole camera"),
+    _f("mesh", G, "`Mesh`", SUPPORTED,
+       "n-gons fan-triangulated, `holeIndices` removed, `orientation = \"leftHanded\"` winding reversed; "
+       "`primvars:normals` > `normals` > angle-weighted smooth normals; st from the material's primvar reader, else "
+       "`st`, `st0`, `UVMap`; any interpolation, indexed or not; bad data (NaN points, indices out of range, counts "
+       "that do not add up, primvars of the wrong size) raises `SceneError`"),
+    _f("mesh-subsets", G, "`GeomSubset` (face) with its own material binding", SUPPORTED,
+       "per-triangle materials (`TriangleMesh.triangle_materials`)"),
+    _f("degenerate-faces", G, "`Mesh` faces with fewer than 3 vertices", SKIPPED,
+       "the other faces are kept", "faces with fewer than 3 vertices skipped"),
+    _f("empty-mesh", G, "`Mesh` without a triangle", SKIPPED, "", "empty meshes skipped"),
+    _f("subdivision", G, "`Mesh` `subdivisionScheme` other than `none` (the fallback is `catmullClark`)",
+       APPROXIMATED, "not subdivided: the cage is rendered with smooth normals",
+       "subdivision ({scheme}) not applied: cage rendered with smooth normals"),
+    _f("implicit", G, "`Sphere`, `Cube`, `Cylinder`, `Cone`, `Capsule`, `Plane`", SUPPORTED,
+       "exact ray-surface solutions with the schema's attributes and `axis` (a negative size raises `SceneError`)"),
+    _f("implicit-1", G, "`Cylinder_1`, `Capsule_1` with `radiusTop` = `radiusBottom`", SUPPORTED,
+       "as `Cylinder` / `Capsule`"),
+    _f("unequal-radii", G, "`Cylinder_1`, `Capsule_1` with `radiusTop` != `radiusBottom`", SKIPPED, "",
+       "{type} with radiusTop != radiusBottom unsupported"),
+    _f("zero-size", G, "implicit gprims of zero size", SKIPPED, "", "zero-size shapes skipped"),
+    _f("instancing", G, "instanceable prims (scene-graph instancing)", SUPPORTED,
+       "one `TriangleMesh` per prototype mesh, one `MeshInstance` per placement"),
+    _f("point-instancer", G, "`PointInstancer`", SUPPORTED,
+       "`protoIndices`, `positions`, `orientations` / `orientationsf`, `scales`, `invisibleIds`; prototypes may "
+       "hold meshes, implicit gprims, SDF solids and further instancers"),
+    _f("missing-prototype", G, "`PointInstancer` prototype target that does not exist", SKIPPED,
+       "its instances are skipped", "PointInstancer prototype not found (its instances skipped)"),
+    _f("basis-curves", G, "`BasisCurves`", SUPPORTED,
+       "rendered as exact tubes (SDF solids): `linear`, or `cubic` with `bezier`, `bspline`, `catmullRom` basis; "
+       "`nonperiodic`, `periodic`, `pinned` wrap; `widths` are diameters (constant, one per curve, or one per "
+       f"vertex). A type, basis or wrap outside the {GEOM_SCHEMA}'s allowed tokens raises `SceneError`"),
+    _f("curve-widths", G, "`BasisCurves` `widths` of another count (`varying`), `normals` (ribbons)", APPROXIMATED,
+       "no warning: such widths become their mean, and curves are always round tubes (`normals` are not read)"),
+    _f("unsupported-gprim", G, "other gprims: `Points`, `NurbsPatch`, `NurbsCurves`, `HermiteCurves`, `TetMesh`, "
+       "`UsdVol` volumes", SKIPPED, "", "unsupported {type} ignored"),
+    _f("skel", G, "UsdSkel skinning (`SkelRoot`)", APPROXIMATED,
+       "meshes at their rest pose", "UsdSkel skinning not applied (meshes at their rest pose)"),
+    # ---- UsdLux -------------------------------------------------------------------------------------------------
+    _f("dome", L, "`DomeLight`", SUPPORTED,
+       f"the lat-long environment: `inputs:texture:file` resolved against the layer that authored it, radiance "
+       f"scale = `intensity` * 2^`exposure` * `color`, the dome's rotation; +Y is the top pole and u = 0.5 looks "
+       f"down +Z, the OpenEXR lat-long convention the {LUX_SCHEMA} quotes; no texture: a uniform dome"),
+    _f("dome-1", L, "`DomeLight_1` `poleAxis`", SUPPORTED,
+       f"`Y`, `Z`, and `scene` (the stage's up axis), as the {LUX_SCHEMA} defines them"),
+    _f("dome-unread", L, "`inputs:diffuse`, `inputs:specular`, `inputs:normalize`, `portals`, `guideRadius`, "
+       "`ShadowAPI`, `ShapingAPI` on a dome", APPROXIMATED,
+       "not read (no warning): the multipliers act as 1 (they are non-physical controls); portals only guide "
+       "sampling and the dome is importance-sampled from its own texels"),
+    _f("extra-dome", L, "more than one dome light", SKIPPED, "the first in traversal order lights the scene",
+       "more than one DomeLight: only the first is used"),
+    _f("dome-format", L, "`inputs:texture:format` `mirroredBall`, `angular`, `cubeMapVerticalCross`", APPROXIMATED,
+       "the image is read as lat-long (`automatic` and `latlong` are exact)",
+       "DomeLight texture format {format} unsupported: read as latlong"),
+    _f("dome-texture-missing", L, "`inputs:texture:file` that does not resolve", SKIPPED,
+       "the stage is lit by the built-in sky instead (the render goes on)",
+       "DomeLight texture {file!r} not found (looked for {looked}, authored in {layer}, attribute "
+       "inputs:texture:file): lit by the default environment instead"),
+    _f("color-temperature", L, "`enableColorTemperature` on the dome", SKIPPED, "`color` alone tints the dome",
+       "DomeLight colour temperature ignored"),
+    _f("dome-in-prototype", L, "a dome light inside a `PointInstancer` prototype", SKIPPED, "",
+       "DomeLight inside a PointInstancer prototype ignored"),
+    _f("unsupported-light", L, "`DistantLight`, `SphereLight`, `RectLight`, `DiskLight`, `CylinderLight`, "
+       "`GeometryLight`, `PortalLight`, `PluginLight`, `LightAPI` (mesh lights)", SKIPPED,
+       "the light is ignored; a mesh light's geometry is still rendered, without emission (emissive surfaces come "
+       "from `emissiveColor`)", "unsupported light {type} ignored"),
+    # ---- UsdShade -----------------------------------------------------------------------------------------------
+    _f("binding", S, "material binding", SUPPORTED,
+       "`ComputeBoundMaterial` with the `full` purpose, falling back to all-purpose; inherited and collection "
+       "bindings"),
+    _f("display-color", S, "gprims without a usable material", SUPPORTED,
+       "a material from `primvars:displayColor`, else the default grey (`Scene.materials[0]`)"),
+    _f("preview-surface", S, "`UsdPreviewSurface` `diffuseColor`, `roughness`, `metallic`, `useSpecularWorkflow`, "
+       "`specularColor`, `ior`, `emissiveColor`", SUPPORTED,
+       f"one `Material` per USD material; unauthored inputs take the Sdr node definition's defaults, as the "
+       f"{PREVIEW_SPEC} gives them; `diffuseColor`, `roughness` and `metallic` may be textured; an `ior` <= 0 "
+       f"raises `SceneError` (see [design.md](design.md#materials) for the BSDFs)"),
+    _f("opacity", S, "`UsdPreviewSurface` `opacity` < 1, `opacityMode`", APPROXIMATED,
+       "the surface becomes clear glass with the material's `ior` and `roughness` (no partial coverage, no tint; "
+       "`opacityMode` is not read), no warning"),
+    _f("occlusion", S, "`UsdPreviewSurface` `occlusion`", SUPPORTED,
+       f"not read: the path tracer computes occlusion itself (\"pathtracers will likely choose to ignore it\", "
+       f"{PREVIEW_SPEC})"),
+    _f("surface-input-ignored", S, ", ".join(f"`{n}`" for n in IGNORED_SURFACE_INPUTS), SKIPPED,
+       "reported when connected or authored away from the default", "UsdPreviewSurface inputs:{name} unsupported "
+       "(ignored)"),
+    _f("clamped", S, "inputs outside their range (`diffuseColor`, `specularColor`, `roughness`, `metallic`, "
+       "`opacity` outside [0, 1])", APPROXIMATED, "clamped (`ior` is clamped to [1.0001, 4] silently)",
+       "inputs:{name} outside [{lo}, {hi}] clamped"),
+    _f("texture", S, "`UsdUVTexture`", SUPPORTED,
+       "`file` (read once per decoding), `st`, `sourceColorSpace` `sRGB`/`raw`/`auto` (auto: 8-bit RGB(A) files are "
+       "sRGB, float, 16-bit and single-channel files raw, as in Hydra), `scale` and `bias` baked into the texels, "
+       "`fallback`, outputs `r`/`g`/`b`/`a`/`rgb`; bilinear lookups, st = (0, 0) at the image's bottom-left; where a "
+       "texture is used the material's constant is the texture's mean (what a mesh without st shows)"),
+    _f("texture-wrap", S, "`UsdUVTexture` `wrapS`, `wrapT`", APPROXIMATED,
+       "not read (no warning): always `repeat`"),
+    _f("texture-missing", S, "`UsdUVTexture` `file` that does not resolve", SKIPPED, "the `fallback` value is used",
+       "texture file not found (UsdUVTexture fallback used)"),
+    _f("udim", S, "UDIM textures (`<UDIM>` in `file`)", SKIPPED, "the `fallback` value is used",
+       "UDIM textures unsupported (UsdUVTexture fallback used)"),
+    _f("texture-on-input", S, "a texture on `opacity`, `emissiveColor`, `specularColor`, `ior`, "
+       "`useSpecularWorkflow`", APPROXIMATED, "the texture's mean value is used",
+       "texture on {input} unsupported (its mean value used)"),
+    _f("colour-from-channel", S, "a colour input connected to a texture's `r`, `g`, `b` or `a`", APPROXIMATED,
+       "the texture's `rgb` is used", "colour input {input} connected to a single texture channel: rgb used"),
+    _f("scalar-from-rgb", S, "a scalar input connected to a texture's `rgb`", APPROXIMATED,
+       "the `r` channel is used", "scalar input {input} connected to a texture's rgb: its r channel used"),
+    _f("primvar-reader", S, "`UsdPrimvarReader_*` feeding an input", SUPPORTED,
+       "the gprim's constant primvar value (its `fallback` when the gprim lacks it), one `Material` per distinct "
+       "value; as st of a texture, the primvar the mesh's st are read from"),
+    _f("varying-primvar", S, "`UsdPrimvarReader_*` reading a non-constant primvar", APPROXIMATED,
+       "its first value is used for the whole gprim",
+       "varying primvars:{name} read as a constant (first value) by the material"),
+    _f("transform2d", S, "`UsdTransform2d`", SKIPPED, "texture coordinates are used untransformed",
+       "UsdTransform2d ignored (texture coordinates used untransformed)"),
+    _f("shader-feeding", S, "other shaders connected to a `UsdPreviewSurface` input", SKIPPED,
+       "the input's default is used", "shader {shader} feeding UsdPreviewSurface unsupported (default used)"),
+    _f("surface-shader", S, "surface shaders other than `UsdPreviewSurface` (MaterialX, MDL)", SKIPPED,
+       "the gprim falls back to `displayColor` or the default grey", "unsupported surface shader {shader} (default "
+       "material used)"),
+    _f("no-surface", S, "materials whose universal `outputs:surface` is not connected (only `outputs:mdl:surface`, "
+       "...)", SKIPPED,
+       "the gprim falls back to `displayColor` or the default grey",
+       "material without a UsdPreviewSurface surface (outputs: {outputs}; default material used)"),
+    # ---- custom: warp_ibl's SDF schema and unknown types --------------------------------------------------------
+    _f("sdf-primitives", C, "`WarpIblSphere`, `WarpIblBox`, `WarpIblTorus`, `WarpIblPlane`, `WarpIblCone`, "
+       "`WarpIblCapsule`, `WarpIblCylinder`", SUPPORTED,
+       "exact signed distance fields, sphere-traced; every attribute has a schema fallback"),
+    _f("sdf-curve", C, "`WarpIblCurve`", SUPPORTED,
+       "a degree-2 or 3 B-spline as an exact tube (`mode = \"tube\"`) or a chain of smoothly united spheres "
+       "(`\"spheres\"`)"),
+    _f("sdf-operations", C, "`WarpIblUnion`, `WarpIblSubtraction`, `WarpIblIntersection`", SUPPORTED,
+       "hard or smooth (`smoothness` k); child prims are the operands; bad CSG (no operand, a gprim operand, an "
+       "unknown `WarpIbl*` type, a bad axis, degree or mode, a negative size) raises `SceneError`"),
+    _f("unknown-type", C, "prims of a type no loaded schema defines", SKIPPED, "",
+       "unknown prim type {type} ignored"),
+)
+# fmt: on
+
+BY_KEY: dict[str, Feature] = {f.key: f for f in FEATURES}
+WARNING_KINDS: dict[str, Feature] = {f.key: f for f in FEATURES if f.warning}
+
+# Fields that hold one token (a type name, a scheme): matched without spaces, so "unsupported {type} ignored"
+# never claims "unsupported light RectLight ignored".
+_TOKEN_FIELDS = {"type", "scheme", "format", "name"}
+
+
+def warning(key: str, **fields) -> str:
+    """The text of warning kind ``key`` (the loader adds ": <prims>" once per kind)."""
+    return WARNING_KINDS[key].warning.format(**fields)
+
+
+def _pattern(template: str) -> re.Pattern:
+    parts = []
+    for literal, field, _spec, _conversion in string.Formatter().parse(template):
+        parts.append(re.escape(literal))
+        if field is not None:
+            parts.append(r"\S+?" if field in _TOKEN_FIELDS else ".+?")
+    return re.compile("".join(parts) + r": .+", re.DOTALL)
+
+
+_PATTERNS = {key: _pattern(f.warning) for key, f in WARNING_KINDS.items()}
+
+
+def kinds_of(line: str) -> list[Feature]:
+    """Every warning kind whose template matches a line of ``Scene.warnings`` (exactly one for the loader's)."""
+    return [WARNING_KINDS[key] for key, p in _PATTERNS.items() if p.fullmatch(line)]
+
+
+def kind_of(line: str) -> Feature | None:
+    """The warning kind of a line of ``Scene.warnings``; None when no (or more than one) template matches."""
+    found = kinds_of(line)
+    return found[0] if len(found) == 1 else None
+
+
+# ---- the Markdown in docs/usd_support.md -----------------------------------------------------------------------
+BEGIN = "<!-- support table: generated by warp_ibl.usd.support.update_doc(), do not edit by hand -->"
+END = "<!-- end of support table -->"
+
+
+def _cell(text: str) -> str:
+    return text.replace("|", "\\|")
+
+
+def _shown(template: str) -> str:
+    """A warning template as the doc shows it: in code, each field as {name} (quoted where the loader quotes it)."""
+    parts = []
+    for literal, field, _spec, conversion in string.Formatter().parse(template):
+        parts.append(literal)
+        if field is not None:
+            parts.append(f"'{{{field}}}'" if conversion == "r" else f"{{{field}}}")
+    return f"`{''.join(parts)}`"
+
+
+def markdown_tables() -> str:
+    """The support tables, one per schema family, as Markdown (what docs/usd_support.md holds between BEGIN/END)."""
+    out = [BEGIN]
+    for family in FAMILIES:
+        out += ["", f"### {family}", "", "| feature | status | what warp_ibl does | warning |", "|---|---|---|---|"]
+        for f in FEATURES:
+            if f.family == family:
+                warn = f"`{f.key}`: {_cell(_shown(f.warning))}" if f.warning else ""
+                out.append(f"| {_cell(f.feature)} | {f.status} | {_cell(f.note)} | {warn} |")
+    out += ["", END]
+    return "\n".join(out)
+
+
+def doc_block(text: str) -> str:
+    """The generated block of a document (BEGIN to END inclusive); ValueError when it has none."""
+    start, end = text.index(BEGIN), text.index(END)
+    return text[start : end + len(END)]
+
+
+DOC = Path(__file__).resolve().parents[2] / "docs" / "usd_support.md"
+
+
+def update_doc(path: str | Path = DOC) -> bool:
+    """Rewrite the generated block of ``path`` (docs/usd_support.md) from the table; True when the file changed.
+
+    Run ``python -c "import warp_ibl.usd.support as s; s.update_doc()"`` after editing ``FEATURES``.
+    """
+    path = Path(path)
+    text = path.read_text()
+    new = text.replace(doc_block(text), markdown_tables())
+    if new != text:
+        path.write_text(new)
+    return new != text
