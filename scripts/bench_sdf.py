@@ -46,7 +46,8 @@ def build_kernels(geom):
 
     from warp_ibl.geometry.hit import offset_origin
     from warp_ibl.geometry.sdf import SdfData
-    from warp_ibl.geometry.sdf.codegen import SOLID_BLOCK, field_funcs
+    from warp_ibl.geometry.sdf.codegen import field_funcs
+    from warp_ibl.geometry.sdf.params import BLOCK_SIGMA, BLOCK_XFORM, SOLID_BLOCK, affine_point
 
     stats = geom.intersect_stats
     fields, _, _ = field_funcs(geom.structures)
@@ -57,12 +58,8 @@ def build_kernels(geom):
 
         def f(data: SdfData, p: wp.vec3) -> float:
             P = data.params
-            q = wp.vec3(
-                P[so + 0] * p[0] + P[so + 1] * p[1] + P[so + 2] * p[2] + P[so + 3],
-                P[so + 4] * p[0] + P[so + 5] * p[1] + P[so + 6] * p[2] + P[so + 7],
-                P[so + 8] * p[0] + P[so + 9] * p[1] + P[so + 10] * p[2] + P[so + 11],
-            )
-            return wp.min(prev(data, p), P[so + 19] * field(data, q))
+            q = affine_point(P, so + BLOCK_XFORM, p)
+            return wp.min(prev(data, p), P[so + BLOCK_SIGMA] * field(data, q))
 
         return f
 

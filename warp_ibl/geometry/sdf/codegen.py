@@ -27,6 +27,7 @@ import warp as wp
 from ...scene.description import SdfNode, SdfSolid
 from .curves import curve_spans, span_bounds, sphere_chain
 from .operations import op_intersection, op_subtraction, op_union
+from .params import NODE_SIGMA, NODE_XFORM, SOLID_BLOCK, XFORM_SIZE, affine_point, pack_affine
 from .primitives import (
     dist_bezier2,
     sd_box,
@@ -40,10 +41,7 @@ from .primitives import (
 
 #: Half-width of the box used for unbounded solids (planes): far beyond any scene, still exact in float32.
 BIG = 1.0e6
-PRIMITIVES = ("sphere", "box", "torus", "plane", "cone", "capsule", "cylinder", "curve")
 OPERATIONS = ("union", "subtraction", "intersection")
-XFORM_SIZE = 13  # local_from_parent 3x4 + sigma
-SOLID_BLOCK = 20  # object_from_world 3x4, box lo, box hi, material, sigma
 
 
 @wp.struct
@@ -97,8 +95,8 @@ class _Plan:
             sigma = min_scale(m)
             if not sigma > 1e-12:
                 raise ValueError(f"SDF node {node.name or node.kind}: singular transform")
-            self.params.extend(np.linalg.inv(m)[:3, :4].reshape(-1).tolist())
-            self.params.append(sigma)
+            self.params.extend(pack_affine(np.linalg.inv(m)))  # at NODE_XFORM
+            self.params.append(sigma)  # at NODE_SIGMA
         kind, p = node.kind, node.params
         if kind == "sphere":
             self.params.append(p["radius"])
@@ -303,12 +301,7 @@ class _Gen:
 
             def f_xf(data: SdfData, p: wp.vec3) -> float:
                 P = data.params
-                q = wp.vec3(
-                    P[o + 0] * p[0] + P[o + 1] * p[1] + P[o + 2] * p[2] + P[o + 3],
-                    P[o + 4] * p[0] + P[o + 5] * p[1] + P[o + 6] * p[2] + P[o + 7],
-                    P[o + 8] * p[0] + P[o + 9] * p[1] + P[o + 10] * p[2] + P[o + 11],
-                )
-                return P[o + 12] * inner(data, q)
+                return P[o + NODE_SIGMA] * inner(data, affine_point(P, o + NODE_XFORM, p))
 
             return self.func(f_xf, "xf")
         return self._shape(structure, o)
@@ -446,7 +439,10 @@ def solid_block(solid: SdfSolid, lo: np.ndarray, hi: np.ndarray) -> list[float]:
     if not np.all(np.isfinite(m)) or not min_scale(m) > 1e-12:
         raise ValueError(f"SDF solid {solid.name!r}: singular or non-finite transform")
     inv = np.linalg.inv(m)
-    return [*inv[:3, :4].reshape(-1).tolist(), *lo.tolist(), *hi.tolist(), float(solid.material), min_scale(m)]
+    # In the order of params.BLOCK_XFORM, BLOCK_BOX_LO, BLOCK_BOX_HI, BLOCK_MATERIAL, BLOCK_SIGMA.
+    block = [*pack_affine(inv), *lo.tolist(), *hi.tolist(), float(solid.material), min_scale(m)]
+    assert len(block) == SOLID_BLOCK
+    return block
 
 
 def check_finite(values: list[float], what: str) -> None:

@@ -30,7 +30,6 @@ from ..hit import Hit, miss
 from ..interface import GeometryUpload
 from .codegen import (
     BIG,
-    SOLID_BLOCK,
     SdfData,
     check_finite,
     field_funcs,
@@ -40,6 +39,17 @@ from .codegen import (
     root_matrix,
     solid_block,
     structure_key,
+)
+from .params import (
+    BLOCK_BOX_HI,
+    BLOCK_BOX_LO,
+    BLOCK_MATERIAL,
+    BLOCK_SIGMA,
+    BLOCK_XFORM,
+    SOLID_BLOCK,
+    affine_point,
+    affine_transpose_vector,
+    affine_vector,
 )
 
 MAX_STEPS = 256
@@ -58,34 +68,6 @@ class TraceResult:
     hit: Hit
     steps: int  # sphere-tracing iterations and probes, over all solids whose box the ray entered
     evals: int  # field evaluations including start-side tests, hit refinement and normal taps
-
-
-@wp.func
-def _xf_point(P: wp.array(dtype=float), o: int, p: wp.vec3) -> wp.vec3:
-    return wp.vec3(
-        P[o + 0] * p[0] + P[o + 1] * p[1] + P[o + 2] * p[2] + P[o + 3],
-        P[o + 4] * p[0] + P[o + 5] * p[1] + P[o + 6] * p[2] + P[o + 7],
-        P[o + 8] * p[0] + P[o + 9] * p[1] + P[o + 10] * p[2] + P[o + 11],
-    )
-
-
-@wp.func
-def _xf_vector(P: wp.array(dtype=float), o: int, v: wp.vec3) -> wp.vec3:
-    return wp.vec3(
-        P[o + 0] * v[0] + P[o + 1] * v[1] + P[o + 2] * v[2],
-        P[o + 4] * v[0] + P[o + 5] * v[1] + P[o + 6] * v[2],
-        P[o + 8] * v[0] + P[o + 9] * v[1] + P[o + 10] * v[2],
-    )
-
-
-@wp.func
-def _xf_normal(P: wp.array(dtype=float), o: int, n: wp.vec3) -> wp.vec3:
-    """Object normal -> world: the transpose of object_from_world's linear part (inverse transpose of the placement)."""
-    return wp.vec3(
-        P[o + 0] * n[0] + P[o + 4] * n[1] + P[o + 8] * n[2],
-        P[o + 1] * n[0] + P[o + 5] * n[1] + P[o + 9] * n[2],
-        P[o + 2] * n[0] + P[o + 6] * n[1] + P[o + 10] * n[2],
-    )
 
 
 @wp.func
@@ -125,14 +107,16 @@ def make_solid_tracer(field, so: int):
         res.hit = miss()
         res.steps = 0
         res.evals = 0
-        rdv = _xf_vector(P, so, rd_w)
+        rdv = affine_vector(P, so + BLOCK_XFORM, rd_w)
         rd_len = wp.length(rdv)
         if rd_len < 1.0e-30 or rd_len > 1.0e30:
             return res
         rd = rdv / rd_len
-        ro = _xf_point(P, so, ro_w)
+        ro = affine_point(P, so + BLOCK_XFORM, ro_w)
         tmax_o = wp.min(t_max, 1.0e30) * rd_len  # object-space lengths are world lengths * rd_len
-        span = slab(ro, rd, wp.vec3(P[so + 12], P[so + 13], P[so + 14]), wp.vec3(P[so + 15], P[so + 16], P[so + 17]))
+        lo = wp.vec3(P[so + BLOCK_BOX_LO], P[so + BLOCK_BOX_LO + 1], P[so + BLOCK_BOX_LO + 2])
+        hi = wp.vec3(P[so + BLOCK_BOX_HI], P[so + BLOCK_BOX_HI + 1], P[so + BLOCK_BOX_HI + 2])
+        span = slab(ro, rd, lo, hi)
         t_start = wp.max(span[0], 0.0)
         t_end = wp.min(span[1], tmax_o)
         if t_start > t_end:
@@ -263,7 +247,7 @@ def make_solid_tracer(field, so: int):
             eps = wp.max(EPS_REL * wp.max(scale, s), cone * (t_start + s))
         t_obj = t_start + s
         res.hit.t = t_obj / rd_len
-        res.hit.material = int(P[so + 18])
+        res.hit.material = int(P[so + BLOCK_MATERIAL])
         if want_normal != 0:
             p = base + rd * s
             h = wp.max(eps, NORMAL_REL * wp.max(scale, s))
@@ -278,7 +262,7 @@ def make_solid_tracer(field, so: int):
                 + k3 * field(data, p + k3 * h)
             )
             res.evals += 4
-            nw = _xf_normal(P, so, g)
+            nw = affine_transpose_vector(P, so + BLOCK_XFORM, g)
             ln = wp.length(nw)
             n = -rd_w
             if ln > 1.0e-30:
@@ -465,8 +449,8 @@ def _field_kernel(structures: tuple):
     def k(data: SdfData, points: wp.array(dtype=wp.vec3), out: wp.array2d(dtype=float)):
         s, i = wp.tid()
         so = s * SOLID_BLOCK
-        p = _xf_point(data.params, so, points[i])
-        out[s, i] = data.params[so + 19] * field_any(data, s, p)
+        p = affine_point(data.params, so + BLOCK_XFORM, points[i])
+        out[s, i] = data.params[so + BLOCK_SIGMA] * field_any(data, s, p)
 
     return wp.kernel(k, enable_backward=False, module=module)
 

@@ -1,0 +1,67 @@
+"""The layout of ``SdfData.params``, named once for the planner, the generated code and the tracer.
+
+``params`` holds, for solids 0..N-1, one block of ``SOLID_BLOCK`` floats each (at ``SOLID_BLOCK * i``),
+then the nodes' numbers in the generator's order. A solid's block::
+
+    BLOCK_XFORM     object_from_world, the 3x4 affine part row by row (12 floats)
+    BLOCK_BOX_LO    object-space box lo (3)     BLOCK_BOX_HI  box hi (3)
+    BLOCK_MATERIAL  material index (1)          BLOCK_SIGMA   smallest singular value of world_from_object (1)
+
+A transformed node starts with ``XFORM_SIZE`` floats: local_from_parent (3x4, at ``NODE_XFORM``) and its
+sigma (at ``NODE_SIGMA``). Affine maps are packed by ``pack_affine`` and applied by ``affine_point`` /
+``affine_vector`` / ``affine_transpose_vector`` (the last maps object normals to world normals: the inverse
+transpose of the placement is the transpose of object_from_world's linear part).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import warp as wp
+
+AFFINE_SIZE = 12
+
+BLOCK_XFORM = wp.constant(0)
+BLOCK_BOX_LO = wp.constant(12)
+BLOCK_BOX_HI = wp.constant(15)
+BLOCK_MATERIAL = wp.constant(18)
+BLOCK_SIGMA = wp.constant(19)
+SOLID_BLOCK = 20
+
+NODE_XFORM = wp.constant(0)
+NODE_SIGMA = wp.constant(12)
+XFORM_SIZE = 13
+
+
+def pack_affine(m: np.ndarray) -> list[float]:
+    """The 3x4 affine part of a 4x4 column-vector matrix, row by row (``AFFINE_SIZE`` floats)."""
+    return np.asarray(m, dtype=np.float64)[:3, :4].reshape(-1).tolist()
+
+
+@wp.func
+def affine_point(P: wp.array(dtype=float), o: int, p: wp.vec3) -> wp.vec3:
+    """The affine map packed at ``P[o:o + 12]`` applied to a point."""
+    return wp.vec3(
+        P[o + 0] * p[0] + P[o + 1] * p[1] + P[o + 2] * p[2] + P[o + 3],
+        P[o + 4] * p[0] + P[o + 5] * p[1] + P[o + 6] * p[2] + P[o + 7],
+        P[o + 8] * p[0] + P[o + 9] * p[1] + P[o + 10] * p[2] + P[o + 11],
+    )
+
+
+@wp.func
+def affine_vector(P: wp.array(dtype=float), o: int, v: wp.vec3) -> wp.vec3:
+    """Its linear part applied to a vector."""
+    return wp.vec3(
+        P[o + 0] * v[0] + P[o + 1] * v[1] + P[o + 2] * v[2],
+        P[o + 4] * v[0] + P[o + 5] * v[1] + P[o + 6] * v[2],
+        P[o + 8] * v[0] + P[o + 9] * v[1] + P[o + 10] * v[2],
+    )
+
+
+@wp.func
+def affine_transpose_vector(P: wp.array(dtype=float), o: int, n: wp.vec3) -> wp.vec3:
+    """The transpose of its linear part applied to a vector (object normal -> world normal, unnormalized)."""
+    return wp.vec3(
+        P[o + 0] * n[0] + P[o + 4] * n[1] + P[o + 8] * n[2],
+        P[o + 1] * n[0] + P[o + 5] * n[1] + P[o + 9] * n[2],
+        P[o + 2] * n[0] + P[o + 6] * n[1] + P[o + 10] * n[2],
+    )
