@@ -24,11 +24,11 @@ from warp_ibl.lights.envmap import (  # noqa: E402
     build_env_tables,
     env_eval,
     env_sample,
-    light_pool,
     pooled_sample,
     upload_env,
 )
 from warp_ibl.materials.bsdf import SurfaceParams, bsdf_eval_pdf, bsdf_sample, make_surface_params  # noqa: E402
+from warp_ibl.testing.envmap_batch import light_pool  # noqa: E402
 from warp_ibl.usd.loader import load_scene  # noqa: E402
 
 CALLS = 100

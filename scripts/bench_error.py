@@ -529,9 +529,11 @@ def env_texel_chi2(dirs, pdf, shape, n_requested, sub=2, min_expected=5.0):
 
 def run_chi2(n: int) -> list[dict]:
 
-    from warp_ibl.lights.envmap import build_env_tables, env_pdf_numpy, sample_env
-    from warp_ibl.materials.bsdf import make_surface_params, pdf_batch, sample_batch
-    from warp_ibl.testing.chi2 import chi2_directions, sidak_alpha  # tests/chi2.py
+    from warp_ibl.lights.envmap import build_env_tables
+    from warp_ibl.materials.bsdf import make_surface_params
+    from warp_ibl.testing.bsdf_batch import pdf_batch, sample_batch
+    from warp_ibl.testing.chi2 import chi2_directions, sidak_alpha
+    from warp_ibl.testing.envmap_batch import env_pdf_numpy, sample_env
 
     rng = np.random.default_rng(7)
     cases = []

@@ -235,8 +235,10 @@ def test_mis_uses_the_pdfs_the_samplers_draw_from():
     """The weights sum to one over the estimator only if each technique's pdf, as evaluated for the
     other technique's samples, is the density it samples with: env_pdf(d) equals the pdf env_sample
     returns for d, and bsdf_pdf(wi) equals a (non-delta) sample's pdf."""
-    from warp_ibl.lights.envmap import build_env_tables, env_pdf_numpy, sample_env
-    from warp_ibl.materials.bsdf import make_surface_params, pdf_batch, sample_batch
+    from warp_ibl.lights.envmap import build_env_tables
+    from warp_ibl.materials.bsdf import make_surface_params
+    from warp_ibl.testing.bsdf_batch import pdf_batch, sample_batch
+    from warp_ibl.testing.envmap_batch import env_pdf_numpy, sample_env
 
     tables = build_env_tables(Environment(image=sky_with_sun(), world_from_dome=rotate_y(20.0)))
     u = np.random.default_rng(0).random((4000, 2))

@@ -13,7 +13,7 @@ import warp as wp
 from scipy import stats
 
 from warp_ibl.materials import bsdf as B
-from warp_ibl.materials import sampling as S
+from warp_ibl.testing import bsdf_batch as BB
 from warp_ibl.testing.chi2 import chi2_directions, sidak_alpha
 
 wp.config.quiet = True
@@ -160,7 +160,7 @@ def check_chi2(res, integral_tol=0.01):
 
 def test_cosine_hemisphere_chi2():
     u = rng(1).random((N_SAMPLES, 2))
-    d, pdf = S.sample_primitive_batch(S.SAMPLER_COSINE, u)
+    d, pdf = BB.sample_primitive_batch(BB.SAMPLER_COSINE, u)
     assert np.all(np.isfinite(d)) and np.all(d[:, 2] >= 0.0)
     np.testing.assert_allclose(np.linalg.norm(d, axis=1), 1.0, atol=1e-5)
     np.testing.assert_allclose(pdf, np.maximum(d[:, 2], 0) / np.pi, rtol=1e-5, atol=1e-7)
@@ -173,17 +173,17 @@ def test_cosine_hemisphere_chi2():
 def test_ggx_vndf_chi2(alpha, theta):
     wo = direction(theta, 30.0)
     u = rng(2).random((N_SAMPLES, 2))
-    h, pdf = S.sample_primitive_batch(S.SAMPLER_VNDF, u, wo=tuple(wo), alpha=alpha)
+    h, pdf = BB.sample_primitive_batch(BB.SAMPLER_VNDF, u, wo=tuple(wo), alpha=alpha)
     assert np.all(np.isfinite(h)) and np.all(np.isfinite(pdf))
     # The kernel's pdf equals the NumPy reference where the samples landed (and at random h) ...
     ref = ref_vndf_pdf(wo, h.astype(np.float64), alpha)
     np.testing.assert_allclose(pdf, ref, rtol=2e-3, atol=1e-6 * ref.max())
     hr = random_sphere(20000, 4)
     ref = ref_vndf_pdf(wo, hr, alpha)
-    np.testing.assert_allclose(S.vndf_pdf_batch(wo, hr, alpha), ref, rtol=2e-3, atol=1e-6 * ref.max())
+    np.testing.assert_allclose(BB.vndf_pdf_batch(wo, hr, alpha), ref, rtol=2e-3, atol=1e-6 * ref.max())
     # ... and the samples follow it (kernel pdf on the dense quadrature grid: fast).
     frame = equator_frame(wo)
-    res = chi2_rotated(h, lambda w: S.vndf_pdf_batch(wo, w, alpha), N_SAMPLES, frame, lobe_width(alpha))
+    res = chi2_rotated(h, lambda w: BB.vndf_pdf_batch(wo, w, alpha), N_SAMPLES, frame, lobe_width(alpha))
     check_chi2(res)
 
 
@@ -193,14 +193,14 @@ def test_ggx_vndf_chi2(alpha, theta):
 
 
 def sample_valid(s, n, wo, count=N_SAMPLES, seed=3):
-    r = B.sample_batch(s, n, wo, rng(seed).random((count, 3)))
+    r = BB.sample_batch(s, n, wo, rng(seed).random((count, 3)))
     for k in ("wi", "weight", "pdf"):
         assert np.all(np.isfinite(r[k])), k
     return r
 
 
 def warp_pdf(s, n, wo):
-    return lambda d: B.pdf_batch(s, n, wo, d).astype(np.float64)
+    return lambda d: BB.pdf_batch(s, n, wo, d).astype(np.float64)
 
 
 @pytest.mark.parametrize("alpha,theta", METAL_CASES)
@@ -215,7 +215,7 @@ def test_metal_chi2_against_reference(alpha, theta):
     )
     wr = random_sphere(20000, 8)
     ref = ref_metal_pdf(wo, wr, alpha)
-    np.testing.assert_allclose(B.pdf_batch(s, N_UP, wo, wr), ref, rtol=5e-3, atol=1e-6 * ref.max())
+    np.testing.assert_allclose(BB.pdf_batch(s, N_UP, wo, wr), ref, rtol=5e-3, atol=1e-6 * ref.max())
     # ... and the samples follow it.
     width = lobe_width(alpha, wo[2])
     res = chi2_rotated(wi, warp_pdf(s, N_UP, wo), N_SAMPLES, equator_frame(wo), width)
@@ -264,7 +264,7 @@ def test_metal_eval_matches_reference():
     wo = direction(50.0, 20.0)
     wi = random_sphere(4000, 5)
     wi = wi[wi[:, 2] > 1e-3]
-    f, pdf = B.eval_pdf_batch(s, N_UP, wo, wi)
+    f, pdf = BB.eval_pdf_batch(s, N_UP, wo, wi)
     h = unit(wo + wi)
     oh = h @ wo
     F = f0 + (1 - f0) * (1 - oh[:, None]) ** 5
@@ -273,7 +273,7 @@ def test_metal_eval_matches_reference():
     np.testing.assert_allclose(f, ref, rtol=2e-3, atol=1e-6)
     np.testing.assert_allclose(pdf, ref_metal_pdf(wo, wi, a), rtol=2e-3, atol=1e-6)
     # Below the surface an opaque BSDF is black.
-    f_below, pdf_below = B.eval_pdf_batch(s, N_UP, wo, wi * [1, 1, -1])
+    f_below, pdf_below = BB.eval_pdf_batch(s, N_UP, wo, wi * [1, 1, -1])
     assert np.all(f_below == 0) and np.all(pdf_below == 0)
 
 
@@ -284,7 +284,7 @@ def test_rough_dielectric_eval_matches_walter(side):
     wo = direction(40.0, 20.0, z_sign=side)
     wi = random_sphere(6000, 6)
     wi = wi[np.abs(wi[:, 2]) > 1e-2]
-    f, _ = B.eval_pdf_batch(s, N_UP, wo, wi)
+    f, _ = BB.eval_pdf_batch(s, N_UP, wo, wi)
     ref = ref_dielectric_f(np.broadcast_to(wo, wi.shape), wi, a, ior) * np.abs(wi[:, 2])
     np.testing.assert_allclose(f[:, 0], ref, rtol=3e-3, atol=1e-5 * ref.max())
     assert np.all(f[:, 0] == f[:, 1]) and np.all(f[:, 1] == f[:, 2])  # clear glass: no tint
@@ -296,7 +296,7 @@ def test_fresnel_matches_reference():
     for side in (1, -1):
         for theta in (0.0, 30.0, 41.0, 42.0, 70.0, 89.9):
             wo = direction(theta, 0.0, z_sign=side)
-            r = B.sample_batch(s, N_UP, wo, [[0.0, 0.5, 0.5]])
+            r = BB.sample_batch(s, N_UP, wo, [[0.0, 0.5, 0.5]])
             eta = 1.5 if side == 1 else 1.0 / 1.5
             assert r["pdf"][0] == pytest.approx(ref_fresnel(np.cos(np.radians(theta)), eta), abs=2e-5)
 
@@ -335,7 +335,7 @@ def test_smooth_dielectric_fresnel_frequency_and_snell(side, theta):
     )
     np.testing.assert_allclose(r["weight"][~refl], (n_o / n_t) ** 2, rtol=1e-5)
     # Delta lobes are invisible to eval/pdf.
-    f, pdf = B.eval_pdf_batch(s, N_UP, wo, wi)
+    f, pdf = BB.eval_pdf_batch(s, N_UP, wo, wi)
     assert np.all(f == 0) and np.all(pdf == 0)
 
 
@@ -361,7 +361,7 @@ def test_mirror_metal_and_smooth_coat():
     r2 = sample_valid(s2, N_UP, wo, count=20000)
     assert r2["delta"].any() and (~r2["delta"]).any() and _has_smooth(s2) == 1
     nd = ~r2["delta"]
-    f, pdf = B.eval_pdf_batch(s2, N_UP, wo, r2["wi"][nd])
+    f, pdf = BB.eval_pdf_batch(s2, N_UP, wo, r2["wi"][nd])
     np.testing.assert_allclose(f / pdf[:, None], r2["weight"][nd], rtol=1e-4)
     np.testing.assert_allclose(pdf, r2["pdf"][nd], rtol=1e-5)
     assert _has_smooth(B.make_surface_params(dielectric=True, alpha=0.0)) == 0
@@ -423,8 +423,8 @@ def test_reciprocity(name):
         wi[:, 2] = np.abs(wi[:, 2]) * np.sign(wo[:, 2])  # same side: a pair the BRDF can connect
     keep = (np.abs(wo[:, 2]) > 0.05) & (np.abs(wi[:, 2]) > 0.05)
     wo, wi = wo[keep], wi[keep]
-    f_oi, _ = B.eval_pdf_batch(s, N_UP, wo, wi)
-    f_io, _ = B.eval_pdf_batch(s, N_UP, wi, wo)
+    f_oi, _ = BB.eval_pdf_batch(s, N_UP, wo, wi)
+    f_io, _ = BB.eval_pdf_batch(s, N_UP, wi, wo)
     a = f_oi / np.abs(wi[:, 2:3])  # strip the cosine
     b = f_io / np.abs(wo[:, 2:3])
     if params.get("dielectric"):
@@ -464,7 +464,7 @@ def test_energy_conservation(name):
             dirs, d_omega = quadrature_dirs(300, wo)
             r = sample_valid(s, N_UP, wo, count=60_000, seed=int(theta * 10) + side + 1)
             w = r["weight"][:, 0].astype(np.float64) * r["valid"]
-            f, pdf = B.eval_pdf_batch(s, N_UP, wo, dirs)
+            f, pdf = BB.eval_pdf_batch(s, N_UP, wo, dirs)
             f = f[:, 0].astype(np.float64)
             if params.get("dielectric"):
                 eta2 = (_ior_of_side(params, dirs) / _ior_of_side(params, wo[None])) ** 2
@@ -514,7 +514,7 @@ def test_no_coat_is_exactly_lambertian():
     wi[:, 2] = np.abs(wi[:, 2])
     for theta in (0.0, 60.0, 89.0):
         wo = direction(theta, 70.0)
-        f, _ = B.eval_pdf_batch(s, N_UP, wo, wi)
+        f, _ = BB.eval_pdf_batch(s, N_UP, wo, wi)
         np.testing.assert_allclose(f[:, 0], wi[:, 2] / np.pi, rtol=1e-5, atol=1e-7)
         r = sample_valid(s, N_UP, wo, count=20_000)
         np.testing.assert_allclose(r["weight"][r["valid"]], 1.0, rtol=1e-4)
@@ -528,7 +528,7 @@ def test_sample_weight_matches_eval_over_pdf(name):
     r = sample_valid(s, n, wo, count=20000, seed=23)
     v = r["valid"] & ~r["delta"]
     assert v.mean() > 0.5
-    f, pdf = B.eval_pdf_batch(s, n[v], wo[v], r["wi"][v])
+    f, pdf = BB.eval_pdf_batch(s, n[v], wo[v], r["wi"][v])
     np.testing.assert_allclose(pdf, r["pdf"][v], rtol=2e-3, atol=1e-6)
     ok = pdf > 1e-3
     np.testing.assert_allclose(f[ok] / pdf[ok, None], r["weight"][v][ok], rtol=5e-3, atol=1e-5)
@@ -571,22 +571,22 @@ def test_no_nan_at_grazing_and_degenerate(k):
     for n in normals:
         wo = np.repeat(d, len(d), axis=0)
         wi = np.tile(d, (len(d), 1))
-        f, pdf = B.eval_pdf_batch(s, n, wo, wi)
+        f, pdf = BB.eval_pdf_batch(s, n, wo, wi)
         assert np.all(np.isfinite(f)) and np.all(np.isfinite(pdf))
         assert np.all(f >= 0) and np.all(pdf >= 0)
         u = rng(41).random((len(wo), 3))
         u[:10] = 0.0
         u[10:20] = 1.0 - 1e-7
-        r = B.sample_batch(s, n, wo, u)
+        r = BB.sample_batch(s, n, wo, u)
         for key in ("wi", "weight", "pdf"):
             assert np.all(np.isfinite(r[key])), key
         assert np.all(r["weight"] >= 0) and np.all(r["pdf"] >= 0)
         v = r["valid"]
         np.testing.assert_allclose(np.linalg.norm(r["wi"][v], axis=1), 1.0, atol=1e-4)
     # n exactly perpendicular to wo: nothing to reflect.
-    r = B.sample_batch(s, (1.0, 0.0, 0.0), (0.0, 0.0, 1.0), rng(42).random((16, 3)))
+    r = BB.sample_batch(s, (1.0, 0.0, 0.0), (0.0, 0.0, 1.0), rng(42).random((16, 3)))
     assert not r["valid"].any()
-    f, pdf = B.eval_pdf_batch(s, (1.0, 0.0, 0.0), (0.0, 0.0, 1.0), random_sphere(16, 43))
+    f, pdf = BB.eval_pdf_batch(s, (1.0, 0.0, 0.0), (0.0, 0.0, 1.0), random_sphere(16, 43))
     assert np.all(f == 0) and np.all(pdf == 0)
 
 
@@ -603,8 +603,10 @@ def test_frame_is_orthonormal_everywhere():
 
 
 def test_kernels_compile_for_cuda(tmp_path):
-    """The same kernels must build for CUDA: NVRTC (shipped with warp) compiles them to PTX without a GPU."""
-    for module in (S, B):
+    """The same kernels must build for CUDA: NVRTC (shipped with warp) compiles them to PTX without a GPU.
+
+    bsdf.py and sampling.py hold functions only; the batch kernels compile every one the tests call."""
+    for module in (BB,):
         try:
             out = wp.compile_aot_module(module, arch=90, module_dir=tmp_path, use_ptx=True)
         except RuntimeError as e:

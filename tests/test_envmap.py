@@ -24,6 +24,7 @@ from warp_ibl.lights.default_env import (
     sun_direction,
 )
 from warp_ibl.scene.description import Environment
+from warp_ibl.testing import envmap_batch as eb
 from warp_ibl.testing.chi2 import chi2_directions, sidak_alpha
 
 LUM = np.array([0.2126, 0.7152, 0.0722])
@@ -197,7 +198,7 @@ def _chi2_case(env: Environment, frame: str, seed: int):
         env = Environment(env.image, env.scale, random_rotation(seed), env.name)
     tables = em.build_env_tables(env)
     rng = np.random.default_rng(seed)
-    dirs, radiance, pdf = em.sample_env(tables, rng.random((N_SAMPLES, 2)))
+    dirs, radiance, pdf = eb.sample_env(tables, rng.random((N_SAMPLES, 2)))
     assert np.all(np.isfinite(dirs)) and np.all(np.isfinite(radiance)) and np.all(np.isfinite(pdf))
     assert np.all(pdf > 0.0), "a sampled direction must have positive pdf"
     np.testing.assert_allclose(np.linalg.norm(dirs, axis=1), 1.0, atol=1e-5)
@@ -215,7 +216,7 @@ def test_chi2_synthetic(name, frame):
     assert abs(result.pdf_integral - 1.0) < 1e-6, result.pdf_integral
     assert result.passed(ALPHA), f"{name}/{frame}: {result.message}"
     # The sample's pdf and radiance are what env_pdf / env_radiance say for its direction.
-    rad2, pdf2 = em._eval_numpy(tables, dirs)
+    rad2, pdf2 = eb.env_eval_numpy(tables, dirs)
     assert np.mean(pdf2 != pdf) < 1e-4 and np.mean(np.any(rad2 != radiance, axis=1)) < 1e-4
 
 
@@ -227,7 +228,7 @@ def test_chi2_hdri(hdri_dir, name, frame):
     # The real files hold a few tiny negative texels (compression ringing), clamped with a warning.
     assert all("0 NaN/Inf" in w for w in tables.warnings)
     assert result.passed(ALPHA), f"{name}/{frame}: {result.message}"
-    pdf2 = em.env_pdf_numpy(tables, dirs)
+    pdf2 = eb.env_pdf_numpy(tables, dirs)
     assert np.mean(pdf2 != pdf) < 1e-4
 
 
@@ -236,8 +237,8 @@ def test_chi2_kernel_pdf_general_frame():
     env = Environment(smooth_random_map(16, 32, seed=7), world_from_dome=random_rotation(11), name="smooth")
     tables = em.build_env_tables(env)
     rng = np.random.default_rng(5)
-    dirs, _, _ = em.sample_env(tables, rng.random((N_SAMPLES, 2)))
-    result = chi2_directions(dirs, lambda d: em.env_pdf_numpy(tables, d), N_SAMPLES, sub=16)
+    dirs, _, _ = eb.sample_env(tables, rng.random((N_SAMPLES, 2)))
+    result = chi2_directions(dirs, lambda d: eb.env_pdf_numpy(tables, d), N_SAMPLES, sub=16)
     assert abs(result.pdf_integral - 1.0) < 5e-3
     assert result.passed(ALPHA), result.message
 
@@ -263,7 +264,7 @@ def test_pdf_integrates_to_one(name):
     env = Environment(SYNTHETIC[name](), world_from_dome=random_rotation(2), name=name)
     tables = em.build_env_tables(env)
     d, dw = _sphere_grid(1600, 800)
-    integral = float(em.env_pdf_numpy(tables, d).astype(np.float64).sum() * dw)
+    integral = float(eb.env_pdf_numpy(tables, d).astype(np.float64).sum() * dw)
     assert abs(integral - 1.0) < 5e-3, integral
 
 
@@ -279,7 +280,7 @@ def test_pdf_integrates_to_one_on_dome_grid(name):
     omega = 2 * np.pi / (w * k) * (np.cos(theta_edges[:-1]) - np.cos(theta_edges[1:]))
     uu, vv = np.meshgrid(u, v)
     tables = em.build_env_tables(Environment(img, name=name))
-    p = em.env_pdf_numpy(tables, spec_dir(uu, vv).reshape(-1, 3)).reshape(h * k, w * k)
+    p = eb.env_pdf_numpy(tables, spec_dir(uu, vv).reshape(-1, 3)).reshape(h * k, w * k)
     integral = float((p * omega[:, None]).sum())
     assert abs(integral - 1.0) < 1e-5, integral
 
@@ -292,7 +293,7 @@ def test_pdf_matches_spec_pdf():
     rng = np.random.default_rng(1)
     d = rng.normal(size=(20000, 3))
     d /= np.linalg.norm(d, axis=1, keepdims=True)
-    got = em.env_pdf_numpy(tables, d)
+    got = eb.env_pdf_numpy(tables, d)
     want = spec_pdf(img, d @ rot[:3, :3])
     close = np.isclose(got, want, rtol=1e-4)
     assert close.mean() > 0.999, close.mean()  # only float rounding on texel edges may differ
@@ -304,7 +305,7 @@ def test_radiance_over_pdf_constant_for_one_texel():
     img[5, 7] = (3.0, 2.0, 1.0)
     tables = em.build_env_tables(Environment(img, scale=(2.0, 1.0, 0.5), world_from_dome=rotation((0, 1, 0), 30)))
     rng = np.random.default_rng(0)
-    dirs, radiance, pdf = em.sample_env(tables, rng.random((50000, 2)))
+    dirs, radiance, pdf = eb.sample_env(tables, rng.random((50000, 2)))
     ratio = radiance / pdf[:, None]
     power = tables.radiance_integral
     np.testing.assert_allclose(power, np.array([6.0, 2.0, 0.5]) * tables.texel_solid_angle[5], rtol=1e-12)
@@ -314,8 +315,8 @@ def test_radiance_over_pdf_constant_for_one_texel():
     assert np.all(np.floor(v * 16) == 5) and np.all(np.floor(u * 32) == 7)
     # Outside the texel the pdf is 0.
     d, _ = _sphere_grid(64, 32)
-    p = em.env_pdf_numpy(tables, d)
-    lum = em.env_radiance_numpy(tables, d) @ LUM
+    p = eb.env_pdf_numpy(tables, d)
+    lum = eb.env_radiance_numpy(tables, d) @ LUM
     assert np.all((p > 0) == (lum > 0))
 
 
@@ -325,11 +326,11 @@ def test_estimator_mean_is_integral(name):
     env = Environment(SYNTHETIC[name](), world_from_dome=random_rotation(4), name=name)
     tables = em.build_env_tables(env)
     d, dw = _sphere_grid(2048, 1024)
-    quad = em.env_radiance_numpy(tables, d).astype(np.float64).sum(axis=0) * dw
+    quad = eb.env_radiance_numpy(tables, d).astype(np.float64).sum(axis=0) * dw
     np.testing.assert_allclose(tables.radiance_integral, quad, rtol=5e-3)
     rng = np.random.default_rng(9)
     n = 400_000
-    _, radiance, pdf = em.sample_env(tables, rng.random((n, 2)))
+    _, radiance, pdf = eb.sample_env(tables, rng.random((n, 2)))
     est = radiance.astype(np.float64) / pdf[:, None]
     mean = est.mean(axis=0)
     err = est.std(axis=0) / math.sqrt(n)
@@ -344,7 +345,7 @@ def test_seed_pdf_would_fail():
     """The seed's pdf (p_uv * sin(theta) / (4 pi)) gives E[L/p] far from the integral: the check has teeth."""
     tables = em.build_env_tables(Environment(smooth_random_map()))
     rng = np.random.default_rng(2)
-    dirs, radiance, pdf = em.sample_env(tables, rng.random((100000, 2)))
+    dirs, radiance, pdf = eb.sample_env(tables, rng.random((100000, 2)))
     _, v = spec_uv(dirs)
     sin_t = np.sin(np.pi * v)
     p_uv = pdf * 2 * np.pi**2 * sin_t
@@ -359,11 +360,11 @@ def test_all_black_map_is_uniform():
     tables = em.build_env_tables(Environment(np.zeros((8, 16, 3), np.float32), name="night"))
     assert tables.uniform
     rng = np.random.default_rng(0)
-    dirs, radiance, pdf = em.sample_env(tables, rng.random((10000, 2)))
+    dirs, radiance, pdf = eb.sample_env(tables, rng.random((10000, 2)))
     np.testing.assert_allclose(pdf, 1.0 / (4 * np.pi), rtol=1e-5)
     assert np.all(radiance == 0.0) and np.all(np.isfinite(dirs))
     d, _ = _sphere_grid(32, 16)
-    np.testing.assert_allclose(em.env_pdf_numpy(tables, d), 1.0 / (4 * np.pi), rtol=1e-5)
+    np.testing.assert_allclose(eb.env_pdf_numpy(tables, d), 1.0 / (4 * np.pi), rtol=1e-5)
 
 
 def test_widest_supported_map_samples_its_last_column_and_wider_is_refused():
@@ -371,7 +372,7 @@ def test_widest_supported_map_samples_its_last_column_and_wider_is_refused():
     w = 65536
     img = np.zeros((1, w, 3), dtype=np.float32)
     img[0, -1] = 1.0  # all the light in the last column
-    dirs, _, pdf = em.sample_env(em.build_env_tables(Environment(image=img)), np.array([[0.3, 0.9], [0.7, 0.1]]))
+    dirs, _, pdf = eb.sample_env(em.build_env_tables(Environment(image=img)), np.array([[0.3, 0.9], [0.7, 0.1]]))
     u = (0.5 - np.arctan2(dirs[:, 0], dirs[:, 2]) / (2 * np.pi)) % 1.0
     assert np.all(u >= (w - 1) / w - 1e-6) and np.all(pdf > 0)
     with pytest.raises(ValueError, match="65536"):
@@ -386,7 +387,7 @@ def test_chi2_light_pool(name):
     env = Environment(SYNTHETIC[name](), world_from_dome=random_rotation(17), name=name)
     tables = em.build_env_tables(env)
     n_pools = -(-N_SAMPLES // em.LIGHT_POOL_SIZE)
-    pools = [em.light_pool_numpy(em.light_pool(tables, seed)) for seed in range(n_pools)]
+    pools = [eb.light_pool_numpy(eb.light_pool(tables, seed)) for seed in range(n_pools)]
     dirs = np.concatenate([p[0] for p in pools])
     radiance = np.concatenate([p[1] for p in pools])
     pdf = np.concatenate([p[2] for p in pools])
@@ -394,7 +395,7 @@ def test_chi2_light_pool(name):
     dome = dirs.astype(np.float64) @ tables.world_from_dome  # rows: R^T d
     result = chi2_directions(to_test(dome), exact_cell_pdf(tables), len(dirs))
     assert result.passed(ALPHA), f"pool {name}: {result.message}"
-    rad2, pdf2 = em._eval_numpy(tables, dirs)
+    rad2, pdf2 = eb.env_eval_numpy(tables, dirs)
     assert np.mean(pdf2 != pdf) < 1e-4 and np.mean(np.any(rad2 != radiance, axis=1)) < 1e-4
 
 
@@ -403,10 +404,10 @@ def test_pooled_sample_picks_the_entry_at_u():
     uniform u picks each entry with probability 1 / K."""
     tables = em.build_env_tables(Environment(smooth_random_map(), name="smooth"))
     size = 64
-    pool = em.light_pool(tables, seed=3, size=size)
-    entries = em.light_pool_numpy(pool)
+    pool = eb.light_pool(tables, seed=3, size=size)
+    entries = eb.light_pool_numpy(pool)
     u = np.concatenate([(np.arange(size) + 0.5) / size, [0.0, np.nextafter(np.float32(1.0), np.float32(0.0))]])
-    got = em.pooled_sample_numpy(pool, u)
+    got = eb.pooled_sample_numpy(pool, u)
     k = np.minimum((u.astype(np.float32) * size).astype(int), size - 1)
     for g, e in zip(got, entries, strict=True):
         np.testing.assert_array_equal(g, e[k])
@@ -427,7 +428,7 @@ def test_sanitizes_bad_texels():
     assert np.all(tables.radiance[0, 0] == 0.0) and tables.radiance[3, 4, 1] == 0.0
     assert tables.radiance[3, 4, 0] == img[3, 4, 0]  # the good channels of a texel are kept
     rng = np.random.default_rng(0)
-    out = em.sample_env(tables, rng.random((10000, 2)))
+    out = eb.sample_env(tables, rng.random((10000, 2)))
     assert all(np.all(np.isfinite(a)) for a in out)
     # Clean input gives no warning.
     assert not em.build_env_tables(Environment(smooth_random_map(8, 16))).warnings
@@ -441,15 +442,15 @@ def test_degenerate_inputs_are_finite():
         [[0, 1, 0], [0, -1, 0], [0, 0, -1], [-0.0, 0, -1], [0, 0, 0], [1e-30, 1e-30, -1e-30], [3, 0, 0], [1e-8, 1, 0]],
         np.float32,
     )
-    rad = em.env_radiance_numpy(tables, d)
-    pdf = em.env_pdf_numpy(tables, d)
+    rad = eb.env_radiance_numpy(tables, d)
+    pdf = eb.env_pdf_numpy(tables, d)
     assert np.all(np.isfinite(rad)) and np.all(np.isfinite(pdf)) and np.all(pdf > 0)
     assert rad[0, 0] == img[0, 4, 0]  # +Y: top row (atan2(0, 0) = 0 -> u = 0.5)
     assert rad[1, 0] == img[3, 4, 0]  # -Y: bottom row
     assert rad[2, 0] == img[2, 0, 0] and rad[3, 0] == img[2, 0, 0]  # -Z is u = 0 (either zero sign)
     assert rad[6, 0] == img[2, 2, 0]  # +X (non-unit) is u = 0.25
     u = np.array([[0, 0], [0.99999994, 0.99999994], [1.0, 1.0], [0.5, 0.0], [0.0, 0.99999994]], np.float32)
-    out = em.sample_env(tables, u)
+    out = eb.sample_env(tables, u)
     assert all(np.all(np.isfinite(a)) for a in out) and np.all(out[2] > 0)
     np.testing.assert_allclose(np.linalg.norm(out[0], axis=1), 1.0, atol=1e-5)
 
@@ -457,8 +458,8 @@ def test_degenerate_inputs_are_finite():
 def test_nan_direction_is_finite():
     tables = em.build_env_tables(Environment(smooth_random_map(8, 16)))
     d = np.array([[np.nan, 0, 1], [np.inf, 0, 0], [np.nan, np.nan, np.nan]], np.float32)
-    assert np.all(np.isfinite(em.env_radiance_numpy(tables, d)))
-    assert np.all(np.isfinite(em.env_pdf_numpy(tables, d)))
+    assert np.all(np.isfinite(eb.env_radiance_numpy(tables, d)))
+    assert np.all(np.isfinite(eb.env_pdf_numpy(tables, d)))
 
 
 # ------------------------------------------------------------------------------------------
@@ -468,7 +469,7 @@ def test_nan_direction_is_finite():
 
 def _bright_dir(tables, n=(96, 48)):
     d, _ = _sphere_grid(*n)
-    lum = em.env_radiance_numpy(tables, d) @ LUM
+    lum = eb.env_radiance_numpy(tables, d) @ LUM
     return d[lum > 0]
 
 
@@ -477,10 +478,10 @@ def test_orientation_usd_spec():
     img = one_texel_map(3, 6, 1, 1, value=1.0)  # texel (1, 1) covers u in [1/6, 2/6), v in [1/3, 2/3)
     tables = em.build_env_tables(Environment(img))
     axes = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], np.float32)
-    lum = em.env_radiance_numpy(tables, axes) @ LUM
+    lum = eb.env_radiance_numpy(tables, axes) @ LUM
     assert lum[0] > 0 and np.all(lum[1:] == 0)
     # Sampling goes there too.
-    dirs, _, _ = em.sample_env(tables, np.random.default_rng(0).random((1000, 2)))
+    dirs, _, _ = eb.sample_env(tables, np.random.default_rng(0).random((1000, 2)))
     assert np.all(dirs[:, 0] > 0.5)
     # The other cardinal points: u = 0 at -Z, u = 0.5 at +Z, v = 0 at +Y.
     for u, v, axis in [
@@ -502,9 +503,9 @@ def test_dome_rotation_moves_the_light():
     m = rotation((0, 1, 0), 90)
     np.testing.assert_allclose(m[:3, :3] @ [1, 0, 0], [0, 0, -1], atol=1e-12)
     tables = em.build_env_tables(Environment(img, world_from_dome=m))
-    lum = em.env_radiance_numpy(tables, axes) @ LUM
+    lum = eb.env_radiance_numpy(tables, axes) @ LUM
     assert lum[3] > 0 and lum[0] == 0 and lum[1] == 0 and lum[2] == 0
-    dirs, _, _ = em.sample_env(tables, np.random.default_rng(0).random((1000, 2)))
+    dirs, _, _ = eb.sample_env(tables, np.random.default_rng(0).random((1000, 2)))
     assert np.all(dirs[:, 2] < -0.5)
     # Scale and translation in the dome's matrix do not change directions.
     m2 = m @ np.diag([3.0, 3.0, 3.0, 1.0])
@@ -519,7 +520,7 @@ def test_scale_applies():
     scaled = em.build_env_tables(Environment(img, scale=(2.0, 3.0, 0.5)))
     d = np.random.default_rng(0).normal(size=(100, 3))
     np.testing.assert_allclose(
-        em.env_radiance_numpy(scaled, d), em.env_radiance_numpy(base, d) * [2.0, 3.0, 0.5], rtol=1e-6
+        eb.env_radiance_numpy(scaled, d), eb.env_radiance_numpy(base, d) * [2.0, 3.0, 0.5], rtol=1e-6
     )
 
 
@@ -529,8 +530,8 @@ def test_upload_to_device_and_struct_input():
     tables = em.build_env_tables(Environment(smooth_random_map(8, 16)))
     data = em.upload_env(tables, wp.get_device("cpu"))
     u = np.random.default_rng(0).random((100, 2))
-    a = em.sample_env(tables, u)
-    b = em.sample_env(data, u)
+    a = eb.sample_env(tables, u)
+    b = eb.sample_env(data, u)
     for x, y in zip(a, b, strict=True):
         np.testing.assert_array_equal(x, y)
 
@@ -558,7 +559,7 @@ def test_default_environment():
     # The sun is where sun_direction() says, at ~35 deg elevation between +X and -Z.
     tables = em.build_env_tables(env)
     s = sun_direction()
-    assert em.env_radiance_numpy(tables, s[None]) @ LUM == lum.max()
+    assert eb.env_radiance_numpy(tables, s[None]) @ LUM == lum.max()
     assert s[0] > 0 and s[2] < 0 and abs(math.degrees(math.asin(s[1])) - 35) < 1
     # Horizontal irradiance: sun ~3x sky.
     h = img.shape[0]

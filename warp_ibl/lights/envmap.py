@@ -449,134 +449,23 @@ def pooled_sample(pool: wp.array(dtype=wp.vec4), u: float) -> EnvSample:
 
 
 # --------------------------------------------------------------------------------------------
-# Batch helpers (tests, benchmarks, other modules)
+# Left here while tests/test_preview.py imports it: the batch launchers are in warp_ibl.testing.envmap_batch
+# (whose env_radiance_numpy also takes EnvData or an Environment); delete this once that test uses them.
 # --------------------------------------------------------------------------------------------
 
 
 @wp.kernel(enable_backward=False)
-def _sample_kernel(
-    env: EnvData,
-    u: wp.array(dtype=wp.vec2),
-    dirs: wp.array(dtype=wp.vec3),
-    radiance: wp.array(dtype=wp.vec3),
-    pdf: wp.array(dtype=float),
-):
+def _radiance_kernel(env: EnvData, dirs: wp.array(dtype=wp.vec3), radiance: wp.array(dtype=wp.vec3)):
     k = wp.tid()
-    s = env_sample(env, u[k])
-    dirs[k] = s.direction
-    radiance[k] = s.radiance
-    pdf[k] = s.pdf
+    radiance[k] = env_radiance(env, dirs[k])
 
 
-@wp.kernel(enable_backward=False)
-def _eval_kernel(
-    env: EnvData,
-    dirs: wp.array(dtype=wp.vec3),
-    radiance: wp.array(dtype=wp.vec3),
-    pdf: wp.array(dtype=float),
-):
-    k = wp.tid()
-    s = env_eval(env, dirs[k])
-    radiance[k] = s.radiance
-    pdf[k] = s.pdf
-
-
-def _as_data(env) -> EnvData:
-    if isinstance(env, EnvTables):
-        return _upload_cpu_cached(env)
-    if isinstance(env, Environment):
-        return _upload_cpu_cached(build_env_tables(env))
-    if isinstance(env, EnvData.cls):  # a wp.struct is not a Python type; its instances are of .cls
-        return env
-    raise TypeError(f"expected EnvTables, EnvData or Environment, got {type(env).__name__}")
-
-
-_last_upload: list = []  # (tables, data): re-uploading the same tables for every batch call is wasteful
-
-
-def _upload_cpu_cached(tables: EnvTables) -> EnvData:
-    if _last_upload and _last_upload[0][0] is tables:
-        return _last_upload[0][1]
-    data = upload_env(tables, "cpu")
-    _last_upload[:] = [(tables, data)]
-    return data
-
-
-def _device_of(data: EnvData):
-    return data.texels.device
-
-
-def _run_sampler(kernel, source, u: wp.array) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Launch a batch sampler kernel (source, u) -> (dirs, radiance, pdf) and return NumPy arrays."""
-    n, dev = u.shape[0], u.device
-    dirs = wp.empty(n, dtype=wp.vec3, device=dev)
-    rad = wp.empty(n, dtype=wp.vec3, device=dev)
-    pdf = wp.empty(n, dtype=float, device=dev)
-    if n:
-        wp.launch(kernel, dim=n, inputs=[source, u], outputs=[dirs, rad, pdf], device=dev)
-    return dirs.numpy().reshape(n, 3), rad.numpy().reshape(n, 3), pdf.numpy()
-
-
-def sample_env(env, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Run ``env_sample`` on n points u (n, 2) in [0, 1)^2: (dirs (n, 3), radiance (n, 3), pdf (n,))."""
-    data = _as_data(env)
-    u = np.ascontiguousarray(u, dtype=np.float32).reshape(-1, 2)
-    return _run_sampler(_sample_kernel, data, wp.array(u, dtype=wp.vec2, device=_device_of(data)))
-
-
-def _eval_numpy(env, dirs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    data = _as_data(env)
-    dev = _device_of(data)
+def env_radiance_numpy(tables: EnvTables, dirs: np.ndarray) -> np.ndarray:
+    """``env_radiance`` on the CPU for world directions dirs (n, 3): (n, 3) float32."""
     dirs = np.ascontiguousarray(dirs, dtype=np.float32).reshape(-1, 3)
     n = len(dirs)
-    d_wp = wp.array(dirs, dtype=wp.vec3, device=dev)
-    rad = wp.empty(n, dtype=wp.vec3, device=dev)
-    pdf = wp.empty(n, dtype=float, device=dev)
+    out = wp.empty(n, dtype=wp.vec3, device="cpu")
     if n:
-        wp.launch(_eval_kernel, dim=n, inputs=[data, d_wp], outputs=[rad, pdf], device=dev)
-    return rad.numpy().reshape(n, 3), pdf.numpy()
-
-
-def env_pdf_numpy(env, dirs: np.ndarray) -> np.ndarray:
-    """``env_pdf`` for world directions dirs (n, 3): (n,) float32."""
-    return _eval_numpy(env, dirs)[1]
-
-
-def env_radiance_numpy(env, dirs: np.ndarray) -> np.ndarray:
-    """``env_radiance`` for world directions dirs (n, 3): (n, 3) float32."""
-    return _eval_numpy(env, dirs)[0]
-
-
-def light_pool(env, seed: int, size: int = LIGHT_POOL_SIZE) -> wp.array:
-    """A filled light pool (CPU) for the environment, as the renderer makes one per pass."""
-    data = _as_data(env)
-    pool = wp.empty(2 * size, dtype=wp.vec4, device=_device_of(data))
-    wp.launch(fill_light_pool, dim=size, inputs=[data, int(seed), pool], device=_device_of(data))
-    return pool
-
-
-def light_pool_numpy(pool: wp.array) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The entries of a pool: (dirs (K, 3), radiance (K, 3), pdf (K,))."""
-    a = pool.numpy().reshape(-1, 2, 4)
-    return a[:, 0, :3].copy(), a[:, 1, :3].copy(), a[:, 0, 3].copy()
-
-
-@wp.kernel(enable_backward=False)
-def _pooled_kernel(
-    pool: wp.array(dtype=wp.vec4),
-    u: wp.array(dtype=float),
-    dirs: wp.array(dtype=wp.vec3),
-    radiance: wp.array(dtype=wp.vec3),
-    pdf: wp.array(dtype=float),
-):
-    k = wp.tid()
-    s = pooled_sample(pool, u[k])
-    dirs[k] = s.direction
-    radiance[k] = s.radiance
-    pdf[k] = s.pdf
-
-
-def pooled_sample_numpy(pool: wp.array, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``pooled_sample`` for each u in [0, 1): (dirs, radiance, pdf)."""
-    u = np.ascontiguousarray(u, dtype=np.float32).ravel()
-    return _run_sampler(_pooled_kernel, pool, wp.array(u, dtype=float, device=pool.device))
+        d_wp = wp.array(dirs, dtype=wp.vec3, device="cpu")
+        wp.launch(_radiance_kernel, dim=n, inputs=[upload_env(tables, "cpu"), d_wp], outputs=[out], device="cpu")
+    return out.numpy().reshape(n, 3)

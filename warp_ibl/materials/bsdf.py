@@ -23,7 +23,6 @@ to Lambert as the coat's F90 = saturate(50 max F0) goes to 0: symmetric in (wo, 
 Schlick coat its albedo never pushes the total past 1. ``bsdf_eval_pdf`` gives f and pdf in one pass.
 """
 
-import numpy as np
 import warp as wp
 
 from .sampling import (
@@ -432,7 +431,7 @@ def bsdf_has_smooth_lobe(s: SurfaceParams) -> int:
 
 
 # ---------------------------------------------------------------------------------------------
-# Host-side helpers (tests, tools): NumPy in, NumPy out, one kernel each
+# Host-side constructor (tests, tools); the batch launchers are in warp_ibl.testing.bsdf_batch
 # ---------------------------------------------------------------------------------------------
 
 
@@ -459,94 +458,6 @@ def make_surface_params(
     return s
 
 
-@wp.kernel(enable_backward=False)
-def _sample_kernel(
-    s: SurfaceParams,
-    n: wp.array(dtype=wp.vec3),
-    wo: wp.array(dtype=wp.vec3),
-    u: wp.array(dtype=wp.vec3),
-    wi_out: wp.array(dtype=wp.vec3),
-    weight_out: wp.array(dtype=wp.vec3),
-    pdf_out: wp.array(dtype=float),
-    flags_out: wp.array(dtype=wp.vec2i),
-):
-    i = wp.tid()
-    r = bsdf_sample(s, n[i], wo[i], u[i])
-    wi_out[i] = r.wi
-    weight_out[i] = r.weight
-    pdf_out[i] = r.pdf
-    flags_out[i] = wp.vec2i(r.valid, r.delta)
-
-
-@wp.kernel(enable_backward=False)
-def _eval_pdf_kernel(
-    s: SurfaceParams,
-    n: wp.array(dtype=wp.vec3),
-    wo: wp.array(dtype=wp.vec3),
-    wi: wp.array(dtype=wp.vec3),
-    f_out: wp.array(dtype=wp.vec3),
-    pdf_out: wp.array(dtype=float),
-):
-    i = wp.tid()
-    f, pdf = bsdf_eval_pdf(s, n[i], wo[i], wi[i])
-    f_out[i] = f
-    pdf_out[i] = pdf
-
-
-def _broadcast_vec3(count: int, *arrays) -> list[np.ndarray]:
-    out = []
-    for a in arrays:
-        a = np.asarray(a, dtype=np.float32)
-        out.append(np.ascontiguousarray(np.broadcast_to(a, (count, 3))))
-    return out
-
-
-def sample_batch(s: SurfaceParams, n, wo, u, device="cpu") -> dict:
-    """bsdf_sample for each row of u (m, 3); n and wo broadcast to (m, 3).
-
-    Returns a dict of NumPy arrays: wi (m, 3), weight (m, 3), pdf (m,), valid (m,) bool, delta (m,) bool.
-    """
-    u = np.asarray(u, dtype=np.float32).reshape(-1, 3)
-    m = len(u)
-    n, wo = _broadcast_vec3(m, n, wo)
-    args = [wp.array(a, dtype=wp.vec3, device=device) for a in (n, wo, u)]
-    wi_out = wp.empty(m, dtype=wp.vec3, device=device)
-    weight_out = wp.empty(m, dtype=wp.vec3, device=device)
-    pdf_out = wp.empty(m, dtype=float, device=device)
-    flags_out = wp.empty(m, dtype=wp.vec2i, device=device)
-    wp.launch(_sample_kernel, dim=m, inputs=[s, *args, wi_out, weight_out, pdf_out, flags_out], device=device)
-    flags = flags_out.numpy()
-    return {
-        "wi": wi_out.numpy(),
-        "weight": weight_out.numpy(),
-        "pdf": pdf_out.numpy(),
-        "valid": flags[:, 0] != 0,
-        "delta": flags[:, 1] != 0,
-    }
-
-
-def eval_pdf_batch(s: SurfaceParams, n, wo, wi, device="cpu") -> tuple[np.ndarray, np.ndarray]:
-    """bsdf_eval (m, 3) and bsdf_pdf (m,) for each row of wi (m, 3); n and wo broadcast to (m, 3)."""
-    wi = np.asarray(wi, dtype=np.float32).reshape(-1, 3)
-    m = len(wi)
-    n, wo = _broadcast_vec3(m, n, wo)
-    args = [wp.array(a, dtype=wp.vec3, device=device) for a in (n, wo, wi)]
-    f_out = wp.empty(m, dtype=wp.vec3, device=device)
-    pdf_out = wp.empty(m, dtype=float, device=device)
-    wp.launch(_eval_pdf_kernel, dim=m, inputs=[s, *args, f_out, pdf_out], device=device)
-    return f_out.numpy(), pdf_out.numpy()
-
-
-def eval_batch(s: SurfaceParams, n, wo, wi, device="cpu") -> np.ndarray:
-    """bsdf_eval (f |cos_i|) for each row of wi; see eval_pdf_batch."""
-    return eval_pdf_batch(s, n, wo, wi, device)[0]
-
-
-def pdf_batch(s: SurfaceParams, n, wo, wi, device="cpu") -> np.ndarray:
-    """bsdf_pdf for each row of wi; see eval_pdf_batch."""
-    return eval_pdf_batch(s, n, wo, wi, device)[1]
-
-
 __all__ = [
     "ALPHA_DELTA",
     "BsdfSample",
@@ -556,10 +467,6 @@ __all__ = [
     "bsdf_has_smooth_lobe",
     "bsdf_pdf",
     "bsdf_sample",
-    "eval_batch",
-    "eval_pdf_batch",
     "make_surface_params",
-    "pdf_batch",
-    "sample_batch",
     "INV_PI",
 ]
