@@ -33,6 +33,7 @@ from .sampling import (
     ggx_d,
     ggx_g1,
     ggx_g2,
+    ggx_g2_over_cos,
     ggx_lambda_root,
     luminance,
     make_frame,
@@ -193,9 +194,8 @@ def opaque_eval_pdf_local(s: SurfaceParams, wo: wp.vec3, wi: wp.vec3):
         h = wp.normalize(wo + wi)  # never zero: both directions are above the surface
         d = ggx_d(h, a)
         root_o = ggx_lambda_root(wo, a)
-        # F D G2 / (4 cos_o cos_i) * cos_i, with G2 / (cos_o cos_i) = 2 / (cos_i root_o + cos_o root_i)
-        g2_over_cos = 2.0 / wp.max(wi[2] * root_o + wo[2] * ggx_lambda_root(wi, a), 1.0e-30)
-        f = f + opaque_specular_reflectance(s, wp.dot(wo, h)) * (0.25 * d * g2_over_cos * wi[2])
+        # F D G2 / (4 cos_o cos_i) * cos_i
+        f = f + opaque_specular_reflectance(s, wp.dot(wo, h)) * (0.25 * d * ggx_g2_over_cos(wo, wi, a) * wi[2])
         # VNDF reflection pdf D / (2 (cos_o + root_o)), see ggx_reflect_pdf
         pdf = pdf + p_spec * d / wp.max(2.0 * (wo[2] + root_o), 1.0e-30)
     return f, pdf
@@ -247,8 +247,7 @@ def dielectric_eval_pdf_local(s: SurfaceParams, wo: wp.vec3, wi: wp.vec3, eta: f
         F = fresnel_dielectric(wp.dot(wo, h), eta)
         d = ggx_d(h, a)
         root_o = ggx_lambda_root(wo, a)
-        g2_over_cos = 2.0 / wp.max(wi[2] * root_o + wo[2] * ggx_lambda_root(wi, a), 1.0e-30)
-        f = F * 0.25 * d * g2_over_cos * wi[2]
+        f = F * 0.25 * d * ggx_g2_over_cos(wo, wi, a) * wi[2]
         return wp.vec3(f), F * d / wp.max(2.0 * (wo[2] + root_o), 1.0e-30)
     if wi[2] < 0.0:
         # Generalised half vector; |wo + eta wi| = eta (wi.h + wo.h / eta) is the Jacobian's denominator.
@@ -267,9 +266,8 @@ def dielectric_eval_pdf_local(s: SurfaceParams, wo: wp.vec3, wi: wp.vec3, eta: f
         d = ggx_d(h, a)
         root_o = ggx_lambda_root(wo, a)
         ci = -wi[2]
-        g2_over_cos = 2.0 / wp.max(ci * root_o + wo[2] * ggx_lambda_root(wi, a), 1.0e-30)
         # f = (1-F) D G2 |wi.h| |wo.h| / (cos_o cos_i (wi.h + wo.h/eta)^2) / eta^2; times cos_i. The eta^2 cancel.
-        f = (1.0 - F) * d * g2_over_cos * (-vih) * voh * ci / l2
+        f = (1.0 - F) * d * ggx_g2_over_cos(wo, wi, a) * (-vih) * voh * ci / l2
         # pdf = (1-F) VNDF(h) d(omega_h)/d(omega_i), VNDF = 2 voh D / (cos_o + root_o),
         # d(omega_h)/d(omega_i) = |wi.h| / (wi.h + wo.h/eta)^2 = eta^2 |wi.h| / |wo + eta wi|^2
         vndf = 2.0 * voh * d / wp.max(wo[2] + root_o, 1.0e-30)
