@@ -1,6 +1,6 @@
 """UsdPreviewSurface -> BSDF parameters: the material table the kernels index.
 
-Mapping (see docs/readme_materials.md):
+Mapping (docs/usd_support.md lists which USD inputs are read):
 - GGX alpha = roughness^2. Below ALPHA_DELTA (roughness < ~0.032) the lobe is a perfect mirror /
   smooth refraction (delta); that threshold is also the smallest alpha a rough lobe ever gets.
 - opacity < 1 turns the material into clear glass (a dielectric with the material's ior and
@@ -101,17 +101,6 @@ def material_to_record(mat: Material) -> MaterialRecord:
     r.metallic_texture = int(mat.metallic_texture)
     r.metallic_channel = min(max(int(mat.metallic_channel), 0), 3)
     return r
-
-
-def surface_params_from_material(mat: Material) -> SurfaceParams:
-    """The untextured SurfaceParams of a Material, built on the host (tests, tools)."""
-    r = material_to_record(mat)
-    s = SurfaceParams()
-    for name in ("base_color", "metallic", "alpha", "ior", "specular_color", "use_specular_workflow"):
-        setattr(s, name, getattr(r, name))
-    s.dielectric = r.dielectric
-    s.emission = r.emission
-    return s
 
 
 def build_material_array(materials: list[Material], device=None) -> wp.array:
