@@ -60,9 +60,7 @@ def offscreen():
             "offscreen VTK rendering is impossible here (install libegl1 libgl1-mesa-dri, "
             f"VTK_DEFAULT_OPENGL_WINDOW=vtkEGLRenderWindow): {' | '.join(tail)}"
         )
-    from warp_ibl import preview as _  # noqa: F401  (sets the EGL window default before pyvista loads)
-
-    return True
+    return True  # warp_ibl's preview sets the same EGL default before it opens its first window
 
 
 def iou(a: np.ndarray, b: np.ndarray) -> float:
@@ -93,22 +91,33 @@ def _torus_solid(major=0.8, minor=0.25, axis=2) -> SdfSolid:
 # --------------------------------------------------------------------------------------------
 
 
-def test_dome_direction_follows_the_usd_spec():
-    from warp_ibl.viewer import dome_direction
+def _spec_direction(u, v) -> np.ndarray:
+    """Dome-frame direction of lat-long (u, v), derived here from the DomeLight lookup
+    ``u = 0.5 - atan2(dx, dz) / (2 pi)``, ``v = 0.5 - asin(dy) / pi`` (independent of warp_ibl.lights.latlong)."""
+    u, v = np.asarray(u, dtype=np.float64), np.asarray(v, dtype=np.float64)
+    a = np.pi - 2.0 * np.pi * u  # = atan2(dx, dz)
+    el = np.pi * (0.5 - v)  # = asin(dy)
+    return np.stack([np.cos(el) * np.sin(a), np.sin(el), np.cos(el) * np.cos(a)], axis=-1)
+
+
+def test_latlong_directions_follow_the_usd_spec():
+    """The viewer's sky and sun directions come from lights.latlong: check it against the spec's axes."""
+    from warp_ibl.lights.latlong import uv_to_direction
 
     # u = 0 at -Z, 0.25 at +X, 0.5 at +Z, 0.75 at -X; v = 0 top pole (+Y), v = 1 bottom.
     expect = {(0.0, 0.5): (0, 0, -1), (0.25, 0.5): (1, 0, 0), (0.5, 0.5): (0, 0, 1), (0.75, 0.5): (-1, 0, 0)}
     for (u, v), d in expect.items():
-        np.testing.assert_allclose(dome_direction(u, v), d, atol=1e-12)
-    np.testing.assert_allclose(dome_direction(0.3, 0.0), (0, 1, 0), atol=1e-12)
-    np.testing.assert_allclose(dome_direction(0.3, 1.0), (0, -1, 0), atol=1e-12)
+        np.testing.assert_allclose(uv_to_direction(u, v), d, atol=1e-12)
+    np.testing.assert_allclose(uv_to_direction(0.3, 0.0), (0, 1, 0), atol=1e-12)
+    np.testing.assert_allclose(uv_to_direction(0.3, 1.0), (0, -1, 0), atol=1e-12)
     # Round trip through the lookup formula of the spec.
     rng = np.random.default_rng(1)
     u, v = rng.random(1000), rng.random(1000)
-    d = dome_direction(u, v)
+    d = uv_to_direction(u, v)
     u2 = (0.5 - np.arctan2(d[:, 0], d[:, 2]) / (2 * np.pi)) % 1.0
     v2 = 0.5 - np.arcsin(np.clip(d[:, 1], -1, 1)) / np.pi
     np.testing.assert_allclose(np.c_[u2, v2], np.c_[u, v], atol=1e-9)
+    np.testing.assert_allclose(_spec_direction(u, v), d, atol=1e-12)
 
 
 def _rotated_dome(image: np.ndarray) -> Environment:
@@ -123,10 +132,10 @@ def _rotated_dome(image: np.ndarray) -> Environment:
 
 
 def test_env_lookup_and_sun_direction_match_the_renderer():
-    """The preview's nearest-texel lookup and brightest direction agree with warp_ibl.lights.envmap
-    (the renderer's own lookup) under a rotated, scaled, translated dome."""
-    from warp_ibl.lights.envmap import build_env_tables, env_radiance_numpy
-    from warp_ibl.viewer import brightest_direction, env_lookup
+    """The host lookup the sky texture is made from and the brightest direction agree with the
+    renderer's device lookup (warp_ibl.lights.envmap) under a rotated, scaled, translated dome."""
+    from warp_ibl.lights.envmap import build_env_tables, env_radiance_numpy, radiance_host
+    from warp_ibl.viewer.sky import brightest_direction
 
     rng = np.random.default_rng(2)
     img = rng.random((16, 32, 3)).astype(np.float32)
@@ -135,7 +144,7 @@ def test_env_lookup_and_sun_direction_match_the_renderer():
     tables = build_env_tables(env)
     d = rng.normal(size=(4000, 3))
     d /= np.linalg.norm(d, axis=1, keepdims=True)
-    ours = env_lookup(env, d)
+    ours = radiance_host(tables, d)
     theirs = env_radiance_numpy(tables, d)
     # Directions on texel borders may round either way in float32: allow a handful of disagreements.
     same = np.all(np.abs(ours - theirs) <= 1e-4 * np.maximum(1.0, np.abs(theirs)), axis=1)
@@ -146,7 +155,7 @@ def test_env_lookup_and_sun_direction_match_the_renderer():
 
 
 def test_brightest_direction_of_a_black_or_broken_map():
-    from warp_ibl.viewer import brightest_direction, env_background_image
+    from warp_ibl.viewer.sky import brightest_direction, env_background_image
 
     assert brightest_direction(Environment(image=np.zeros((4, 8, 3), np.float32))) is None
     img = np.full((4, 8, 3), np.nan, np.float32)
@@ -162,7 +171,7 @@ def test_brightest_direction_of_a_black_or_broken_map():
 
 
 def test_grid_adapts_to_the_bounds():
-    from warp_ibl.viewer import grid_for_bounds
+    from warp_ibl.viewer.isosurface import grid_for_bounds
 
     cube = grid_for_bounds((-1, -1, -1), (1, 1, 1), 64)
     assert cube.dims[0] == cube.dims[1] == cube.dims[2]
@@ -192,7 +201,7 @@ def test_grid_adapts_to_the_bounds():
 def test_narrow_band_sampling_gives_the_full_isosurface():
     """Evaluating only near the surface (Lipschitz test on a coarse pass) changes no extracted vertex,
     and evaluates far fewer points than the grid holds."""
-    from warp_ibl.viewer import grid_for_bounds, isosurface, sample_field
+    from warp_ibl.viewer.isosurface import grid_for_bounds, isosurface, sample_field
 
     centres = np.array([[-0.5, 0.0, 0.0], [0.6, 0.2, -0.1]])
 
@@ -211,7 +220,7 @@ def test_narrow_band_sampling_gives_the_full_isosurface():
 
 
 def test_base_color_uses_texture_mean_and_srgb():
-    from warp_ibl.viewer import base_color
+    from warp_ibl.viewer.colors import base_color
 
     tex = np.zeros((2, 2, 3), np.float32)
     tex[0, 0] = (1.0, 0.0, 0.0)
@@ -239,7 +248,7 @@ def _distance_to_torus(p, major, minor):
 def test_isosurface_within_one_cell_of_the_analytic_surface(which):
     from scipy.spatial import cKDTree
 
-    from warp_ibl.viewer import sdf_solid_polydata
+    from warp_ibl.viewer.isosurface import sdf_solid_polydata
 
     stats: dict = {}
     if which == "sphere":
@@ -276,19 +285,48 @@ def test_isosurface_within_one_cell_of_the_analytic_surface(which):
 def test_unbounded_solid_is_clipped_to_the_scene():
     """An SDF half-space (a floor) is drawn over a region around the bounded geometry, not over the
     +-1e6 box its bounds report, and the framing bounds stay finite and small."""
-    from warp_ibl.viewer import drawing_region, scene_bounds, sdf_solid_polydata
+    from warp_ibl.viewer.bounds import scene_bounds
+    from warp_ibl.viewer.isosurface import sdf_solid_polydata
 
     floor = SdfSolid(root=SdfNode("plane", params={"normal": (0.0, 1.0, 0.0), "offset": -0.5}), name="floor")
     sc = Scene(sdf_solids=[_sphere_solid(), floor])
-    lo, hi = scene_bounds(sc)
+    bounds = scene_bounds(sc)
+    lo, hi = bounds.box
     assert np.all(np.isfinite(lo)) and np.all(hi - lo < 10.0), (lo, hi)
-    region = drawing_region(sc)
+    region = bounds.region
     stats: dict = {}
     surf = sdf_solid_polydata(floor, 32, stats, clip=region)
     p = np.asarray(surf.points)
     assert surf.n_points > 100
     assert np.abs(p[:, 1] + 0.5).max() < stats["sdf"][0]["cell"]
     assert p[:, 0].max() - p[:, 0].min() > 0.9 * (region[1][0] - region[0][0])
+
+
+@pytest.mark.parametrize("axis", ["X", "Y", "Z"])
+def test_shape_tessellation_fills_the_renderers_bounds(axis):
+    """Each implicit gprim is tessellated in the frame and with the parameters the renderer intersects:
+    its box is geometry.shapes' box (up to the polygon's inset), for every USD axis."""
+    from warp_ibl.geometry.shapes import shapes_bounds
+    from warp_ibl.viewer.tessellate import shape_polydata
+
+    for kind in ("sphere", "cube", "cylinder", "cone", "capsule", "plane"):
+        shape = Shape(kind, radius=0.4, height=1.5, size=0.8, width=1.2, length=2.6, axis=axis)
+        b = np.asarray(shape_polydata(shape).bounds).reshape(3, 2)
+        lo, hi = shapes_bounds([shape])
+        np.testing.assert_allclose(b[:, 0], lo, atol=1e-3, err_msg=kind)
+        np.testing.assert_allclose(b[:, 1], hi, atol=1e-3, err_msg=kind)
+
+
+def test_overview_focus_leaves_out_a_large_floor():
+    from warp_ibl.viewer.bounds import scene_bounds
+
+    floor = Shape("plane", axis="Y", width=20.0, length=20.0)
+    ball = Shape("sphere", world_from_object=_translate(1.0, 0.5, 0.0), radius=0.5)
+    bounds = scene_bounds(Scene(shapes=[floor, ball]))
+    np.testing.assert_allclose(bounds.focus[0], (0.5, 0.0, -0.5), atol=1e-12)
+    np.testing.assert_allclose(bounds.focus[1], (1.5, 1.0, 0.5), atol=1e-12)
+    np.testing.assert_allclose(bounds.box[0], (-10.0, 0.0, -10.0), atol=1e-12)
+    np.testing.assert_allclose(bounds.box[1], (10.0, 1.0, 10.0), atol=1e-12)
 
 
 # --------------------------------------------------------------------------------------------
@@ -388,12 +426,14 @@ def test_sky_background_matches_the_environment_lookup(offscreen):
     """Background pixels of a from-camera preview show the tone-mapped environment in the direction of
     the pixel's primary ray (rotated dome): the sky texture's orientation is the renderer's."""
     from warp_ibl.images import tonemap
-    from warp_ibl.viewer import dome_direction, env_exposure, env_lookup, preview, preview_info
+    from warp_ibl.lights.envmap import build_env_tables, radiance_host
+    from warp_ibl.viewer import preview, preview_info
+    from warp_ibl.viewer.sky import env_exposure
 
     # A smooth map (colour = the dome-frame direction), so texture filtering barely matters.
     H, W = 128, 256
     v, u = np.meshgrid((np.arange(H) + 0.5) / H, (np.arange(W) + 0.5) / W, indexing="ij")
-    img = (0.5 + 0.5 * dome_direction(u, v)).astype(np.float32)
+    img = (0.5 + 0.5 * _spec_direction(u, v)).astype(np.float32)
     env = _rotated_dome(img)
     w, h = 96, 64
     cam = _analytic_camera(w, h)
@@ -408,7 +448,8 @@ def test_sky_background_matches_the_environment_lookup(offscreen):
     finally:
         plotter.close()
     dirs = np.array([primary_ray(cam, w, h, x + 0.5, y + 0.5)[1] for y in range(h) for x in range(w)])
-    expect = tonemap(env_lookup(env, dirs).astype(np.float32), env_exposure(env)).reshape(h, w, 3) * 255.0
+    radiance = radiance_host(build_env_tables(env), dirs).astype(np.float32)
+    expect = tonemap(radiance, env_exposure(env)).reshape(h, w, 3) * 255.0
     err = np.abs(shot - expect)
     assert np.median(err) < 3.0, np.median(err)
     assert np.percentile(err, 99) < 12.0, np.percentile(err, 99)
@@ -489,10 +530,11 @@ def scene_path(request):
 
 
 def test_screenshot_written_and_not_blank(offscreen, scene_path, tmp_path):
-    from warp_ibl.viewer import BACKGROUND, preview, preview_info
+    import warp_ibl
+    from warp_ibl.viewer import BACKGROUND, preview_info
 
     out = tmp_path / f"{scene_path.stem}.png"
-    plotter = preview(scene_path, screenshot=out, width=320, height=240, sdf_resolution=64)
+    plotter = warp_ibl.preview(scene_path, screenshot=out, width=320, height=240, sdf_resolution=64)
     try:
         info = preview_info(plotter)
         assert info.geometry_actors, "nothing drawn"
@@ -525,3 +567,37 @@ def test_from_camera_silhouette_matches_render_coverage(offscreen, scene_path):
     assert cover.shape == mask.shape == (h, w)
     assert cover.sum() > 0.01 * w * h, "the renderer sees nothing: a bad test scene"
     assert iou(mask, cover) >= 0.95, iou(mask, cover)
+
+
+def test_public_preview_twice_in_one_process(offscreen):
+    """As in a notebook: ``warp_ibl.preview`` called again in the same process (a path, then the loaded
+    Scene) draws the same picture, with the first plotter still open, and each plotter closes cleanly."""
+    import warp_ibl
+
+    path = SCENES / "seed_csg.usda"
+    kwargs = dict(width=96, height=72, sdf_resolution=32, off_screen=True)
+    first = warp_ibl.preview(path, **kwargs)
+    second = warp_ibl.preview(warp_ibl.load_scene(path), **kwargs)
+    try:
+        assert first is not second
+        a = first.screenshot(None, return_img=True)
+        b = second.screenshot(None, return_img=True)
+        assert a.shape == b.shape == (72, 96, 3)
+        assert len(np.unique(a.reshape(-1, 3), axis=0)) > 20
+        np.testing.assert_array_equal(a, b)
+    finally:
+        first.close()
+        second.close()
+    third = warp_ibl.preview(path, **kwargs)  # after both were closed
+    try:
+        np.testing.assert_array_equal(third.screenshot(None, return_img=True), a)
+    finally:
+        third.close()
+
+
+def test_viewer_takes_a_scene_not_a_path():
+    """Only warp_ibl.preview and the CLI read USD; the viewer itself is handed the Scene."""
+    from warp_ibl.viewer import preview
+
+    with pytest.raises(TypeError, match="Scene"):
+        preview(SCENES / "seed_csg.usda")
