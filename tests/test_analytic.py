@@ -116,7 +116,7 @@ def test_diffuse_plane_matches_summed_irradiance(light_pool, monkeypatch):
     Tolerance: the mean over the image within 2% (32x32 pixels, 32 spp, sun ~2000x the sky)."""
     import warp_ibl.renderer.passes as renderer
 
-    monkeypatch.setattr(renderer, "POOL_MIN_PIXELS_PER_THREAD", 0 if light_pool else 1 << 40)
+    monkeypatch.setattr(renderer, "POOL_MIN_PIXELS", 0 if light_pool else 1 << 40)
     image = sky_with_sun()
     dome = rotate_y(30.0) @ rotate_x(15.0)
     e = irradiance(image, dome, np.array([0.0, 1.0, 0.0]))

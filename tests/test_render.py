@@ -117,14 +117,14 @@ def test_same_seed_same_image_and_threads_do_not_matter(light_pool, monkeypatch)
     the pool and direct NEE are different random draws of the same estimator."""
     import warp_ibl.renderer.passes as renderer
 
-    monkeypatch.setattr(renderer, "POOL_MIN_PIXELS_PER_THREAD", 0 if light_pool else 1 << 40)
+    monkeypatch.setattr(renderer, "POOL_MIN_PIXELS", 0 if light_pool else 1 << 40)
     scene = sphere_scene(sun_env(0.3, 0.3, sky=0.2))
     a = render_scene(scene, spp=4, size=24, seed=7, threads=1).image
     b = render_scene(scene, spp=4, size=24, seed=7, threads=2).image
     c = render_scene(scene, spp=4, size=24, seed=8, threads=2).image
     assert np.array_equal(a, b)
     assert not np.array_equal(a, c)
-    monkeypatch.setattr(renderer, "POOL_MIN_PIXELS_PER_THREAD", 1 << 40 if light_pool else 0)
+    monkeypatch.setattr(renderer, "POOL_MIN_PIXELS", 1 << 40 if light_pool else 0)
     assert not np.array_equal(a, render_scene(scene, spp=4, size=24, seed=7, threads=1).image)
 
 

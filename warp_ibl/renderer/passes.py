@@ -9,6 +9,7 @@ launch covers the image.
 from __future__ import annotations
 
 import os
+import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -17,7 +18,13 @@ import numpy as np
 import warp as wp
 
 from ..geometry.scene_geometry import make_scene_queries, upload_geometry
-from ..lights.environment import EnvironmentData, EnvironmentOptions, upload_environment_light, with_options
+from ..lights.environment import (
+    SAMPLINGS,
+    EnvironmentData,
+    EnvironmentOptions,
+    upload_environment_light,
+    with_options,
+)
 from ..lights.envmap import LIGHT_POOL_SIZE, fill_light_pool
 from ..lights.light import LightUpload
 from ..materials.preview_surface import build_material_array
@@ -26,13 +33,24 @@ from ..runtime import quiet_warp
 from ..scene.description import Camera, Scene
 from .camera_rays import camera_data
 from .framing import frame_bounds
-from .integrator import Features, make_trace_kernel
+from .integrator import SAMPLERS, STRATEGIES, Features, make_trace_kernel
 from .launch import PassInputs, scene_inputs
 from .progress import Progress
 
 DEFAULT_WIDTH = 512
 DEFAULT_HEIGHT = 512
 DEFAULT_MAX_DEPTH = 8
+
+
+# Limits of the settings (see RenderSettings.validate). Seeds seed Warp's 32-bit signed PCG streams.
+SEED_MAX = 2**31 - 1
+MAX_DEPTH_LIMIT = 1 << 16  # far past any useful path (Russian roulette ends paths long before)
+MAX_PIXELS = 2**31 - 1  # pixel indices are 32-bit in the kernels
+FILM_BYTES_PER_PIXEL = 3 * 4 * 4  # the float32 film, its host copy, the averaged image and the written one
+
+
+def _is_int(value) -> bool:
+    return isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_))
 
 
 @dataclass(kw_only=True)
@@ -42,12 +60,51 @@ class RenderSettings:
     spp: int | None = 64
     time_limit: float | None = None  # seconds; when set, render passes until the next would not fit
     max_depth: int = DEFAULT_MAX_DEPTH
-    seed: int = 0
+    seed: int = 0  # 0 .. SEED_MAX; the same seed gives the same image at every thread count
     threads: int | None = None  # CPU worker threads; default os.cpu_count() (the device is the PreparedScene's)
     progress: bool = False
     strategy: str = "mis"  # light-transport variant, see warp_ibl.renderer.integrator.Features
     env_sampling: str = "importance"
     sampler: str = "independent"
+
+    def validate(self) -> None:
+        """Refuse settings that cannot render as asked, with a ValueError naming the setting."""
+        for name in ("width", "height"):
+            value = getattr(self, name)
+            if not _is_int(value) or value < 1:
+                raise ValueError(f"{name} must be a positive integer, got {value!r}")
+        if self.width * self.height > MAX_PIXELS:
+            raise ValueError(f"{self.width}x{self.height} is {self.width * self.height} pixels; at most {MAX_PIXELS}")
+        if self.spp is None and self.time_limit is None:
+            raise ValueError("give spp or time_limit")
+        if self.spp is not None and (not _is_int(self.spp) or self.spp < 1):
+            raise ValueError(f"spp must be a positive integer, got {self.spp!r}")
+        if self.time_limit is not None:
+            t = self.time_limit
+            if isinstance(t, bool) or not isinstance(t, (int, float, np.floating)) or not (0 < t < float("inf")):
+                raise ValueError(f"time_limit must be a positive finite number of seconds, got {t!r}")
+        if not _is_int(self.max_depth) or not 1 <= self.max_depth <= MAX_DEPTH_LIMIT:
+            raise ValueError(f"max_depth must be an integer from 1 to {MAX_DEPTH_LIMIT}, got {self.max_depth!r}")
+        if not _is_int(self.seed) or not 0 <= self.seed <= SEED_MAX:
+            raise ValueError(f"seed must be an integer from 0 to {SEED_MAX}, got {self.seed!r}")
+        if self.threads is not None and (not _is_int(self.threads) or self.threads < 1):
+            raise ValueError(f"threads must be a positive integer, got {self.threads!r}")
+        for name, allowed in (("strategy", STRATEGIES), ("env_sampling", SAMPLINGS), ("sampler", SAMPLERS)):
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"{name} must be one of {allowed}, got {getattr(self, name)!r}")
+
+
+def check_film_memory(width: int, height: int) -> None:
+    """Refuse, before any work, a film that cannot fit in the memory this machine has free."""
+    need = width * height * FILM_BYTES_PER_PIXEL
+    try:
+        free = os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):  # not POSIX: only the pixel limit applies
+        return
+    if need > free:
+        raise MemoryError(
+            f"a {width}x{height} film needs about {need / 2**30:.1f} GiB and {free / 2**30:.1f} GiB are free"
+        )
 
 
 @dataclass
@@ -59,6 +116,7 @@ class RenderResult:
     device: str
     nonfinite_samples: int
     warnings: list[str] = field(default_factory=list)
+    interrupted: bool = False  # stopped early by ``stop`` (a Ctrl-C): ``spp`` passes were completed
 
     @property
     def paths_per_second(self) -> float:
@@ -68,10 +126,11 @@ class RenderResult:
 
 # Mixed into the light pool's seed so its random stream differs from the paths' (seeded _hash32(seed, pass)).
 POOL_STREAM = 0x9E3779B9
-# The light pool is used when each thread traces at least this many pixels per pass. Filling it costs
-# LIGHT_POOL_SIZE env samples; each pick saves ~0.85 of one (bench_components), and a pass makes ~1.3 NEE
-# picks per pixel on the race scene, so at twice the pool size the fill costs under half what it saves.
-POOL_MIN_PIXELS_PER_THREAD = 2 * LIGHT_POOL_SIZE
+# The light pool is used when an image has at least this many pixels, whatever the thread count (so the
+# thread count never changes the image). Filling it costs LIGHT_POOL_SIZE env samples per thread and pass;
+# each pick saves ~0.85 of one (bench_components) and a pass makes ~1.3 NEE picks per pixel on the race
+# scene, so on 2 threads (16384 pixels each) the fill costs under half what it saves.
+POOL_MIN_PIXELS = 4 * LIGHT_POOL_SIZE
 
 
 def _hash32(*values: int) -> int:
@@ -161,15 +220,20 @@ class PreparedScene:
 
 
 @quiet_warp()
-def render_prepared(prepared: PreparedScene, settings: RenderSettings, camera: Camera | None = None) -> RenderResult:
-    """Render passes of one sample per pixel until ``settings.spp`` or ``settings.time_limit`` is reached."""
+def render_prepared(
+    prepared: PreparedScene,
+    settings: RenderSettings,
+    camera: Camera | None = None,
+    stop: threading.Event | None = None,
+) -> RenderResult:
+    """Render passes of one sample per pixel until ``settings.spp`` or ``settings.time_limit`` is reached.
+
+    ``stop``: when it is set (a signal handler does that on Ctrl-C) the passes in flight finish and the
+    image of the passes done so far is returned with ``interrupted`` True.
+    """
+    settings.validate()
     width, height, device = settings.width, settings.height, prepared.device
-    if width < 1 or height < 1:
-        raise ValueError("width and height must be positive")
-    if settings.spp is None and settings.time_limit is None:
-        raise ValueError("give spp or time_limit")
-    if settings.max_depth < 1:
-        raise ValueError("max_depth must be at least 1")
+    check_film_memory(width, height)
     prepared.compile(settings)
     trace_kernel = prepared.kernels(settings.strategy, settings.env_sampling, settings.sampler)[0]
     camera = camera or prepared.camera
@@ -180,17 +244,15 @@ def render_prepared(prepared: PreparedScene, settings: RenderSettings, camera: C
     threads = max(1, min(settings.threads or os.cpu_count() or 1, height)) if is_cpu else 1
 
     # NEE draws from a pool of environment samples made afresh each pass (see warp_ibl.lights.envmap).
-    # Each thread fills its own copy with the same draws, so the image does not depend on the thread count.
-    # A thread with few pixels per pass would spend more on filling it than it saves: it samples directly.
+    # Each thread fills its own copy with the same draws, so the image does not depend on the thread count;
+    # small images (where filling would cost more than it saves) sample directly, at every thread count.
     uses_pool = (
-        settings.env_sampling == "importance"
-        and settings.strategy != "bsdf"
-        and width * height >= threads * POOL_MIN_PIXELS_PER_THREAD
+        settings.env_sampling == "importance" and settings.strategy != "bsdf" and width * height >= POOL_MIN_PIXELS
     )
     pools = [wp.empty(2 * LIGHT_POOL_SIZE, dtype=wp.vec4, device=device) if uses_pool else None for _ in range(threads)]
     env = prepared.light(settings.env_sampling).data.env
     inputs = [prepared.inputs(camera, width, height, settings.env_sampling, pool) for pool in pools]
-    seed = settings.seed & 0x7FFFFFFF
+    seed = settings.seed  # validated: 0 .. SEED_MAX, the range of Warp's rand_init seeds
 
     def launch_rows(row_start: int, pass_index: int):
         pool = pools[row_start]
@@ -225,7 +287,7 @@ def render_prepared(prepared: PreparedScene, settings: RenderSettings, camera: C
     try:
         # Passes are grouped into batches of ~0.25 s so progress updates and time checks stay cheap.
         batch = 1
-        while target is None or done < target:
+        while (target is None or done < target) and not (stop is not None and stop.is_set()):
             if target is not None:
                 batch = min(batch, target - done)
             t0 = time.perf_counter()
@@ -252,7 +314,8 @@ def render_prepared(prepared: PreparedScene, settings: RenderSettings, camera: C
     warnings = list(prepared.warnings)
     if bad:
         warnings.append(f"{bad} path samples were not finite and were dropped (a bug: please report it)")
-    return RenderResult(image.astype(np.float32), done, seconds, threads, device, bad, warnings)
+    interrupted = stop is not None and stop.is_set() and (target is None or done < target)
+    return RenderResult(image.astype(np.float32), done, seconds, threads, device, bad, warnings, interrupted)
 
 
 def render_scene(
@@ -278,12 +341,13 @@ def render_scene(
     """
     if not isinstance(scene, Scene):
         raise TypeError(f"render_scene takes a warp_ibl.scene.Scene, got {type(scene).__name__}")
-    prepared = PreparedScene(scene, device)
     settings = RenderSettings(
         width=width, height=height, spp=spp, time_limit=time_limit, max_depth=max_depth, seed=seed, threads=threads,
         progress=progress, strategy=strategy, env_sampling=env_sampling, sampler=sampler,
     )  # fmt: skip
-    return render_prepared(prepared, settings)
+    settings.validate()  # before the upload: a bad setting costs nothing
+    check_film_memory(width, height)
+    return render_prepared(PreparedScene(scene, device), settings)
 
 
 def coverage_mask(scene: Scene, width: int, height: int, device: str = "cpu") -> np.ndarray:
