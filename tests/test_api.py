@@ -20,10 +20,27 @@ ROOT = Path(__file__).resolve().parents[1]
 RACE = ROOT / "usd_scenes" / "race.usda"
 
 
-def _fresh_python(code: str) -> str:
+def _run_python(code: str) -> subprocess.CompletedProcess:
     out = subprocess.run([sys.executable, "-c", textwrap.dedent(code)], capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr
-    return out.stdout.strip()
+    return out
+
+
+def _fresh_python(code: str) -> str:
+    return _run_python(code).stdout.strip()
+
+
+def test_a_cpu_render_prints_nothing_of_warps_own():
+    """No "Warp CUDA warning: Could not find or load the NVIDIA CUDA driver" (nor Warp's init banner or module
+    logs) around a CPU render: that warning belongs to --device cuda."""
+    out = _run_python(
+        """
+        import warp_ibl
+        from warp_ibl.scene import Scene, Shape
+        warp_ibl.render(Scene(shapes=[Shape(kind="sphere")]), spp=1, width=8, height=8, threads=1)
+        """
+    )
+    assert out.stdout == "" and out.stderr == "", (out.stdout, out.stderr)
 
 
 def test_scene_description_and_renderer_do_not_import_usd():

@@ -62,10 +62,12 @@ def run_render(args: argparse.Namespace) -> int:
     from .api import as_scene, default_scene_path, with_environment
     from .images import write_exr, write_png
     from .renderer.passes import PreparedScene, RenderSettings, render_prepared
+    from .runtime import init_warp
 
     scene_path = Path(args.scene) if args.scene else default_scene_path()
     if not scene_path.is_file():
         raise _UserError(f"{scene_path}: no such file")
+    init_warp(args.device)
     if args.device != "cpu":
         try:
             wp.get_device(args.device)

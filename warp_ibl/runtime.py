@@ -9,6 +9,9 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import os
+import sys
+import tempfile
 import threading
 
 _lock = threading.Lock()
@@ -34,3 +37,37 @@ def quiet_warp():
             _depth -= 1
             if _depth == 0:
                 wp.config.log_level = _saved_level
+
+
+# Printed by Warp's native library (to the stderr file descriptor, not through Python) when it initializes on a
+# machine without the NVIDIA driver: noise for a CPU render, so it is kept only for CUDA devices.
+_CUDA_DRIVER_WARNING = "Could not find or load the NVIDIA CUDA driver"
+
+
+def init_warp(device: str = "cpu") -> None:
+    """Initialize Warp (idempotent) without its CUDA-driver warning when the render is on the CPU.
+
+    The warning is written by native code straight to file descriptor 2, so the descriptor is pointed at a
+    temporary file while Warp initializes; every other line it wrote is passed on to stderr unchanged.
+    """
+    import warp as wp
+
+    if str(device).startswith("cuda"):
+        with quiet_warp():
+            wp.init()
+        return
+    sys.stderr.flush()
+    with tempfile.TemporaryFile() as captured:
+        saved = os.dup(2)
+        try:
+            os.dup2(captured.fileno(), 2)
+            with quiet_warp():
+                wp.init()
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+        captured.seek(0)
+        text = captured.read().decode("utf-8", errors="replace")
+    kept = [line for line in text.splitlines() if _CUDA_DRIVER_WARNING not in line]
+    if kept:
+        print("\n".join(kept), file=sys.stderr)

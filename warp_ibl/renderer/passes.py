@@ -29,7 +29,7 @@ from ..lights.envmap import LIGHT_POOL_SIZE, fill_light_pool
 from ..lights.light import LightUpload
 from ..materials.preview_surface import build_material_array
 from ..materials.textures import upload_textures
-from ..runtime import quiet_warp
+from ..runtime import init_warp, quiet_warp
 from ..scene.description import Camera, Scene
 from .camera_rays import camera_data
 from .framing import frame_bounds
@@ -157,6 +157,7 @@ class PreparedScene:
 
     @quiet_warp()
     def __init__(self, scene: Scene, device: str = "cpu"):
+        init_warp(device)
         self.scene = scene
         self.device = device
         self.geometry = upload_geometry(scene, device)
