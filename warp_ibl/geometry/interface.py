@@ -35,6 +35,7 @@ class GeometryUpload:
     bounds: tuple[np.ndarray, np.ndarray]
     key: tuple
     keep_alive: list = field(default_factory=list)  # Warp objects (meshes, BVHs) the data's ids point to
+    warnings: list[str] = field(default_factory=list)  # what was left out or may render wrongly, one line each
 
 
 class GeometryKind(Protocol):

@@ -71,6 +71,10 @@ class SceneGeometry:
         """What the scene's query code depends on (the kernel cache key's geometry part)."""
         return tuple((u.kind, u.key) for u in self.uploads)
 
+    @property
+    def warnings(self) -> list[str]:
+        return [w for u in self.uploads for w in u.warnings]
+
     def upload_of(self, kind: str) -> GeometryUpload | None:
         return next((u for u in self.uploads if u.kind == kind), None)
 

@@ -164,7 +164,7 @@ class PreparedScene:
         self.materials = build_material_array(scene.materials, device)
         self.textures = upload_textures(scene.textures, device)
         self._lights: dict[EnvironmentOptions, LightUpload] = {}
-        self.warnings = list(scene.warnings) + self.light().warnings
+        self.warnings = list(scene.warnings) + self.geometry.warnings + self.light().warnings
         self.camera = scene.camera or frame_bounds(*self.geometry.bounds)
 
     def light(self, env_sampling: str = "importance") -> LightUpload:
