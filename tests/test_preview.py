@@ -134,7 +134,8 @@ def _rotated_dome(image: np.ndarray) -> Environment:
 def test_env_lookup_and_sun_direction_match_the_renderer():
     """The host lookup the sky texture is made from and the brightest direction agree with the
     renderer's device lookup (warp_ibl.lights.envmap) under a rotated, scaled, translated dome."""
-    from warp_ibl.lights.envmap import build_env_tables, env_radiance_numpy, radiance_host
+    from warp_ibl.lights.envmap import build_env_tables, radiance_host
+    from warp_ibl.testing.envmap_batch import env_radiance_numpy
     from warp_ibl.viewer.sky import brightest_direction
 
     rng = np.random.default_rng(2)

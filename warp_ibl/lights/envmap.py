@@ -416,7 +416,7 @@ def env_sample(env: EnvData, u: wp.vec2) -> EnvSample:
 # independent. Paths of one pass share the pool, but two given NEE picks coincide with probability
 # 1 / LIGHT_POOL_SIZE, so their correlation is negligible. (Light tiles in Wyman and Panteleev 2021 do the
 # same for the same reason.) The low-discrepancy first bounce still inverts the CDFs at its point, and
-# renders too small to repay the fill do not use a pool (renderer.POOL_MIN_PIXELS_PER_THREAD).
+# renders too small to repay the fill do not use a pool (renderer.passes.POOL_MIN_PIXELS).
 
 # Entries of a pool (two vec4 each: 32 bytes): 256 KB, which stays in a core's L2 cache while the map does not.
 # (Each thread fills its own copy every pass: 8192 draws at ~140 ns are ~1.2 ms, about 1.5% of a 512 x 512 pass
@@ -446,26 +446,3 @@ def pooled_sample(pool: wp.array(dtype=wp.vec4), u: float) -> EnvSample:
     s.pdf = a[3]
     s.radiance = wp.vec3(b[0], b[1], b[2])
     return s
-
-
-# --------------------------------------------------------------------------------------------
-# Left here while tests/test_preview.py imports it: the batch launchers are in warp_ibl.testing.envmap_batch
-# (whose env_radiance_numpy also takes EnvData or an Environment); delete this once that test uses them.
-# --------------------------------------------------------------------------------------------
-
-
-@wp.kernel(enable_backward=False)
-def _radiance_kernel(env: EnvData, dirs: wp.array(dtype=wp.vec3), radiance: wp.array(dtype=wp.vec3)):
-    k = wp.tid()
-    radiance[k] = env_radiance(env, dirs[k])
-
-
-def env_radiance_numpy(tables: EnvTables, dirs: np.ndarray) -> np.ndarray:
-    """``env_radiance`` on the CPU for world directions dirs (n, 3): (n, 3) float32."""
-    dirs = np.ascontiguousarray(dirs, dtype=np.float32).reshape(-1, 3)
-    n = len(dirs)
-    out = wp.empty(n, dtype=wp.vec3, device="cpu")
-    if n:
-        d_wp = wp.array(dirs, dtype=wp.vec3, device="cpu")
-        wp.launch(_radiance_kernel, dim=n, inputs=[upload_env(tables, "cpu"), d_wp], outputs=[out], device="cpu")
-    return out.numpy().reshape(n, 3)
