@@ -74,6 +74,44 @@ def test_kernel_camera_matches_host_camera():
 # --- light transport ------------------------------------------------------------------------------
 
 
+def _clipped_sphere_coverage(near: float, far: float, scale: float = 1.0) -> np.ndarray:
+    """Coverage of a unit sphere 4 units in front of a camera clipped to (near, far) (camera units)."""
+    from warp_ibl.renderer.passes import coverage_mask
+    from warp_ibl.scene.description import Scene
+
+    cam = camera_from_fov((0, 0, 4.0 * scale), (0, 0, 0), 30.0)
+    cam.world_from_camera = cam.world_from_camera @ np.diag([scale, scale, scale, 1.0])
+    cam.clipping_range = (near, far)
+    return coverage_mask(Scene(camera=cam, shapes=[Shape(kind="sphere", radius=scale)]), 32, 32)
+
+
+def test_camera_clipping_range_is_honoured():
+    """Geometry in front of the near plane or behind the far plane is not seen by camera rays (the sphere
+    spans camera depths 3 to 5; the planes are in camera units, so a scaled camera scales them too)."""
+    full = _clipped_sphere_coverage(0.0, float("inf"))
+    assert full[16, 16] and full.sum() > 50
+    assert not _clipped_sphere_coverage(6.0, 1e6).any()  # all of it in front of the near plane
+    assert not _clipped_sphere_coverage(0.1, 2.9).any()  # all of it behind the far plane
+    cut = _clipped_sphere_coverage(3.5, 1e6)  # the near plane cuts the front cap: the back shell is seen
+    assert cut[16, 16] and cut.sum() == full.sum()
+    ring = _clipped_sphere_coverage(0.1, 3.5)  # only the front cap, a disc smaller than the silhouette
+    assert ring[16, 16] and 0 < ring.sum() < full.sum()
+    np.testing.assert_array_equal(_clipped_sphere_coverage(0.1, 3.5, scale=10.0), ring)
+
+
+def test_a_camera_with_zero_scale_is_refused():
+    from warp_ibl.scene.errors import SceneError
+
+    cam = camera_from_fov((0, 0, 4), (0, 0, 0), 30.0)
+    cam.world_from_camera = cam.world_from_camera @ np.diag([0.0, 0.0, 0.0, 1.0])
+    with pytest.raises(SceneError, match="singular"):
+        camera_data(cam, 8, 8)
+    cam = camera_from_fov((0, 0, 4), (0, 0, 0), 30.0)
+    cam.clipping_range = (5.0, 1.0)
+    with pytest.raises(SceneError, match="clipping range"):
+        camera_data(cam, 8, 8)
+
+
 def test_white_furnace_sphere():
     """An albedo-1 Lambertian sphere in a constant environment is invisible: every pixel equals the sky."""
     result = render_scene(sphere_scene(constant_env(0.8)), spp=64, size=24, max_depth=64)

@@ -24,7 +24,7 @@ import warp as wp
 from ..geometry.hit import T_MISS, offset_origin
 from ..materials.bsdf import bsdf_eval_pdf, bsdf_has_smooth_lobe, bsdf_sample
 from ..materials.textures import make_surface_at
-from .camera_rays import camera_ray_direction
+from .camera_rays import camera_ray
 from .launch import PassInputs, SceneInputs
 
 # Russian roulette starts after this many surface interactions; survival probability is capped
@@ -147,8 +147,10 @@ def _path_kernels(features: Features, queries, light_funcs):
         fx = (float(x) + jitter[0]) / float(width)
         fy = (float(y) + jitter[1]) / float(frame.height)
         cam = scene.camera
-        ro = cam.origin
-        rd = camera_ray_direction(cam, fx, fy)
+        primary = camera_ray(cam, fx, fy)
+        ro = primary.origin
+        rd = primary.direction
+        t_max = primary.t_max  # the far clipping plane, for the camera ray only
         cone = cam.pixel_cone
 
         radiance = wp.vec3(0.0)
@@ -158,7 +160,8 @@ def _path_kernels(features: Features, queries, light_funcs):
 
         for depth in range(frame.max_depth):
             # `depth` surface interactions precede this ray, so it is segment depth + 1 of the path.
-            hit = scene_intersect(scene.geometry, ro, rd, T_MISS, cone)
+            hit = scene_intersect(scene.geometry, ro, rd, t_max, cone)
+            t_max = T_MISS
             if hit.t >= T_MISS:
                 seen = light_escaped(scene.environment, rd)  # radiance and NEE pdf from one lookup
                 radiance += wp.cw_mul(throughput, seen.radiance) * escaped_weight(prev_delta, prev_pdf, seen.pdf)
@@ -221,8 +224,8 @@ def _path_kernels(features: Features, queries, light_funcs):
     def coverage_pass(scene: SceneInputs, width: int, height: int, mask: wp.array2d(dtype=wp.int32)):
         y, x = wp.tid()
         cam = scene.camera
-        rd = camera_ray_direction(cam, (float(x) + 0.5) / float(width), (float(y) + 0.5) / float(height))
-        hit = scene_intersect(scene.geometry, cam.origin, rd, T_MISS, cam.pixel_cone)
+        ray = camera_ray(cam, (float(x) + 0.5) / float(width), (float(y) + 0.5) / float(height))
+        hit = scene_intersect(scene.geometry, ray.origin, ray.direction, ray.t_max, cam.pixel_cone)
         if hit.t < T_MISS:
             mask[y, x] = 1
 

@@ -36,6 +36,9 @@ class Camera:
     vertical_aperture: float = 15.2908
     horizontal_aperture_offset: float = 0.0
     vertical_aperture_offset: float = 0.0
+    # (near, far): only what lies between the planes z = -near and z = -far of camera space is seen (USD's
+    # clippingRange, in camera-space units). The default clips nothing; USD's own fallback is (1, 1e6).
+    clipping_range: tuple[float, float] = (0.0, float("inf"))
     name: str = "default"
 
 
