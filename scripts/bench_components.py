@@ -15,7 +15,6 @@ from pathlib import Path
 import warp as wp
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
 from warp_ibl.geometry.shapes import AXIS_RECT, ROUND_SPHERE, ShapesData, make_shape_funcs, shape_kinds, upload_shapes  # noqa: E402
 from warp_ibl.lights.default_env import load_environment, make_default_environment  # noqa: E402

@@ -40,7 +40,6 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
 from warp_ibl.renderer.camera import camera_from_fov  # noqa: E402
 from warp_ibl.renderer.passes import PreparedScene, RenderSettings, render_prepared  # noqa: E402
@@ -480,7 +479,7 @@ def env_texel_chi2(dirs, pdf, shape, n_requested, sub=2, min_expected=5.0):
     cells of equal solid angle (uniform in phi and in cos theta between the row's edges).
 
     The environment pdf is constant per texel, so expected counts are exact (n * pdf * solid angle):
-    the (phi, cos theta) cells of tests/chi2.py do not line up with lat-long rows and their midpoint
+    the (phi, cos theta) cells of warp_ibl/testing/chi2.py do not line up with lat-long rows and their midpoint
     rule is off by more than the noise next to a bright texel. USD convention, identity dome."""
     from scipy import stats
 
@@ -770,9 +769,9 @@ def markdown(report: dict, mode_name: str, plot_names: tuple[str, str]) -> str:
             "",
             "## Chi-square tests of the sampling routines",
             "",
-            f"{mode['chi2_n']} samples per case, BSDFs binned on 40 x 20 (phi, cos theta) cells (tests/chi2.py, "
-            "48 x 48 midpoint rule per cell), environment maps on their own texel grid (2 x 2 equal-solid-angle "
-            "cells per texel, exact expected counts); cells expecting < 5 "
+            f"{mode['chi2_n']} samples per case, BSDFs binned on 40 x 20 (phi, cos theta) cells "
+            "(warp_ibl/testing/chi2.py, 48 x 48 midpoint rule per cell), environment maps on their own texel grid "
+            "(2 x 2 equal-solid-angle cells per texel, exact expected counts); cells expecting < 5 "
             f"pooled; family-wise alpha 0.01 with Sidak's correction over {len(report['chi2'])} cases "
             f"(per case {alpha:.2e}).",
             "",

@@ -18,7 +18,6 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
 from warp_ibl.renderer.passes import PreparedScene, RenderSettings, render_prepared  # noqa: E402
 from warp_ibl.usd.loader import load_scene  # noqa: E402

@@ -18,7 +18,6 @@ from pathlib import Path
 import warp as wp
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
 from warp_ibl.lights.envmap import fill_light_pool  # noqa: E402
 from warp_ibl.renderer.passes import PreparedScene  # noqa: E402

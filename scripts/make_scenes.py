@@ -88,7 +88,7 @@ def new_stage(path):
 
 
 def make_race():
-    """The benchmark scene Mitsuba 3 is measured on (NOTES.md): three spheres on a grey floor."""
+    """The benchmark scene Mitsuba 3 is measured on (docs/benchmarking.md): three spheres on a grey floor."""
     stage = new_stage(SCENES / "race.usda")
     stage.GetRootLayer().documentation = "Benchmark scene: rough gold, glass and red diffuse spheres under forest.exr"
     camera(stage, "/World/Camera", (0, 1.5, 6), (0, 0.5, 0), 40.0)
