@@ -11,8 +11,9 @@ Inside the texel the direction is uniform in (phi, cos theta), i.e. uniform in s
 solid-angle pdf is piecewise constant, ``p_omega = pmf_ij / Omega_i``, the same shape as the radiance
 lookup: L / p is exactly constant inside every texel (zero variance for a one-texel sun). In (u, v)
 terms this is ``p_omega = p_uv / (2 pi^2 sin theta)`` with p_uv the density of the sampler over the
-unit square; the seed's "multiply by sin theta, divide by 4 pi r^2" is wrong (see NOTES.md). Pole rows
-have Omega_i > 0, so nothing divides by sin(theta) -> 0.
+unit square (d omega = 2 pi^2 sin theta du dv); the seed design's "multiply by sin theta, divide by
+4 pi r^2" is not a density change at all and puts E[L / p] off by orders of magnitude. Pole rows have
+Omega_i > 0, so nothing divides by sin(theta) -> 0.
 
 CDFs are built on the host in float64 and uploaded as float32. The pdf is computed from the *rounded*
 float32 CDFs (on the device from their differences, on the host as the ``pdf`` table in float64), so it
