@@ -3,9 +3,11 @@
 """
 
 from .description import (
+    LIGHT_KINDS,
     SHAPE_KINDS,
     Camera,
     Environment,
+    Light,
     Material,
     MeshInstance,
     Scene,
@@ -21,6 +23,8 @@ __all__ = [
     "SHAPE_KINDS",
     "Camera",
     "Environment",
+    "LIGHT_KINDS",
+    "Light",
     "Material",
     "MeshInstance",
     "Scene",

@@ -170,9 +170,43 @@ class Environment:
     name: str = "default"
 
 
+LIGHT_KINDS = ("distant", "sphere", "rect", "disk", "cylinder")
+
+
+@dataclass
+class Light:
+    """A UsdLux light in its local frame (``usdLux/schema.usda`` in the usd-core wheel is the spec).
+
+    ``radiance`` is the emitted radiance L = intensity * 2^exposure * color (* the blackbody colour when
+    enabled), before ``normalize``, which divides it by the light's world-space size (surface area; for a
+    distant light pi sin^2(angle / 2)). Frames: distant, rect and disk lights emit along local -Z (rect and
+    disk from that side only); a sphere emits outward; a cylinder lies along local X and emits from its side.
+    ``angle`` is a distant light's angular diameter in degrees (0: a parallel, delta light); a sphere with
+    ``treat_as_point`` (or radius 0) is a point light giving the irradiance of the sphere it stands for.
+    ``texture`` indexes ``Scene.textures`` (a rect light's colour map), -1 for none.
+    """
+
+    kind: str
+    world_from_light: np.ndarray = field(default_factory=identity4)
+    radiance: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    normalize: bool = False
+    radius: float = 0.5
+    width: float = 1.0
+    height: float = 1.0
+    length: float = 1.0
+    angle: float = 0.53
+    treat_as_point: bool = False
+    texture: int = -1
+    name: str = ""
+
+
 @dataclass
 class Scene:
-    """Everything the renderer needs, and nothing USD-specific."""
+    """Everything the renderer needs, and nothing USD-specific.
+
+    Lighting: ``environment`` (a DomeLight) and ``lights`` (the other UsdLux lights). A scene with neither
+    is lit by the built-in sky; a scene with lights but no environment has a black background.
+    """
 
     camera: Camera | None = None
     environment: Environment | None = None
@@ -182,6 +216,7 @@ class Scene:
     instances: list[MeshInstance] = field(default_factory=list)
     shapes: list[Shape] = field(default_factory=list)
     sdf_solids: list[SdfSolid] = field(default_factory=list)
+    lights: list[Light] = field(default_factory=list)
     source: str = ""
     warnings: list[str] = field(default_factory=list)
 
