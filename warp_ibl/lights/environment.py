@@ -1,4 +1,4 @@
-"""The environment (a lat-long DomeLight or the built-in sky) as a ``Light`` (``lights.light``).
+"""The environment (a lat-long DomeLight or the built-in sky) as a light (``lights.light``).
 
 Options (``EnvironmentOptions``):
 
@@ -22,10 +22,9 @@ import numpy as np
 import warp as wp
 
 from ..geometry.hit import T_MISS
-from ..scene.description import Scene
-from .default_env import make_default_environment
+from ..scene.description import Environment
 from .envmap import LUMINANCE, EnvData, build_env_tables, env_eval, env_radiance, env_sample, pooled_sample, upload_env
-from .light import LightSample, LightUpload
+from .light import LightSample
 
 SAMPLINGS = ("importance", "uniform")
 INV_4PI = wp.constant(1.0 / (4.0 * math.pi))
@@ -59,6 +58,8 @@ def _at_infinity(direction: wp.vec3, radiance: wp.vec3, pdf: float) -> LightSamp
     s.radiance = radiance
     s.pdf = pdf
     s.distance = T_MISS
+    s.delta = 0
+    s.light = -1
     return s
 
 
@@ -90,19 +91,20 @@ def environment_funcs(options: EnvironmentOptions):
     return sample, eval_escaped
 
 
-def upload_environment_light(scene: Scene, device, options: EnvironmentOptions) -> LightUpload:
-    """The scene's environment (or the built-in sky when it has none) on ``device``."""
-    tables = build_env_tables(scene.environment or make_default_environment())
+@dataclass
+class EnvironmentUpload:
+    data: EnvironmentData
+    radiance_integral_luminance: float  # the integral of the map's luminance over the sphere (light selection)
+    warnings: list[str]
+
+
+def upload_environment_light(environment: Environment, device, options: EnvironmentOptions) -> EnvironmentUpload:
+    """An environment's tables on ``device``, with an unfilled light pool."""
+    environment_funcs(options)  # refuse unknown options before uploading anything
+    tables = build_env_tables(environment)
     data = EnvironmentData()
     data.env = upload_env(tables, device)
     data.pool = wp.zeros(2, dtype=wp.vec4, device=device)  # replaced by a filled pool per pass
     data.use_pool = 0
-    sample, eval_escaped = environment_funcs(options)
     power = float(np.asarray(LUMINANCE) @ tables.radiance_integral)
-    return LightUpload("environment", data, sample, eval_escaped, power, (options,), list(tables.warnings))
-
-
-def with_options(light: LightUpload, options: EnvironmentOptions) -> LightUpload:
-    """The same uploaded environment with other sampling options (no second upload of its tables)."""
-    sample, eval_escaped = environment_funcs(options)
-    return LightUpload(light.kind, light.data, sample, eval_escaped, light.power, (options,), light.warnings)
+    return EnvironmentUpload(data, power, list(tables.warnings))

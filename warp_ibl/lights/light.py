@@ -1,30 +1,22 @@
 """The light interface (after pbrt-v4's ``Light`` and Mitsuba 3's ``Emitter``), in Warp terms.
 
-A light kind lives in its own module beside this one (``environment.py`` is the first) and provides:
+Each light kind lives in its own module beside this one, with its sampling routine next to its pdf:
+``environment`` (the DomeLight), ``sphere``, ``planar`` (rect and disk), ``cylinder``, ``distant``, ``point``.
+A kind provides, for its ``LightRecord`` (``records``: the packed, world-space light with UsdLux units):
 
-- ``upload_<kind>_light(scene, device, options) -> LightUpload | None``: its device data once per scene;
-- in the upload, ``wp.func``s specialized to the scene and the options:
+- ``<kind>_sample(rec, p, u) -> LightSample``: a direction from the shading point ``p`` towards the light,
+  the radiance arriving along it, its solid-angle pdf and the distance to the sampled point;
+- ``<kind>_eval(rec, ro, rd, t) -> LightSample`` (lights that rays can reach): what a ray from ``ro`` that
+  reached the light sees, and the pdf ``sample`` has of its direction (MIS needs both);
+- ``<kind>_intersect(rec, ro, rd, t_max) -> t`` (area lights: they are opaque, visible emitters);
+- the power estimate of ``records.pack_light``, which light selection is proportional to.
 
-  ``sample(data, p, u: vec2, exact_u: int) -> LightSample``
-      a direction from the shading point ``p`` towards the light, with the radiance arriving along it,
-      its solid-angle pdf and the distance to the light (``T_MISS`` for lights at infinity). ``exact_u``
-      1 means ``u`` is a low-discrepancy point whose stratification must survive: the light then maps u
-      itself (no pre-drawn samples). The estimate is ``f * radiance * cos / pdf`` (the cosine is in f).
-  ``eval_escaped(data, d) -> LightSample``
-      for a ray leaving the scene along world direction ``d``: the radiance it sees and the pdf ``sample``
-      has of drawing ``d`` (MIS weights BSDF-sampled rays with it), for lights at infinity;
-
-- ``power``: the emitted power's luminance (W, or radiance x sr for a light at infinity: the same measure
-  for every kind), which the light selection of a scene with several lights is proportional to.
-
-Today every scene has exactly one light, the environment (the stage's DomeLight or the built-in sky), so
-the integrator calls the environment's funcs directly; lights of other kinds join through this interface
-(with selection by ``power``) without a per-kind branch in the path loop.
+``light_set`` combines the scene's lights: it selects one per NEE sample, dispatches to its kind (only the
+kinds the scene has are compiled), and folds the selection probability into every pdf, so the integrator
+needs no branch per light kind.
 """
 
 from __future__ import annotations
-
-from dataclasses import dataclass
 
 import warp as wp
 
@@ -34,19 +26,20 @@ class LightSample:
     """A direction towards a light with the radiance arriving along it, its solid-angle pdf and distance."""
 
     direction: wp.vec3
-    radiance: wp.vec3
-    pdf: float
-    distance: float
+    radiance: wp.vec3  # for a delta light: what multiplies f cos (radiance times the delta's measure)
+    pdf: float  # solid angle (times the light's selection probability where a set picks it); delta: the pmf
+    distance: float  # to the sampled point; T_MISS at infinity
+    delta: int  # 1: a delta light (no MIS: BSDF sampling cannot find it)
+    light: int  # the light's index in its set (shadow rays ignore the light they aim at), -1 for none
 
 
-@dataclass
-class LightUpload:
-    """One light kind on the device (see the module docstring)."""
-
-    kind: str
-    data: object  # the kind's wp.struct instance
-    sample: object  # wp.func (data, p, u, exact_u) -> LightSample
-    eval_escaped: object  # wp.func (data, d) -> LightSample
-    power: float
-    key: tuple  # what the funcs are specialized to (the kernel cache key's light part)
-    warnings: list
+@wp.func
+def no_light() -> LightSample:
+    s = LightSample()
+    s.direction = wp.vec3(0.0, 0.0, 1.0)
+    s.radiance = wp.vec3(0.0)
+    s.pdf = 0.0
+    s.distance = 0.0
+    s.delta = 0
+    s.light = -1
+    return s

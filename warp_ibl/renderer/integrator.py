@@ -9,7 +9,8 @@ The kernel is assembled from three parts a reader can follow one at a time:
 
 - scene queries: ``geometry.scene_geometry.make_scene_queries`` chains the present geometry kinds'
   ``intersect`` / ``occluded`` (a kind the scene lacks compiles no code);
-- light sampling: the light's ``sample`` / ``eval_escaped`` (``lights.light``; today the environment);
+- light sampling: ``lights.light_set``'s ``sample`` / ``escaped`` / ``hit`` / ``occluded`` (one set for every
+  light kind, with the selection probability folded into its pdfs);
 - the path loop: ``_path_kernels`` below (camera ray, NEE, BSDF sampling, MIS, Russian roulette).
 
 ``make_trace_kernel(features, queries, light)`` builds (or reuses) the kernels; ``Features`` is the
@@ -22,6 +23,8 @@ from dataclasses import dataclass
 import warp as wp
 
 from ..geometry.hit import T_MISS, offset_origin
+from ..lights.light_set import SHADOW_T_SCALE
+from ..lights.records import AREA_KINDS, KIND_DISTANT
 from ..materials.bsdf import bsdf_eval_pdf, bsdf_has_smooth_lobe, bsdf_sample
 from ..materials.textures import make_surface_at
 from .camera_rays import camera_ray
@@ -38,7 +41,7 @@ class Features:
     """What the kernel is specialized to; one compiled kernel per distinct value."""
 
     geometry_key: tuple  # SceneGeometry.key: the geometry kinds present and what their queries depend on
-    light_key: tuple  # LightUpload.key of the environment light (its sampling options)
+    light_key: object  # lights.light_set.LightSetKey: the light kinds present, environment options, selection
     has_textures: bool
     strategy: str = "mis"  # "mis": NEE + BSDF sampling, power heuristic; "nee": NEE only; "bsdf": BSDF only
     sampler: str = "independent"  # or "lowdiscrepancy": R2 sequence, per-pixel random shift, first bounce
@@ -88,8 +91,8 @@ def make_trace_kernel(features: Features, queries, light_funcs):
     """The (trace, coverage) kernels for this feature set, built once per distinct ``features``.
 
     ``queries``: the scene's (intersect, occluded) over ``GeometryData`` (``make_scene_queries``);
-    ``light_funcs``: the light's (sample, eval_escaped). Both are determined by ``features`` (their modules
-    cache them by the same keys), so the cache is keyed by ``features`` alone.
+    ``light_funcs``: ``lights.light_set.light_set_funcs(features.light_key)``. Both are determined by
+    ``features`` (their modules cache them by the same keys), so the cache is keyed by ``features`` alone.
     """
     kernels = _kernels.get(features)
     if kernels is None:
@@ -109,7 +112,11 @@ def _path_kernels(features: Features, queries, light_funcs):
     # light after non-delta bounces and escaped BSDF rays only count after delta bounces (or the camera).
     low_discrepancy = features.sampler == "lowdiscrepancy"
     scene_intersect, scene_occluded = queries
-    light_sample, light_escaped = light_funcs
+    light_sample, light_escaped, light_hit, light_occluded = light_funcs
+    multiple_lights = features.light_key.multiple
+    has_area_lights = bool(set(features.light_key.kinds) & set(AREA_KINDS))
+    has_cones = KIND_DISTANT in features.light_key.kinds  # distant lights with an extent: escaping rays see them
+    has_environment = features.light_key.environment is not None
     surface_at = make_surface_at(features.has_textures)
 
     @wp.func
@@ -162,9 +169,23 @@ def _path_kernels(features: Features, queries, light_funcs):
             # `depth` surface interactions precede this ray, so it is segment depth + 1 of the path.
             hit = scene_intersect(scene.geometry, ro, rd, t_max, cone)
             t_max = T_MISS
+            if wp.static(has_area_lights):
+                # Area lights are opaque emitters: a ray that reaches one ends there, weighted by MIS with
+                # the pdf NEE had of choosing this light and this direction.
+                lit = light_hit(scene.lights, scene.textures, ro, rd, hit.t)
+                if lit.distance < hit.t:
+                    w = escaped_weight(prev_delta, prev_pdf, lit.pdf)
+                    radiance += wp.cw_mul(throughput, lit.radiance) * w
+                    break
             if hit.t >= T_MISS:
-                seen = light_escaped(scene.environment, rd)  # radiance and NEE pdf from one lookup
-                radiance += wp.cw_mul(throughput, seen.radiance) * escaped_weight(prev_delta, prev_pdf, seen.pdf)
+                if wp.static(has_cones):
+                    for j in range(scene.lights.escaped_count):
+                        seen = light_escaped(scene.lights, j, rd)
+                        w = escaped_weight(prev_delta, prev_pdf, seen.pdf)
+                        radiance += wp.cw_mul(throughput, seen.radiance) * w
+                elif wp.static(has_environment):
+                    seen = light_escaped(scene.lights, 0, rd)  # radiance and NEE pdf from one texel lookup
+                    radiance += wp.cw_mul(throughput, seen.radiance) * escaped_weight(prev_delta, prev_pdf, seen.pdf)
                 break
 
             p = ro + rd * hit.t
@@ -176,6 +197,9 @@ def _path_kernels(features: Features, queries, light_funcs):
 
             u_light = wp.vec2(wp.randf(rng), wp.randf(rng))
             u_bsdf = wp.vec3(wp.randf(rng), wp.randf(rng), wp.randf(rng))
+            u_select = float(0.0)
+            if wp.static(multiple_lights):
+                u_select = wp.randf(rng)
             exact_u = int(0)
             if wp.static(low_discrepancy):
                 if depth == 0:
@@ -186,17 +210,27 @@ def _path_kernels(features: Features, queries, light_funcs):
 
             # Next-event estimation towards the light.
             if wp.static(use_nee) and bsdf_has_smooth_lobe(surface) != 0:
-                light = light_sample(scene.environment, p, u_light, exact_u)
+                light = light_sample(scene.lights, scene.textures, p, u_select, u_light, exact_u)
                 if light.pdf > 0.0:
                     f, light_bsdf_pdf = bsdf_eval_pdf(surface, hit.normal, wo, light.direction)
                     # The light must leave on the side the BSDF scatters to, judged by the true
                     # surface (shading normals must not let light leak through).
                     if max_component(f) > 0.0:
                         shadow_origin = offset_origin(p, hit.geo_normal, light.direction)
-                        if not scene_occluded(scene.geometry, shadow_origin, light.direction, light.distance, cone):
+                        # Stop short of the sampled point, which lies on the light itself.
+                        t_shadow = light.distance
+                        if t_shadow < T_MISS:
+                            t_shadow = t_shadow * SHADOW_T_SCALE
+                        blocked = scene_occluded(scene.geometry, shadow_origin, light.direction, t_shadow, cone)
+                        if wp.static(has_area_lights):
+                            if not blocked:
+                                blocked = light_occluded(scene.lights, shadow_origin, light.direction, t_shadow,
+                                                         light.light)  # fmt: skip
+                        if not blocked:
                             weight = float(1.0)
                             if wp.static(use_mis):
-                                weight = power_heuristic(light.pdf, light_bsdf_pdf)
+                                if light.delta == 0:
+                                    weight = power_heuristic(light.pdf, light_bsdf_pdf)
                             radiance += wp.cw_mul(wp.cw_mul(throughput, f), light.radiance) * (weight / light.pdf)
 
             # Continue the path by sampling the BSDF.

@@ -1,6 +1,6 @@
 """The trace kernel's inputs as two structs, built once per render: what the scene is, and what a pass does.
 
-``SceneInputs`` holds everything read-only (camera, geometry, the environment light, materials, textures);
+``SceneInputs`` holds everything read-only (camera, geometry, the lights, materials, textures);
 each worker thread has its own copy only because its light pool is its own. ``PassInputs`` holds the pass's
 numbers and the film it accumulates into. Fields are set by name, so no argument order must match a
 kernel signature.
@@ -11,7 +11,7 @@ from __future__ import annotations
 import warp as wp
 
 from ..geometry.scene_geometry import GeometryData
-from ..lights.environment import EnvironmentData
+from ..lights.light_set import LightsData
 from ..materials.preview_surface import MaterialRecord
 from ..materials.textures import TextureData
 from .camera_rays import CameraData
@@ -21,7 +21,7 @@ from .camera_rays import CameraData
 class SceneInputs:
     camera: CameraData
     geometry: GeometryData
-    environment: EnvironmentData
+    lights: LightsData
     materials: wp.array(dtype=MaterialRecord)
     textures: TextureData
 
@@ -40,11 +40,11 @@ class PassInputs:
     nonfinite: wp.array(dtype=int)  # (1,) count of path samples dropped as not finite
 
 
-def scene_inputs(camera: CameraData, geometry: GeometryData, environment: EnvironmentData, materials, textures):
+def scene_inputs(camera: CameraData, geometry: GeometryData, lights: LightsData, materials, textures):
     s = SceneInputs()
     s.camera = camera
     s.geometry = geometry
-    s.environment = environment
+    s.lights = lights
     s.materials = materials
     s.textures = textures
     return s

@@ -18,15 +18,9 @@ import numpy as np
 import warp as wp
 
 from ..geometry.scene_geometry import make_scene_queries, upload_geometry
-from ..lights.environment import (
-    SAMPLINGS,
-    EnvironmentData,
-    EnvironmentOptions,
-    upload_environment_light,
-    with_options,
-)
+from ..lights.environment import SAMPLINGS, EnvironmentData, EnvironmentOptions
 from ..lights.envmap import LIGHT_POOL_SIZE, fill_light_pool
-from ..lights.light import LightUpload
+from ..lights.light_set import LightsData, LightSetUpload, light_set_funcs, upload_lights, with_environment_options
 from ..materials.preview_surface import build_material_array
 from ..materials.textures import upload_textures
 from ..runtime import init_warp, quiet_warp
@@ -124,6 +118,11 @@ class RenderResult:
         return w * h * self.spp / max(self.seconds, 1e-9)
 
 
+# The light-set fields every thread shares (its environment slot is its own: the light pool).
+LIGHTS_SHARED_FIELDS = (
+    "records", "pmf", "alias_prob", "alias_index", "env_slot", "cones", "escaped_count", "area_bvh", "area_index",
+)  # fmt: skip
+
 # Mixed into the light pool's seed so its random stream differs from the paths' (seeded _hash32(seed, pass)).
 POOL_STREAM = 0x9E3779B9
 # The light pool is used when an image has at least this many pixels, whatever the thread count (so the
@@ -163,25 +162,25 @@ class PreparedScene:
         self.geometry = upload_geometry(scene, device)
         self.materials = build_material_array(scene.materials, device)
         self.textures = upload_textures(scene.textures, device)
-        self._lights: dict[EnvironmentOptions, LightUpload] = {}
-        self.warnings = list(scene.warnings) + self.geometry.warnings + self.light().warnings
+        self._lights: dict[EnvironmentOptions, LightSetUpload] = {}
+        self.warnings = list(scene.warnings) + self.geometry.warnings + self.lights().warnings
         self.camera = scene.camera or frame_bounds(*self.geometry.bounds)
 
-    def light(self, env_sampling: str = "importance") -> LightUpload:
-        """The environment light with these sampling options (its tables are uploaded once)."""
+    def lights(self, env_sampling: str = "importance") -> LightSetUpload:
+        """The scene's lights with these environment sampling options (uploaded once)."""
         options = EnvironmentOptions(env_sampling)
         if options not in self._lights:
             first = next(iter(self._lights.values()), None)
             self._lights[options] = (
-                upload_environment_light(self.scene, self.device, options) if first is None
-                else with_options(first, options)
+                upload_lights(self.scene, self.device, options, self.geometry.bounds) if first is None
+                else with_environment_options(first, options)
             )  # fmt: skip
         return self._lights[options]
 
     def features(self, strategy: str = "mis", env_sampling: str = "importance", sampler: str = "independent"):
         return Features(
             geometry_key=self.geometry.key,
-            light_key=self.light(env_sampling).key,
+            light_key=self.lights(env_sampling).key,
             has_textures=bool(self.scene.textures),
             strategy=strategy,
             sampler=sampler,
@@ -189,9 +188,11 @@ class PreparedScene:
 
     def kernels(self, strategy: str = "mis", env_sampling: str = "importance", sampler: str = "independent"):
         """(trace, coverage) kernels for this scene and these integrator options (built once, then cached)."""
-        light = self.light(env_sampling)
         features = self.features(strategy, env_sampling, sampler)
-        return make_trace_kernel(features, make_scene_queries(self.geometry), (light.sample, light.eval_escaped))
+        return make_trace_kernel(features, make_scene_queries(self.geometry), light_set_funcs(features.light_key))
+
+    def has_environment(self) -> bool:
+        return self.lights().key.environment is not None
 
     @quiet_warp()
     def compile(self, settings: RenderSettings | None = None) -> float:
@@ -199,18 +200,23 @@ class PreparedScene:
         s = settings or RenderSettings()
         t0 = time.perf_counter()
         wp.load_module(self.kernels(s.strategy, s.env_sampling, s.sampler)[0].module, device=self.device)
-        wp.load_module(fill_light_pool.module, device=self.device)
+        if self.has_environment():
+            wp.load_module(fill_light_pool.module, device=self.device)
         return time.perf_counter() - t0
 
     def inputs(self, camera: Camera, width: int, height: int, env_sampling: str = "importance", pool=None):
         """The kernels' ``SceneInputs`` for one render; ``pool`` (a light-pool array) makes NEE read from it."""
-        light = self.light(env_sampling).data
-        environment = EnvironmentData()
-        environment.env = light.env
-        environment.pool = pool if pool is not None else light.pool
+        base = self.lights(env_sampling).data
+        lights = LightsData()
+        for name in LIGHTS_SHARED_FIELDS:
+            setattr(lights, name, getattr(base, name))
+        environment = EnvironmentData()  # each thread's own pool, so a copy of the environment slot
+        environment.env = base.environment.env
+        environment.pool = pool if pool is not None else base.environment.pool
         environment.use_pool = int(pool is not None)
+        lights.environment = environment
         cam = camera_data(camera, width, height)
-        return scene_inputs(cam, self.geometry.data, environment, self.materials, self.textures)
+        return scene_inputs(cam, self.geometry.data, lights, self.materials, self.textures)
 
     @quiet_warp()
     def coverage(self, width: int, height: int, camera: Camera | None = None) -> np.ndarray:
@@ -248,10 +254,13 @@ def render_prepared(
     # Each thread fills its own copy with the same draws, so the image does not depend on the thread count;
     # small images (where filling would cost more than it saves) sample directly, at every thread count.
     uses_pool = (
-        settings.env_sampling == "importance" and settings.strategy != "bsdf" and width * height >= POOL_MIN_PIXELS
+        settings.env_sampling == "importance"
+        and settings.strategy != "bsdf"
+        and prepared.has_environment()
+        and width * height >= POOL_MIN_PIXELS
     )
     pools = [wp.empty(2 * LIGHT_POOL_SIZE, dtype=wp.vec4, device=device) if uses_pool else None for _ in range(threads)]
-    env = prepared.light(settings.env_sampling).data.env
+    env = prepared.lights(settings.env_sampling).data.environment.env
     inputs = [prepared.inputs(camera, width, height, settings.env_sampling, pool) for pool in pools]
     seed = settings.seed  # validated: 0 .. SEED_MAX, the range of Warp's rand_init seeds
 

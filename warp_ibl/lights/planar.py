@@ -1,0 +1,97 @@
+"""Rect and disk lights: one-sided planar emitters, sampled uniformly by area.
+
+A point x = c + a axis_u + b axis_v of the light ((a, b) in [-1, 1]^2 for a rect, the unit disk for a disk,
+through Shirley-Chiu's area-preserving map) is chosen with density 1 / area; seen from p at distance
+d = |x - p| under cos_l = normal . (p - x) / d, that is the solid-angle pdf d^2 / (area cos_l) (pbrt-v4,
+``Shape::Sample(ctx)``). Only the side the unit ``normal`` points to emits (UsdLux: "emits light along the
+-Z axis", from one side): from behind, the light is black but still opaque.
+
+A rect light's colour map (``texture:file``) is sampled at UsdLux's texture coordinates: the texture's min
+corner at local (+X, +Y) and its max at (-X, -Y), so (s, t) = ((1 - a) / 2, (1 - b) / 2).
+"""
+
+import functools
+
+import warp as wp
+
+from ..geometry.hit import T_MISS
+from ..materials.sampling import sample_concentric_disk
+from ..materials.textures import TextureData, texture_sample
+from .light import LightSample, no_light
+from .records import KIND_RECT, LightRecord
+
+PARALLEL_EPS = wp.constant(1.0e-12)  # |rd . normal| below this: the ray runs along the plane
+
+
+@wp.func
+def plane_coords(rec: LightRecord, x: wp.vec3) -> wp.vec2:
+    """(a, b) of a point of the light's plane: x = c + a axis_u + b axis_v."""
+    q = x - rec.center
+    return wp.vec2(wp.dot(q, rec.dual_u), wp.dot(q, rec.dual_v))
+
+
+@wp.func
+def inside_domain(rec: LightRecord, ab: wp.vec2) -> bool:
+    if rec.kind == KIND_RECT:
+        return wp.abs(ab[0]) <= 1.0 and wp.abs(ab[1]) <= 1.0
+    return ab[0] * ab[0] + ab[1] * ab[1] <= 1.0
+
+
+@wp.func
+def planar_intersect(rec: LightRecord, ro: wp.vec3, rd: wp.vec3, t_max: float) -> float:
+    denom = wp.dot(rd, rec.normal)
+    if wp.abs(denom) < PARALLEL_EPS:
+        return T_MISS
+    t = wp.dot(rec.center - ro, rec.normal) / denom
+    if t <= 0.0 or t >= t_max:
+        return T_MISS
+    if inside_domain(rec, plane_coords(rec, ro + rd * t)):
+        return t
+    return T_MISS
+
+
+@functools.cache
+def planar_funcs(with_texture: bool):
+    """(sample, eval) for rect and disk lights; ``with_texture`` compiles the rect colour-map lookup."""
+
+    @wp.func
+    def emitted(rec: LightRecord, tex: TextureData, ab: wp.vec2) -> wp.vec3:
+        if wp.static(with_texture):
+            if rec.texture >= 0:
+                c = texture_sample(tex, rec.texture, wp.vec2(0.5 * (1.0 - ab[0]), 0.5 * (1.0 - ab[1])))
+                return wp.cw_mul(rec.radiance, wp.vec3(c[0], c[1], c[2]))
+        return rec.radiance
+
+    @wp.func
+    def towards(rec: LightRecord, tex: TextureData, p: wp.vec3, x: wp.vec3, ab: wp.vec2) -> LightSample:
+        w = x - p
+        d2 = wp.dot(w, w)
+        if d2 <= 0.0:
+            return no_light()
+        d = wp.sqrt(d2)
+        direction = w / d
+        cos_l = -wp.dot(rec.normal, direction)
+        if cos_l <= 0.0:
+            return no_light()  # p is behind the emitting side
+        s = LightSample()
+        s.direction = direction
+        s.radiance = emitted(rec, tex, ab)
+        s.pdf = d2 / (rec.area * cos_l)
+        s.distance = d
+        s.delta = 0
+        s.light = -1
+        return s
+
+    @wp.func
+    def sample(rec: LightRecord, tex: TextureData, p: wp.vec3, u: wp.vec2) -> LightSample:
+        ab = wp.vec2(2.0 * u[0] - 1.0, 2.0 * u[1] - 1.0)
+        if rec.kind != KIND_RECT:
+            ab = sample_concentric_disk(u)
+        return towards(rec, tex, p, rec.center + rec.axis_u * ab[0] + rec.axis_v * ab[1], ab)
+
+    @wp.func
+    def evaluate(rec: LightRecord, tex: TextureData, ro: wp.vec3, rd: wp.vec3, t: float) -> LightSample:
+        x = ro + rd * t
+        return towards(rec, tex, ro, x, plane_coords(rec, x))
+
+    return sample, evaluate
