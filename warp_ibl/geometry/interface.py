@@ -9,9 +9,16 @@ part of the scene once and returns:
   kernel queries, ``wp.func``s specialized to what the scene holds (``cone`` is the pixel footprint per unit
   distance, which only sphere tracing uses);
 - ``bounds``: the world box (lo, hi) of what it uploaded, for the default camera;
-- ``key``: a hashable value naming the query code (kernels are cached by it, never by ``id()``).
+- ``key``: a hashable value naming the query code (kernels are cached by it, never by ``id()``);
+- ``warnings``: one line per item left out or drawn approximately, naming it.
 
-``geometry.scene_geometry`` runs every kind once and chains their queries into the scene's.
+A kind with nothing to draw returns None, or ``left_out(kind, warnings)`` (``data`` None) when it has warnings
+to report, such as items it left out.
+
+Float32 limits: every kind leaves out, with a warning, an item whose world bounds are not finite or reach past
+``MAX_EXTENT`` (``beyond_float32``). Beyond it float32 ray tests overflow and hits are lost without a sign:
+Warp's triangle test multiplies three coordinate differences (3.4e38 ~ (7e12)^3; a quad of size 1e13 placed
+1e13 from the origin vanishes), quadrics square them. Scenes scaled up to 1e12 render as at scale 1.
 """
 
 from __future__ import annotations
@@ -36,6 +43,33 @@ class GeometryUpload:
     key: tuple
     keep_alive: list = field(default_factory=list)  # Warp objects (meshes, BVHs) the data's ids point to
     warnings: list[str] = field(default_factory=list)  # what was left out or may render wrongly, one line each
+
+    @property
+    def drawn(self) -> bool:
+        """False for ``left_out``'s uploads, which carry only warnings."""
+        return self.data is not None
+
+
+#: Largest world coordinate (bounds included) a geometry item may reach; see the module docstring.
+MAX_EXTENT = 1.0e12
+
+
+def left_out(kind: str, warnings: list[str]) -> GeometryUpload | None:
+    """The upload of a kind that draws nothing: None, or one carrying the warnings that say what was left out."""
+    if not warnings:
+        return None
+    return GeometryUpload(kind, None, None, None, empty_bounds(), (), warnings=list(warnings))
+
+
+def beyond_float32(lo, hi) -> str | None:
+    """Why a world box (lo, hi) cannot be traced in float32, or None when it can (see ``MAX_EXTENT``)."""
+    corners = np.concatenate([np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64)])
+    if not np.all(np.isfinite(corners)):
+        return "its bounds are not finite"
+    reach = float(np.max(np.abs(corners)))
+    if reach > MAX_EXTENT:
+        return f"its bounds reach {reach:.3g}, beyond the float32 limit of {MAX_EXTENT:g}"
+    return None
 
 
 class GeometryKind(Protocol):

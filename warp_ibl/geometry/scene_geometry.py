@@ -11,7 +11,7 @@ in ``_KINDS``.
 from __future__ import annotations
 
 import functools
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import warp as wp
@@ -63,17 +63,14 @@ class SceneGeometry:
     """All of a scene's geometry on one device."""
 
     data: GeometryData
-    uploads: tuple[GeometryUpload, ...]
+    uploads: tuple[GeometryUpload, ...]  # the kinds that draw something
     bounds: tuple[np.ndarray, np.ndarray]  # world (lo, hi); lo = +inf when nothing is drawn
+    warnings: list[str] = field(default_factory=list)  # every kind's, drawn or not
 
     @property
     def key(self) -> tuple:
         """What the scene's query code depends on (the kernel cache key's geometry part)."""
         return tuple((u.kind, u.key) for u in self.uploads)
-
-    @property
-    def warnings(self) -> list[str]:
-        return [w for u in self.uploads for w in u.warnings]
 
     def upload_of(self, kind: str) -> GeometryUpload | None:
         return next((u for u in self.uploads if u.kind == kind), None)
@@ -82,13 +79,16 @@ class SceneGeometry:
 def upload_geometry(scene: Scene, device) -> SceneGeometry:
     """Every geometry kind of ``scene`` uploaded once (main thread)."""
     data = GeometryData()
-    uploads = []
+    uploads, warnings = [], []
     for name, upload, placeholder, _ in _KINDS:
         up = upload(scene, device)
-        setattr(data, name, up.data if up is not None else placeholder())
-        if up is not None:
+        drawn = up is not None and up.drawn
+        setattr(data, name, up.data if drawn else placeholder())
+        if drawn:
             uploads.append(up)
-    return SceneGeometry(data, tuple(uploads), union_bounds(u.bounds for u in uploads))
+        if up is not None:
+            warnings.extend(up.warnings)
+    return SceneGeometry(data, tuple(uploads), union_bounds(u.bounds for u in uploads), warnings)
 
 
 def _slot_queries(slot, intersect, occluded):
