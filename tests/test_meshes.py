@@ -20,15 +20,15 @@ T_INF = 1.0e20
 
 
 @functools.cache
-def _kernel(has_world: bool, has_inst: bool):
-    """One trace kernel per specialization (at most four compiles for the whole file)."""
+def _kernel(flags: tuple[bool, bool, bool]):
+    """One trace kernel per specialization (``MeshGeometry.flags``; a handful of compiles for the file)."""
     from warp_ibl.geometry.meshes import make_mesh_funcs
 
-    return query_kernel(MeshesData, *make_mesh_funcs(has_world, has_inst))
+    return query_kernel(MeshesData, *make_mesh_funcs(*flags))
 
 
 def trace(geo, ro, rd, t_max=T_INF):
-    res = run_queries(_kernel(geo.has_world_mesh, geo.has_instances), geo.data, ro, rd, t_max)
+    res = run_queries(_kernel(geo.flags), geo.data, ro, rd, t_max)
     for key in ("t", "n", "g", "uv"):
         assert np.all(np.isfinite(res[key])), f"non-finite {key}"
     hit = res["t"] < T_INF
@@ -436,3 +436,49 @@ def test_secondary_rays_do_not_self_intersect():
                 back = trace(geo, p[steep] - g[steep] * (1e-4 * scale[steep])[:, None], -d[steep])
                 assert np.all(back["t"] < T_INF)
                 assert np.all(np.sum(back["g"] * -d[steep], axis=1) > 0), "self-hit on entry"
+
+
+@pytest.mark.parametrize("scale, shift, big", [(1.0e4, 0.0, True), (1.0e7, 0.0, True), (1.0e5, 3.0e5, False)])
+def test_rays_leaving_huge_triangles_never_hit_them(scale, shift, big):
+    """A tilted two-triangle quad of half size ``scale`` (a floor under a unit scene): rays leaving it from
+    offset_origin's offsets must escape, rays arriving must hit where float64 says, in both the baked and the
+    instanced build. Around the origin it is baked and traced in float64: Warp's float32 test alone let 30%
+    (1e4) to 48% (1e7) of the leaving rays near the origin hit the quad again. Moved 3e5 away, the offsets
+    grow enough for the float32 test (``big`` False): that choice must be safe too."""
+    from warp_ibl.geometry.hit import OFFSET_ABS, OFFSET_REL
+
+    rng = np.random.default_rng(12)
+    m = np.eye(4)
+    m[:3, :3] = Rotation.from_euler("xz", [14.0, -9.0], degrees=True).as_matrix() * scale
+    m[:3, 3] = (shift, 0.0, 0.0)
+    quad = flat_mesh("floor", [[-1, 0, -1], [1, 0, -1], [1, 0, 1], [-1, 0, 1]], [[0, 2, 1], [0, 3, 2]])
+    scene = Scene(meshes=[quad], instances=[MeshInstance(0, m)])
+    for threshold in (1, 2):
+        geo = build_meshes(scene, "cpu", instance_threshold=threshold)
+        assert geo.has_big_triangles == big and geo.has_instances == (threshold == 1 and not big)
+        # points on the stored (float32) triangles, half of them within 10 units of the quad's centre
+        v = (quad.points.astype(np.float64) @ m[:3, :3].T + m[:3, 3]).astype(np.float32).astype(np.float64)
+        n = 4000
+        w = rng.dirichlet(np.ones(3), n)
+        corners = np.array([v[[0, 2, 1]], v[[0, 3, 2]]])[rng.integers(0, 2, n)]
+        p = np.einsum("nk,nkj->nj", w, corners)
+        near = rng.random(n) < 0.5
+        p[near] = m[:3, 3] + (p[near] - m[:3, 3]) * (10.0 / scale)
+        p = p.astype(np.float32)
+        g = (m[:3, :3] @ [0.0, 1.0, 0.0]) / scale
+        d = rng.normal(size=(n, 3))
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        up = np.where(np.sum(d * g, axis=1, keepdims=True) > 0, d, -d)
+        eps = (OFFSET_ABS + OFFSET_REL * np.abs(p).max(axis=1))[:, None]
+        out = trace(geo, (p + g * eps).astype(np.float32), up.astype(np.float32))
+        assert not np.any(out["t"] < T_INF), f"{np.mean(out['t'] < T_INF):.1%} of the leaving rays hit the quad"
+        below = trace(geo, (p - g * eps).astype(np.float32), (-up).astype(np.float32))
+        assert not np.any(below["t"] < T_INF), "rays leaving the underside hit the quad"
+        # arriving: from 3 units above, towards the sampled points; t within float32 rounding of the truth
+        ro = (p + 3.0 * g).astype(np.float32)
+        rd = (p - ro) / np.linalg.norm(p - ro, axis=1, keepdims=True)
+        got = trace(geo, ro, rd.astype(np.float32))
+        t_ref = np.sum((v[0] - ro) * g, axis=1) / np.sum(rd.astype(np.float32) * g, axis=1)
+        assert np.all(got["t"] < T_INF)
+        assert np.max(np.abs(got["t"] - t_ref)) < 1e-5 * (1.0 + np.abs(ro).max())
+        np.testing.assert_allclose(got["g"], np.broadcast_to(g, got["g"].shape), atol=1e-6)

@@ -5,6 +5,11 @@ import warp as wp
 # A miss is reported as t = T_MISS (any t >= the query's t_max counts as a miss).
 T_MISS = wp.constant(1.0e30)
 
+# offset_origin's offset: OFFSET_ABS + OFFSET_REL * max|p_i|. Geometry kinds use the same numbers to decide
+# where float32 ray tests are exact enough to trust with an origin this far off the surface.
+OFFSET_ABS = 1.0e-4
+OFFSET_REL = 2.0e-6
+
 
 @wp.struct
 class Hit:
@@ -39,10 +44,12 @@ def offset_origin(p: wp.vec3, geo_normal: wp.vec3, direction: wp.vec3) -> wp.vec
     Warp's mesh queries have no t_min, so a secondary ray must start clear of the surface. The offset
     is 1e-4 near the origin and grows with the point's magnitude (float32 spacing grows with it, ~6e-8
     |p|): 2e-6 |p| is ~30 float32 steps, so geometry far from the origin neither self-intersects nor
-    loses thin parts (at 1e4 units the offset is 0.02).
+    loses thin parts (at 1e4 units the offset is 0.02). Surfaces whose own float32 ray test is not that
+    exact (triangles much larger than the offset over float32's epsilon) are traced in float64 instead
+    (``geometry.meshes``), so this one rule holds for every kind.
     """
     scale = wp.max(wp.max(wp.abs(p[0]), wp.abs(p[1])), wp.abs(p[2]))
-    eps = 1.0e-4 + 2.0e-6 * scale
+    eps = OFFSET_ABS + OFFSET_REL * scale
     if wp.dot(direction, geo_normal) < 0.0:
         eps = -eps
     return p + geo_normal * eps

@@ -16,6 +16,16 @@ hit ever carries a NaN normal; a zero-length interpolated shading normal falls b
 A mirroring transform (det < 0) is baked with reversed winding, so the baked geometric normal is the
 inverse-transposed object normal, exactly as on the instanced path.
 
+Large triangles: Warp's float32 test of a ray starting on a triangle errs by ~EPS32 times the triangle's size,
+so from a quad of size 1e4 near the origin (a floor under a unit scene) about a third of the rays leaving it
+hit it again (``offset_origin`` moves them 1e-4 off): 20% darker, black pixels at 1e7. Baked triangles for
+which that error can exceed the offset (``_needs_float64``) are kept out of the ``wp.Mesh`` and traced in
+float64 (``big_triangle_hit``: exact side of the origin, t to float64 precision) through a BVH of their own;
+instanced placements that may have such triangles are baked. Scenes without them compile none of this code.
+
+Placements that float32 cannot trace (a non-finite transform, bounds past ``interface.MAX_EXTENT``) and
+triangles with non-finite points are left out with a warning naming the mesh (``MeshGeometry.warnings``).
+
 ``wp.Mesh`` / ``wp.Bvh`` must be built on the main thread (Warp), launches may come from worker threads.
 Warp's queries have no t_min (any t >= 0 counts): callers offset secondary origins (``offset_origin``).
 """
@@ -28,10 +38,18 @@ from dataclasses import dataclass, field
 import numpy as np
 import warp as wp
 
-from warp_ibl.geometry.hit import Hit, miss
+from warp_ibl.geometry.hit import OFFSET_ABS, OFFSET_REL, Hit, miss
 from warp_ibl.scene.description import Scene, TriangleMesh
 
-from .interface import GeometryUpload
+from .interface import GeometryUpload, beyond_float32, left_out
+
+# float32's unit roundoff.
+EPS32 = 2.0**-24
+# Warp's watertight float32 ray/triangle test, from an origin on (or just off) a triangle of longest edge D,
+# misjudges the side of the origin when the offset is below ~0.2 EPS32 D (measured on quads at the origin:
+# offset_origin's 1e-4 first fails at D ~ 8e3). Triangles where WARP_TEST_ERROR EPS32 D exceeds the offset
+# (a margin of 10) are traced in float64: at the origin, those with D > ~800.
+WARP_TEST_ERROR = 2.0
 
 
 @wp.struct
@@ -48,6 +66,13 @@ class MeshesData:
     world_normal: wp.array(dtype=wp.vec3)  # (3T,) unit or zero (zero -> geometric normal)
     world_uv: wp.array(dtype=wp.vec2)  # (3T,)
     world_material: wp.array(dtype=wp.int32)  # (T,)
+
+    # Baked triangles too large for Warp's float32 test (faces big_first.. of the world arrays), in float64:
+    # 4 rows each (a corner, the two edges from it, their cross product), and a BVH over their boxes. (One
+    # array: the kernels copy this struct, and every field costs in scenes without meshes too.)
+    big_bvh: wp.uint64
+    big_first: int
+    big_tri: wp.array(dtype=wp.vec3d)
 
     inst_bvh: wp.uint64
     inst_mesh: wp.array(dtype=wp.uint64)  # (I,) object-space wp.Mesh id
@@ -71,10 +96,22 @@ class MeshGeometry:
     bounds: tuple[np.ndarray, np.ndarray]  # world (lo, hi), float64; lo = +inf, hi = -inf when empty
     has_world_mesh: bool
     has_instances: bool
-    num_world_triangles: int = 0
+    has_big_triangles: bool = False
+    num_world_triangles: int = 0  # in the baked wp.Mesh
+    num_big_triangles: int = 0  # baked, traced in float64
     num_instances: int = 0
     # Warp objects the ids in ``data`` point to: they must outlive every launch.
     keep_alive: list = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)  # placements and triangles left out, one line each
+
+    @property
+    def flags(self) -> tuple[bool, bool, bool]:
+        """``make_mesh_funcs``' specialization: (has_world_mesh, has_instances, has_big_triangles)."""
+        return self.has_world_mesh, self.has_instances, self.has_big_triangles
+
+    @property
+    def drawn(self) -> bool:
+        return any(self.flags)
 
 
 # ----------------------------------------------------------------------------------------------- host side
@@ -91,8 +128,8 @@ def _unit_rows(v: np.ndarray) -> np.ndarray:
 def _clean(mesh: TriangleMesh) -> dict:
     """Validated float64 copies of the mesh's arrays plus object-space winding normals ("gn").
 
-    Triangles with non-finite vertices are dropped, then vertices no triangle uses (so that the points
-    give the bounds).
+    Triangles with non-finite vertices are dropped ("dropped" counts them), then vertices no triangle uses
+    (so that the points give the bounds).
     """
     pts = np.asarray(mesh.points, dtype=np.float64).reshape(-1, 3)
     tri = np.asarray(mesh.triangles, dtype=np.int64).reshape(-1, 3)
@@ -122,7 +159,18 @@ def _clean(mesh: TriangleMesh) -> dict:
     remap = np.full(len(pts), -1, dtype=np.int64)
     remap[used] = np.arange(len(used))
     pts, tri = pts[used], remap[tri]
-    return {"points": pts, "tri": tri, "cn": cn, "uv": uv[ck], "mat": mat[keep], "gn": _geo_normals(pts, tri, cn)}
+    p = pts[tri]
+    size = float(np.linalg.norm(p - p[:, [1, 2, 0]], axis=2).max()) if len(tri) else 0.0
+    return {
+        "points": pts,
+        "tri": tri,
+        "cn": cn,
+        "uv": uv[ck],
+        "mat": mat[keep],
+        "gn": _geo_normals(pts, tri, cn),
+        "dropped": int(n_tri - len(tri)),
+        "size": size,  # longest edge
+    }
 
 
 def _geo_normals(pts: np.ndarray, tri: np.ndarray, cn: np.ndarray) -> np.ndarray:
@@ -156,16 +204,51 @@ def _box_corners(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
 
 
 def _pad(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Grow a box a little so float32 rounding of the stored bounds never clips a triangle."""
-    scale = np.maximum(np.abs(lo), np.abs(hi)).max() + (hi - lo).max()
-    eps = 1.0e-6 * scale + 1.0e-30
+    """Grow boxes (3,) or (N, 3) a little so float32 rounding of the stored bounds never clips a triangle."""
+    scale = np.maximum(np.abs(lo), np.abs(hi)).max(axis=-1) + (hi - lo).max(axis=-1)
+    eps = (1.0e-6 * scale + 1.0e-30)[..., None]
     return lo - eps, hi + eps
 
 
-def _vec_array(a: np.ndarray, dtype, device, width: int):
-    a = np.ascontiguousarray(np.asarray(a, dtype=np.float32).reshape(-1, width))
+def _offset_near(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """The smallest ``offset_origin`` offset anywhere in boxes (N, 3): it grows with max|p_i|, whose lower
+    bound over a box is its largest per-axis distance from 0."""
+    gap = np.where(lo > 0.0, lo, np.where(hi < 0.0, -hi, 0.0)).max(axis=-1)
+    return OFFSET_ABS + OFFSET_REL * gap
+
+
+def _needs_float64(size: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Whether Warp's float32 test can misjudge the side of an offset origin on triangles of this longest edge
+    inside these boxes: its error is ~ WARP_TEST_ERROR * EPS32 * size, compared with the offset there."""
+    return WARP_TEST_ERROR * EPS32 * np.asarray(size) > _offset_near(lo, hi)
+
+
+class _LeftOut:
+    """Placements left out, one warning per (mesh, reason) however many placements share it."""
+
+    def __init__(self, scene: Scene):
+        self.scene = scene
+        self.items: dict[tuple[int, str], list[str]] = {}
+
+    def add(self, mesh: int, name: str, reason: str) -> None:
+        self.items.setdefault((mesh, reason), []).append(name)
+
+    def warnings(self) -> list[str]:
+        out = []
+        for (mesh, reason), names in self.items.items():
+            what = f"mesh {self.scene.meshes[mesh].name!r}"
+            if len(names) == 1:
+                where = f"{what} placed as {names[0]!r}" if names[0] else what
+            else:
+                where = f"{len(names)} placements of {what} (the first {names[0]!r})"
+            out.append(f"{where}: {reason}; left out")
+        return out
+
+
+def _vec_array(a: np.ndarray, dtype, device, width: int, np_dtype=np.float32):
+    a = np.ascontiguousarray(np.asarray(a, dtype=np_dtype).reshape(-1, width))
     if len(a) == 0:  # never read (the flags compile the code out), but struct fields must be arrays
-        a = np.zeros((1, width), dtype=np.float32)
+        a = np.zeros((1, width), dtype=np_dtype)
     return wp.array(a, dtype=dtype, device=device)
 
 
@@ -176,23 +259,52 @@ def _int_array(a, device, dtype=wp.int32, np_dtype=np.int32):
     return wp.array(a, dtype=dtype, device=device)
 
 
+def _placements(scene: Scene, cleaned: list[dict], left: _LeftOut) -> dict[int, list]:
+    """{mesh: [(world_from_object, material, name), ...]} of the placements that can be drawn; the others
+    (non-finite transform or points, bounds past float32's limit) go to ``left``."""
+    placements: dict[int, list] = {}
+    for inst in scene.instances:
+        if not 0 <= inst.mesh < len(scene.meshes):
+            raise ValueError(f"instance {inst.name!r}: mesh index {inst.mesh} out of range")
+        c = cleaned[inst.mesh]
+        if len(c["tri"]) == 0:
+            continue
+        m = np.asarray(inst.world_from_object, dtype=np.float64).reshape(4, 4)
+        if not np.all(np.isfinite(m)):
+            left.add(inst.mesh, inst.name, "its transform is not finite")
+            continue
+        if abs(np.linalg.det(m[:3, :3])) <= 1.0e-300:
+            continue  # a zero scale flattens the placement: nothing to hit
+        with np.errstate(over="ignore", invalid="ignore"):
+            w = _transform_points(m, c["obj_box"])
+        why = beyond_float32(w.min(axis=0), w.max(axis=0))
+        if why:
+            left.add(inst.mesh, inst.name, why)
+            continue
+        placements.setdefault(inst.mesh, []).append((m, int(inst.material), inst.name))
+    return placements
+
+
 def build_meshes(scene: Scene, device=None, instance_threshold: int = 2) -> MeshGeometry:
     """Upload ``scene.meshes`` as placed by ``scene.instances``; call on the main thread.
 
     A mesh with ``instance_threshold`` or more placements goes to the instanced level, the rest are baked
     into one world-space mesh (``instance_threshold=1`` instances everything, a huge value bakes everything).
-    Meshes without triangles or without placements contribute nothing.
+    A placement whose triangles may be too large for float32 tests is baked, and those triangles are traced
+    in float64 (``_needs_float64``). Meshes without triangles or without placements contribute nothing;
+    placements that float32 cannot trace are left out with a warning (``MeshGeometry.warnings``).
     """
     device = wp.get_device(device)
     cleaned = [_clean(m) for m in scene.meshes]
-    placements: dict[int, list] = {}
-    for inst in scene.instances:
-        if not 0 <= inst.mesh < len(scene.meshes):
-            raise ValueError(f"instance {inst.name!r}: mesh index {inst.mesh} out of range")
-        m = np.asarray(inst.world_from_object, dtype=np.float64).reshape(4, 4)
-        if not np.all(np.isfinite(m)):
-            continue
-        placements.setdefault(inst.mesh, []).append((m, int(inst.material)))
+    for c in cleaned:
+        c["obj_box"] = _box_corners(c["points"].min(axis=0), c["points"].max(axis=0)) if len(c["tri"]) else None
+    left = _LeftOut(scene)
+    placements = _placements(scene, cleaned, left)
+    warnings = [
+        f"mesh {scene.meshes[mi].name!r}: {cleaned[mi]['dropped']} triangles with non-finite points left out"
+        for mi in sorted(placements)
+        if cleaned[mi]["dropped"]
+    ]
 
     lo = np.full(3, np.inf)
     hi = np.full(3, -np.inf)
@@ -208,90 +320,113 @@ def build_meshes(scene: Scene, device=None, instance_threshold: int = 2) -> Mesh
 
     for mi, places in placements.items():
         c = cleaned[mi]
-        if len(c["tri"]) == 0:
-            continue
+        bake = places
         if len(places) >= instance_threshold:
-            if mi not in obj_ids:
-                pts, tri = c["points"], c["tri"]
-                wm = wp.Mesh(
-                    points=wp.array(pts.astype(np.float32), dtype=wp.vec3, device=device),
-                    indices=wp.array(tri.astype(np.int32).reshape(-1), dtype=wp.int32, device=device),
-                )
-                keep_alive.append(wm)
-                obj_ids[mi] = wm.id
-                obj_offset[mi] = tri_base
-                tri_base += len(tri)
-                obj_gn.append(c["gn"])
-                obj_cn.append(c["cn"])
-                obj_uv.append(c["uv"])
-                obj_mat.append(c["mat"])
-                blo, bhi = pts.min(axis=0), pts.max(axis=0)
-                c["obj_box"] = _box_corners(blo, bhi)
-            for m, mat in places:
-                a = m[:3, :3]
-                if abs(np.linalg.det(a)) <= 1.0e-300:
-                    continue  # a zero scale flattens the instance: nothing to hit
-                inv = np.linalg.inv(m)
+            boxes = [_transform_points(m, c["obj_box"]) for m, _, _ in places]
+            b_lo, b_hi = _pad(np.array([b.min(axis=0) for b in boxes]), np.array([b.max(axis=0) for b in boxes]))
+            # a placement's longest world edge is at most its largest stretch times the longest object edge
+            stretch = np.array([np.linalg.norm(m[:3, :3], 2) for m, _, _ in places])
+            big = _needs_float64(stretch * c["size"], b_lo, b_hi)
+            bake = [p for p, b in zip(places, big, strict=True) if b]
+            for (m, mat, _), blo, bhi, b in zip(places, b_lo, b_hi, big, strict=True):
+                if b:
+                    continue
+                if mi not in obj_ids:
+                    pts, tri = c["points"], c["tri"]
+                    wm = wp.Mesh(
+                        points=wp.array(pts.astype(np.float32), dtype=wp.vec3, device=device),
+                        indices=wp.array(tri.astype(np.int32).reshape(-1), dtype=wp.int32, device=device),
+                    )
+                    keep_alive.append(wm)
+                    obj_ids[mi] = wm.id
+                    obj_offset[mi] = tri_base
+                    tri_base += len(tri)
+                    obj_gn.append(c["gn"])
+                    obj_cn.append(c["cn"])
+                    obj_uv.append(c["uv"])
+                    obj_mat.append(c["mat"])
                 i_mesh.append(obj_ids[mi])
-                i_lfw.append(inv)
-                i_ntw.append(_normal_matrix(a))
+                i_lfw.append(np.linalg.inv(m))
+                i_ntw.append(_normal_matrix(m[:3, :3]))
                 i_mat.append(mat)
                 i_off.append(obj_offset[mi])
-                w = _transform_points(m, c["obj_box"])
-                blo, bhi = _pad(w.min(axis=0), w.max(axis=0))
                 i_lo.append(blo)
                 i_hi.append(bhi)
                 lo = np.minimum(lo, blo)
                 hi = np.maximum(hi, bhi)
-        else:
-            for m, mat in places:
-                a = m[:3, :3]
-                if abs(np.linalg.det(a)) <= 1.0e-300:
-                    continue  # flattened, as on the instanced path
-                tri = c["tri"]
-                cn = c["cn"].reshape(-1, 3, 3)
-                uv = c["uv"].reshape(-1, 3, 2)
-                ntw = _normal_matrix(a)
-                if np.linalg.det(a) < 0.0:
-                    # mirrored: reverse the winding so its normal agrees with the inverse-transposed one
-                    tri = tri[:, [0, 2, 1]]
-                    cn = cn[:, [0, 2, 1]]
-                    uv = uv[:, [0, 2, 1]]
-                pts = _transform_points(m, c["points"])
-                # not renormalized: blending these equals blending in object space, as the instanced path does
-                cn = cn.reshape(-1, 3) @ ntw.T
-                w_pts.append(pts)
-                w_tri.append(tri + base)
-                # an affine map turns the winding normal n into det(A) A^-T n; the winding flip above
-                # cancels the sign of det(A)
-                w_gn.append(_unit_rows(c["gn"] @ ntw.T))
-                w_cn.append(cn)
-                w_uv.append(uv.reshape(-1, 2))
-                w_mat.append(np.where(c["mat"] >= 0, c["mat"], mat))
-                base += len(pts)
-                lo = np.minimum(lo, pts.min(axis=0))
-                hi = np.maximum(hi, pts.max(axis=0))
+        for m, mat, _ in bake:
+            a = m[:3, :3]
+            tri = c["tri"]
+            cn = c["cn"].reshape(-1, 3, 3)
+            uv = c["uv"].reshape(-1, 3, 2)
+            ntw = _normal_matrix(a)
+            if np.linalg.det(a) < 0.0:
+                # mirrored: reverse the winding so its normal agrees with the inverse-transposed one
+                tri = tri[:, [0, 2, 1]]
+                cn = cn[:, [0, 2, 1]]
+                uv = uv[:, [0, 2, 1]]
+            pts = _transform_points(m, c["points"])
+            # not renormalized: blending these equals blending in object space, as the instanced path does
+            cn = cn.reshape(-1, 3) @ ntw.T
+            w_pts.append(pts)
+            w_tri.append(tri + base)
+            # an affine map turns the winding normal n into det(A) A^-T n; the winding flip above
+            # cancels the sign of det(A)
+            w_gn.append(_unit_rows(c["gn"] @ ntw.T))
+            w_cn.append(cn)
+            w_uv.append(uv.reshape(-1, 2))
+            w_mat.append(np.where(c["mat"] >= 0, c["mat"], mat))
+            base += len(pts)
+            lo = np.minimum(lo, pts.min(axis=0))
+            hi = np.maximum(hi, pts.max(axis=0))
 
     data = MeshesData()
-    has_world = bool(w_tri)
-    n_world_tri = 0
-    if has_world:
-        pts = np.concatenate(w_pts)
-        tri = np.concatenate(w_tri)
-        n_world_tri = len(tri)
-        world = wp.Mesh(
-            points=wp.array(pts.astype(np.float32), dtype=wp.vec3, device=device),
-            indices=wp.array(tri.astype(np.int32).reshape(-1), dtype=wp.int32, device=device),
-        )
-        keep_alive.append(world)
-        data.world_mesh = world.id
-    else:
-        data.world_mesh = wp.uint64(0)
+    data.world_mesh = wp.uint64(0)
     cat = np.concatenate
-    data.world_geo_normal = _vec_array(cat(w_gn) if w_gn else [], wp.vec3, device, 3)
-    data.world_normal = _vec_array(cat(w_cn) if w_cn else [], wp.vec3, device, 3)
-    data.world_uv = _vec_array(cat(w_uv) if w_uv else [], wp.vec2, device, 2)
-    data.world_material = _int_array(cat(w_mat) if w_mat else [], device)
+    n_world_tri = n_big = 0
+    v = np.zeros((0, 3, 3))
+    world_arrays = ([], [], [], [])
+    if w_tri:
+        pts32 = cat(w_pts).astype(np.float32)
+        tri = cat(w_tri)
+        gn, cn, uv, mat = cat(w_gn), cat(w_cn).reshape(-1, 3, 3), cat(w_uv).reshape(-1, 3, 2), cat(w_mat)
+        # The triangles as stored (float32), in float64: what both levels below trace.
+        v = pts32[tri].astype(np.float64)
+        big = _needs_float64(np.linalg.norm(v - v[:, [1, 2, 0]], axis=2).max(axis=1), v.min(axis=1), v.max(axis=1))
+        order = np.concatenate([np.flatnonzero(~big), np.flatnonzero(big)])
+        n_big = int(big.sum())
+        n_world_tri = len(tri) - n_big
+        tri, v, gn, cn, uv, mat = tri[order], v[order], gn[order], cn[order], uv[order], mat[order]
+        world_arrays = (gn, cn.reshape(-1, 3), uv.reshape(-1, 2), mat)
+        if n_world_tri:
+            world = wp.Mesh(
+                points=wp.array(pts32, dtype=wp.vec3, device=device),
+                indices=wp.array(tri[:n_world_tri].astype(np.int32).reshape(-1), dtype=wp.int32, device=device),
+            )
+            keep_alive.append(world)
+            data.world_mesh = world.id
+        v = v[n_world_tri:]
+    data.world_geo_normal = _vec_array(world_arrays[0], wp.vec3, device, 3)
+    data.world_normal = _vec_array(world_arrays[1], wp.vec3, device, 3)
+    data.world_uv = _vec_array(world_arrays[2], wp.vec2, device, 2)
+    data.world_material = _int_array(world_arrays[3], device)
+
+    # --- float64 triangles: faces n_world_tri.. of the world arrays, found through their own BVH
+    data.big_first = n_world_tri
+    if n_big:
+        b_lo, b_hi = _pad(v.min(axis=1), v.max(axis=1))
+        bvh = wp.Bvh(
+            wp.array(b_lo.astype(np.float32), dtype=wp.vec3, device=device),
+            wp.array(b_hi.astype(np.float32), dtype=wp.vec3, device=device),
+        )
+        keep_alive.append(bvh)
+        data.big_bvh = bvh.id
+        e1, e2 = v[:, 1] - v[:, 0], v[:, 2] - v[:, 0]
+        big_rows = np.stack([v[:, 0], e1, e2, np.cross(e1, e2)], axis=1)
+    else:
+        data.big_bvh = wp.uint64(0)
+        big_rows = []
+    data.big_tri = _vec_array(big_rows, wp.vec3d, device, 3, np.float64)
 
     has_inst = bool(i_mesh)
     if has_inst:
@@ -317,7 +452,8 @@ def build_meshes(scene: Scene, device=None, instance_threshold: int = 2) -> Mesh
     data.obj_uv = _vec_array(cat(obj_uv) if obj_uv else [], wp.vec2, device, 2)
     data.obj_material = _int_array(cat(obj_mat) if obj_mat else [], device)
 
-    intersect, occluded = make_mesh_funcs(has_world, has_inst)
+    has_world, has_big = n_world_tri > 0, n_big > 0
+    intersect, occluded = make_mesh_funcs(has_world, has_inst, has_big)
     return MeshGeometry(
         data=data,
         intersect=intersect,
@@ -325,9 +461,12 @@ def build_meshes(scene: Scene, device=None, instance_threshold: int = 2) -> Mesh
         bounds=(lo, hi),
         has_world_mesh=has_world,
         has_instances=has_inst,
+        has_big_triangles=has_big,
         num_world_triangles=n_world_tri,
+        num_big_triangles=n_big,
         num_instances=len(i_mesh),
         keep_alive=keep_alive,
+        warnings=warnings + left.warnings(),
     )
 
 
@@ -336,11 +475,12 @@ def upload_mesh_geometry(scene: Scene, device) -> GeometryUpload | None:
     if not scene.instances:
         return None
     geo = build_meshes(scene, device)
-    if not (geo.has_world_mesh or geo.has_instances):
-        return None
-    intersect, occluded = mesh_queries(geo.has_world_mesh, geo.has_instances)
-    key = (geo.has_world_mesh, geo.has_instances)
-    return GeometryUpload("meshes", geo.data, intersect, occluded, geo.bounds, key, keep_alive=[geo])
+    if not geo.drawn:
+        return left_out("meshes", geo.warnings)
+    intersect, occluded = mesh_queries(*geo.flags)
+    return GeometryUpload(
+        "meshes", geo.data, intersect, occluded, geo.bounds, geo.flags, keep_alive=[geo], warnings=geo.warnings
+    )
 
 
 # ------------------------------------------------------------------------------------------- device side
@@ -393,15 +533,74 @@ def instance_hit(data: MeshesData, inst: int, t: float, face: int, u: float, v: 
     return h
 
 
+@wp.func
+def big_triangle_hit(data: MeshesData, j: int, o: wp.vec3d, d: wp.vec3d) -> wp.vec3d:
+    """The ray o + t d against float64 triangle j: (t, u, v) with Warp's barycentrics (p = u p0 + v p1 +
+    (1 - u - v) p2), t = -1 on a miss.
+
+    Moller-Trumbore for the barycentrics; t is the plane distance s.n / det, exact to float64 rounding, so
+    an origin offset_origin moved off this triangle is always on the side it was moved to.
+    """
+    zero = wp.float64(0.0)
+    one = wp.float64(1.0)
+    none = wp.vec3d(-one, zero, zero)
+    e1 = data.big_tri[4 * j + 1]
+    pv = wp.cross(d, data.big_tri[4 * j + 2])
+    det = wp.dot(e1, pv)
+    if det == zero:
+        return none
+    s = o - data.big_tri[4 * j]
+    b1 = wp.dot(s, pv) / det
+    if b1 < zero or b1 > one:
+        return none
+    b2 = wp.dot(d, wp.cross(s, e1)) / det
+    if b2 < zero or b1 + b2 > one:
+        return none
+    return wp.vec3d(wp.dot(s, data.big_tri[4 * j + 3]) / det, one - b1 - b2, b1)
+
+
+@wp.struct
+class BigHit:
+    """A float64 triangle hit: t, Warp's barycentrics, and its face in the world arrays (-1: none)."""
+
+    t: float
+    u: float
+    v: float
+    face: int
+
+
+@wp.func
+def big_triangles_nearest(data: MeshesData, ro: wp.vec3, rd: wp.vec3, t_max: float, first: bool) -> BigHit:
+    """The nearest float64 triangle hit with 0 < t < t_max (with ``first``, the first one found)."""
+    h = BigHit()
+    h.t = t_max
+    h.face = -1
+    o64 = wp.vec3d(ro)
+    d64 = wp.vec3d(rd)
+    query = wp.bvh_query_ray(data.big_bvh, ro, rd)
+    j = int(0)
+    while wp.bvh_query_next(query, j, h.t):
+        tuv = big_triangle_hit(data, j, o64, d64)
+        t = float(tuv[0])
+        if t > 0.0 and t < h.t:
+            h.t = t
+            h.u = float(tuv[1])
+            h.v = float(tuv[2])
+            h.face = data.big_first + j
+            if first:
+                return h
+    return h
+
+
 @functools.cache
-def make_mesh_funcs(has_world_mesh: bool, has_instances: bool):
+def make_mesh_funcs(has_world_mesh: bool, has_instances: bool, has_big: bool = False):
     """(intersect, occluded) wp.funcs specialized at compile time: absent levels generate no code."""
 
     @wp.func
     def intersect(data: MeshesData, ro: wp.vec3, rd: wp.vec3, t_max: float) -> Hit:
-        """Nearest mesh hit with 0 <= t < t_max, miss() otherwise."""
+        """Nearest mesh hit with 0 <= t < t_max (0 < t for float64 triangles), miss() otherwise."""
         best_t = t_max
-        found = int(0)  # 0 none, 1 world mesh, 2 instance
+        found = int(0)  # 0 none, 1 world arrays (baked mesh or float64 triangles), 2 instance
         face = int(0)
         bu = float(0.0)
         bv = float(0.0)
@@ -414,6 +613,14 @@ def make_mesh_funcs(has_world_mesh: bool, has_instances: bool):
                 face = q.face
                 bu = q.u
                 bv = q.v
+        if wp.static(has_big):
+            b = big_triangles_nearest(data, ro, rd, best_t, False)
+            if b.face >= 0:
+                best_t = b.t
+                found = 1
+                face = b.face
+                bu = b.u
+                bv = b.v
         if wp.static(has_instances):
             query = wp.bvh_query_ray(data.inst_bvh, ro, rd)
             i = int(0)
@@ -428,7 +635,7 @@ def make_mesh_funcs(has_world_mesh: bool, has_instances: bool):
                     bu = qi.u
                     bv = qi.v
                     inst = i
-        if wp.static(has_world_mesh):
+        if wp.static(has_world_mesh or has_big):
             if found == 1:
                 return world_mesh_hit(data, best_t, face, bu, bv)
         if wp.static(has_instances):
@@ -441,6 +648,9 @@ def make_mesh_funcs(has_world_mesh: bool, has_instances: bool):
         """True if any triangle is hit with 0 <= t < t_max (first one found ends the search)."""
         if wp.static(has_world_mesh):
             if wp.mesh_query_ray_anyhit(data.world_mesh, ro, rd, t_max):
+                return True
+        if wp.static(has_big):
+            if big_triangles_nearest(data, ro, rd, t_max, True).face >= 0:
                 return True
         if wp.static(has_instances):
             query = wp.bvh_query_ray(data.inst_bvh, ro, rd)
@@ -457,9 +667,9 @@ def make_mesh_funcs(has_world_mesh: bool, has_instances: bool):
 
 
 @functools.cache
-def mesh_queries(has_world_mesh: bool, has_instances: bool):
+def mesh_queries(has_world_mesh: bool, has_instances: bool, has_big: bool = False):
     """``make_mesh_funcs`` in the geometry interface's signature ``(data, ro, rd, t_max, cone)``."""
-    intersect, occluded = make_mesh_funcs(has_world_mesh, has_instances)
+    intersect, occluded = make_mesh_funcs(has_world_mesh, has_instances, has_big)
 
     @wp.func
     def meshes_intersect(data: MeshesData, ro: wp.vec3, rd: wp.vec3, t_max: float, cone: float) -> Hit:
