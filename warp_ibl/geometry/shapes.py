@@ -17,6 +17,12 @@ Robustness:
 - All shapes but the plane are convex, so the nearest valid root over the surface pieces (side, caps,
   hemispheres) is the exact first crossing, also for rays that start inside (they get the far side).
 
+Input: a size parameter (``SIZE_PARAMS``) that is NaN, infinite or negative raises ``SceneError`` naming the
+shape and the parameter, as the USD loader does for the attribute: such a shape is an error in the scene, not
+something to draw. A shape float32 cannot trace (a non-finite transform, bounds past ``interface.MAX_EXTENT``
+such as a sphere of radius 1e20) is left out with a warning naming it; a singular transform (a zero scale)
+has no area and is left out silently.
+
 Two common cases skip the canonical frame (chosen at upload): a sphere under a similarity transform is
 solved in world space from the ray's closest approach to its centre (ROUND_SPHERE), and a plane whose axes
 map onto world axes is an axis-aligned rectangle (AXIS_RECT, one division).
@@ -36,8 +42,9 @@ import warp as wp
 
 from warp_ibl.geometry.hit import T_MISS, Hit, miss
 from warp_ibl.scene.description import Scene, Shape
+from warp_ibl.scene.errors import SceneError
 
-from .interface import GeometryUpload
+from .interface import GeometryUpload, beyond_float32, left_out
 
 KIND_IDS = {"sphere": 0, "cube": 1, "cylinder": 2, "cone": 3, "capsule": 4, "plane": 5}
 # Solver kinds beyond the USD ones, picked at upload for the common cases, solved in world space without the
@@ -104,17 +111,36 @@ def _canonical_frame(shape: Shape) -> np.ndarray:
     return r
 
 
+# The size parameters each kind reads (USD attribute names).
+SIZE_PARAMS = {
+    "sphere": ("radius",),
+    "cube": ("size",),
+    "cylinder": ("radius", "height"),
+    "cone": ("radius", "height"),
+    "capsule": ("radius", "height"),
+    "plane": ("width", "length"),
+}
+
+
 def _params(shape: Shape) -> tuple[float, float, float, float]:
+    """The kind's numbers as ``ShapesData.params`` stores them; a size that is not a finite non-negative
+    number raises SceneError naming the shape and the parameter (as the USD loader does for the attribute)."""
     k = shape.kind
+    if k not in SIZE_PARAMS:
+        raise ValueError(f"shape {shape.name!r}: unknown kind {k!r}")
+    for name in SIZE_PARAMS[k]:
+        v = float(getattr(shape, name))
+        if not (math.isfinite(v) and v >= 0.0):
+            raise SceneError(
+                f"{k} {name} must be a finite non-negative number, got {v}", prim=shape.name or k, attribute=name
+            )
     if k == "sphere":
-        return (max(float(shape.radius), 0.0), 0.0, 0.0, 0.0)
+        return (float(shape.radius), 0.0, 0.0, 0.0)
     if k == "cube":
-        return (0.5 * abs(float(shape.size)), 0.0, 0.0, 0.0)
+        return (0.5 * float(shape.size), 0.0, 0.0, 0.0)
     if k in ("cylinder", "cone", "capsule"):
-        return (max(float(shape.radius), 0.0), 0.5 * max(float(shape.height), 0.0), 0.0, 0.0)
-    if k == "plane":
-        return (0.5 * abs(float(shape.width)), 0.5 * abs(float(shape.length)), 0.0, 0.0)
-    raise ValueError(f"shape {shape.name!r}: unknown kind {k!r}")
+        return (float(shape.radius), 0.5 * float(shape.height), 0.0, 0.0)
+    return (0.5 * float(shape.width), 0.5 * float(shape.length), 0.0, 0.0)
 
 
 def _canonical_bounds(kind: str, p: tuple[float, float, float, float]) -> tuple[np.ndarray, np.ndarray]:
@@ -151,27 +177,32 @@ def shapes_bounds(shapes: list[Shape]) -> tuple[np.ndarray, np.ndarray]:
 
     Empty input gives lo = +inf, hi = -inf.
     """
-    return _drawn_bounds(_renderable(shapes))
+    return _drawn_bounds(_renderable(shapes)[0])
+
+
+def _shape_box(s: Shape, m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """World AABB of one shape under world_from_canonical ``m``."""
+    prm = _params(s)
+    with np.errstate(over="ignore", invalid="ignore"):
+        if s.kind == "sphere":
+            # tight: the half extent of an affine image of a ball along world axis i is r * |row i of A|
+            half = prm[0] * np.linalg.norm(m[:3, :3], axis=1)
+            return m[:3, 3] - half, m[:3, 3] + half
+        blo, bhi = _canonical_bounds(s.kind, prm)
+        corners = np.array(
+            [[x, y, z, 1.0] for x in (blo[0], bhi[0]) for y in (blo[1], bhi[1]) for z in (blo[2], bhi[2])]
+        )
+        w = (m @ corners.T).T[:, :3]
+        return w.min(axis=0), w.max(axis=0)
 
 
 def _drawn_bounds(drawn: list[tuple[Shape, np.ndarray, int]]) -> tuple[np.ndarray, np.ndarray]:
     lo = np.full(3, np.inf)
     hi = np.full(3, -np.inf)
     for s, m, _ in drawn:
-        prm = _params(s)
-        if s.kind == "sphere":
-            # tight: the half extent of an affine image of a ball along world axis i is r * |row i of A|
-            half = prm[0] * np.linalg.norm(m[:3, :3], axis=1)
-            lo = np.minimum(lo, m[:3, 3] - half)
-            hi = np.maximum(hi, m[:3, 3] + half)
-            continue
-        blo, bhi = _canonical_bounds(s.kind, prm)
-        corners = np.array(
-            [[x, y, z, 1.0] for x in (blo[0], bhi[0]) for y in (blo[1], bhi[1]) for z in (blo[2], bhi[2])]
-        )
-        w = (m @ corners.T).T[:, :3]
-        lo = np.minimum(lo, w.min(axis=0))
-        hi = np.maximum(hi, w.max(axis=0))
+        blo, bhi = _shape_box(s, m)
+        lo = np.minimum(lo, blo)
+        hi = np.maximum(hi, bhi)
     return lo, hi
 
 
@@ -197,40 +228,50 @@ def _solver_kind(shape: Shape, m: np.ndarray) -> int:
     return KIND_IDS[shape.kind]
 
 
-def _renderable(shapes: list[Shape]) -> list[tuple[Shape, np.ndarray, int]]:
-    """(shape, world_from_canonical, solver kind) of the shapes that are drawn (a singular transform has no
-    area), sorted by solver kind (stably) as ``ShapesData`` stores them."""
-    out = []
+def _renderable(shapes: list[Shape]) -> tuple[list[tuple[Shape, np.ndarray, int]], list[str]]:
+    """(shape, world_from_canonical, solver kind) of the shapes that are drawn, sorted by solver kind (stably)
+    as ``ShapesData`` stores them, and a warning for each shape left out because float32 cannot trace it
+    (a non-finite transform, bounds past ``MAX_EXTENT``). A singular transform has no area: left out silently.
+    """
+    out, warnings = [], []
     for s in shapes:
         if s.kind not in KIND_IDS:
             raise ValueError(f"shape {s.name!r}: unknown kind {s.kind!r} (expected one of {sorted(KIND_IDS)})")
         m = _world_from_canonical(s)
-        if _invertible(m):
-            out.append((s, m, _solver_kind(s, m)))
-    return sorted(out, key=lambda smk: smk[2])
+        why = "its transform is not finite" if not np.all(np.isfinite(m)) else None
+        if why is None and _invertible(m):
+            why = beyond_float32(*_shape_box(s, m))
+            if why is None:
+                out.append((s, m, _solver_kind(s, m)))
+        if why:
+            warnings.append(f"shape {s.name or s.kind!r}: {why}; left out")
+    return sorted(out, key=lambda smk: smk[2]), warnings
 
 
 def shape_kinds(shapes: list[Shape]) -> tuple[int, ...]:
     """The solver kinds drawn in this scene, ascending: the specialization key of ``make_shape_funcs``."""
-    return tuple(sorted({k for _, _, k in _renderable(shapes)}))
+    return tuple(sorted({k for _, _, k in _renderable(shapes)[0]}))
 
 
 def upload_shape_geometry(scene: Scene, device) -> GeometryUpload | None:
     """The scene's implicit shapes as a geometry kind (``geometry.interface``): one pass over them gives the
     device data, the bounds and the solver kinds the queries are specialized to; None if none is drawn."""
-    drawn = _renderable(scene.shapes)
+    drawn, warnings = _renderable(scene.shapes)
     if not drawn:
-        return None
+        return left_out("shapes", warnings)
     kinds = tuple(sorted({k for _, _, k in drawn}))
     with_uv = bool(scene.textures)
     intersect, occluded = shape_queries(kinds, with_uv)
-    return GeometryUpload("shapes", _pack(drawn, device), intersect, occluded, _drawn_bounds(drawn), (kinds, with_uv))
+    data = _pack(drawn, device)
+    return GeometryUpload(
+        "shapes", data, intersect, occluded, _drawn_bounds(drawn), (kinds, with_uv), warnings=warnings
+    )
 
 
 def upload_shapes(shapes: list[Shape], device=None) -> ShapesData:
     """Pack shapes into a ShapesData on ``device``, sorted by solver kind. Shapes with singular transforms are
     left out."""
-    return _pack(_renderable(shapes), device)
+    return _pack(_renderable(shapes)[0], device)
 
 
 def _pack(drawn: list[tuple[Shape, np.ndarray, int]], device) -> ShapesData:
