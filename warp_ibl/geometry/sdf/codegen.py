@@ -25,6 +25,7 @@ import numpy as np
 import warp as wp
 
 from ...scene.description import SdfNode, SdfSolid
+from ...scene.errors import SceneError
 from .curves import curve_spans, span_bounds, sphere_chain
 from .operations import op_intersection, op_subtraction, op_union
 from .params import NODE_SIGMA, NODE_XFORM, SOLID_BLOCK, XFORM_SIZE, affine_point, pack_affine
@@ -42,6 +43,24 @@ from .primitives import (
 #: Half-width of the box used for unbounded solids (planes): far beyond any scene, still exact in float32.
 BIG = 1.0e6
 OPERATIONS = ("union", "subtraction", "intersection")
+#: Most spheres a sphere chain may have. The chain is a smooth union folded in order, which no bound can
+#: skip a sphere of exactly (a far sphere still shifts the fold), so every field evaluation visits all of them:
+#: 1e3 spheres trace at ~1/50 of a tube's speed; 1e6 would take hours per frame in launches that cannot be
+#: interrupted. A longer chain is refused (SceneError) in favour of the exact tube.
+MAX_CHAIN_SPHERES = 10_000
+
+# Per primitive kind, the params that are sizes (finite and >= 0) and those that only need to be finite.
+SIZE_PARAMS = {
+    "sphere": ("radius",),
+    "box": ("size", "rounding"),
+    "torus": ("major_radius", "minor_radius"),
+    "cone": ("height", "bottom_radius", "top_radius"),
+    "capsule": ("height", "radius"),
+    "cylinder": ("height", "radius"),
+    "plane": (),
+    "curve": ("radii",),
+}
+FINITE_PARAMS = {"plane": ("normal", "offset"), "curve": ("points", "smoothness")}
 
 
 @wp.struct
@@ -86,7 +105,15 @@ class _Plan:
 
     def __init__(self, curves: list):
         self.params: list[float] = []
-        self.curves = curves  # shared by all solids of a geometry
+        self.curves = curves  # (n, 4) record arrays, shared by all solids of a geometry
+        self.n_curves = sum(len(c) for c in curves)
+
+    def add_curves(self, records: np.ndarray) -> int:
+        """Append (n, 4) curve records; returns the index of the first."""
+        start = self.n_curves
+        self.curves.append(np.asarray(records, dtype=np.float64).reshape(-1, 4))
+        self.n_curves += len(self.curves[-1])
+        return start
 
     def node(self, node: SdfNode, m: np.ndarray | None) -> tuple:
         """Structure of ``node``; ``m`` is parent_from_canonical, or None for the root (its matrix goes to the ray)."""
@@ -115,18 +142,19 @@ class _Plan:
         elif kind == "curve":
             if p.get("mode", "tube") == "spheres":
                 centres, radius, k = sphere_chain(p)
-                start = len(self.curves)
-                self.curves.extend(np.hstack([centres, np.full((len(centres), 1), radius)]).tolist())
+                start = self.add_curves(np.hstack([centres, np.full((len(centres), 1), radius)]))
                 self.params.extend([start, len(centres), k])
                 return ("chain", has_xf, ())
             spans, radii, _ = curve_spans(p)
             centres, reach = span_bounds(spans, radii)
-            start = len(self.curves) // 4 if len(self.curves) % 4 == 0 else None
-            if start is None:  # keep tube records 4-aligned after a sphere chain
-                self.curves.extend([[0.0, 0.0, 0.0, 0.0]] * (4 - len(self.curves) % 4))
-                start = len(self.curves) // 4
-            for s, r, c, b in zip(spans, radii, centres, reach, strict=True):
-                self.curves.extend([[*s[0], r], [*s[1], 0.0], [*s[2], 0.0], [*c, b]])
+            if self.n_curves % 4:  # keep tube records 4-aligned after a sphere chain
+                self.add_curves(np.zeros((4 - self.n_curves % 4, 4)))
+            records = np.zeros((len(spans), 4, 4))
+            records[:, :3, :3] = spans
+            records[:, 0, 3] = radii
+            records[:, 3, :3] = centres
+            records[:, 3, 3] = reach
+            start = self.add_curves(records.reshape(-1, 4)) // 4
             self.params.extend([start, len(spans)])
         elif kind in OPERATIONS:
             if not node.children:
@@ -139,13 +167,83 @@ class _Plan:
         return (kind, has_xf, ())
 
 
+def _node_label(node: SdfNode) -> str:
+    return node.name or f"<unnamed {node.kind}>"
+
+
+def check_node(node: SdfNode) -> None:
+    """Refuse, with a SceneError naming the node and the parameter, numbers the field cannot use: a size that
+    is NaN, infinite or negative, any other non-finite number, a sphere chain longer than MAX_CHAIN_SPHERES."""
+    p = node.params
+    for names, sized in ((SIZE_PARAMS.get(node.kind, ()), True), (FINITE_PARAMS.get(node.kind, ()), False)):
+        for name in names:
+            if name not in p:
+                continue
+            v = np.asarray(p[name], dtype=np.float64)
+            if not np.all(np.isfinite(v)) or (sized and np.any(v < 0.0)):
+                what = "finite non-negative" if sized else "finite"
+                shown = v.tolist() if v.size <= 4 else f"{v.size} values, some not {what}"
+                raise SceneError(
+                    f"{node.kind} {name} must be {what}, got {shown}", prim=_node_label(node), attribute=name
+                )
+    if node.kind == "curve" and p.get("mode", "tube") == "spheres":
+        count = int(p.get("sphere_count", 1))
+        if count > MAX_CHAIN_SPHERES:
+            raise SceneError(
+                f"a sphere chain of {count} spheres is over the limit of {MAX_CHAIN_SPHERES} (each field "
+                'evaluation visits every sphere); mode "tube" traces the exact tube at any length',
+                prim=_node_label(node),
+                attribute="sphereCount",
+            )
+    if not math.isfinite(float(node.smoothness)):
+        raise SceneError(f"smoothness must be finite, got {node.smoothness}", prim=_node_label(node))
+    m = np.asarray(node.parent_from_local, dtype=np.float64)
+    if not np.all(np.isfinite(m)):
+        raise SceneError("transform is not finite", prim=_node_label(node))
+    for child in node.children:
+        check_node(child)
+
+
+# Params that are counts or flags, not lengths.
+_NOT_LENGTHS = ("axis", "degree", "sphere_count", "curve_vertex_counts")
+
+
+def _node_reach(node: SdfNode) -> float:
+    """The largest magnitude of a length in the node's frame: its own numbers and its children's reach."""
+    reach = 0.0
+    for name, value in node.params.items():
+        if name in _NOT_LENGTHS:
+            continue
+        try:
+            v = np.abs(np.asarray(value, dtype=np.float64))
+        except (TypeError, ValueError):
+            continue  # mode, basis, wrap
+        reach = max(reach, float(np.nanmax(v, initial=0.0)))
+    for child in node.children:
+        reach = max(reach, _frame_reach(_node_matrix(child), _node_reach(child)))
+    return reach
+
+
+def _frame_reach(m: np.ndarray, reach: float) -> float:
+    """A bound on |x| in the parent frame for |y| <= reach in the local one, x = m y."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        return float(np.linalg.norm(m[:3, 3]) + np.linalg.norm(m[:3, :3], 2) * reach)
+
+
+def solid_reach(solid: SdfSolid) -> float:
+    """A bound on the world magnitude of the solid's numbers (sizes, points, offsets, after its transforms):
+    what float32 has to hold, and square, while tracing it."""
+    return _frame_reach(root_matrix(solid), _node_reach(solid.root))
+
+
 def root_matrix(solid: SdfSolid) -> np.ndarray:
     """world_from_object of the solid's root (the root's own transform and axis rotation included)."""
     return np.asarray(solid.world_from_object, dtype=np.float64).reshape(4, 4) @ _node_matrix(solid.root)
 
 
 def plan_solid(solid: SdfSolid, curves: list) -> tuple[tuple, list[float]]:
-    """(structure, node params) of one solid; curve records are appended to ``curves``."""
+    """(structure, node params) of one solid; its curve records are appended to ``curves`` as (n, 4) arrays."""
+    check_node(solid.root)
     plan = _Plan(curves)
     structure = plan.node(solid.root, None)
     return structure, plan.params

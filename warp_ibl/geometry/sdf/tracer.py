@@ -27,17 +27,19 @@ import warp as wp
 
 from ...scene.description import Scene, SdfSolid
 from ..hit import Hit, miss
-from ..interface import GeometryUpload
+from ..interface import MAX_EXTENT, GeometryUpload, left_out
 from .codegen import (
     BIG,
     SdfData,
     check_finite,
+    check_node,
     field_funcs,
     min_scale,
     object_box,
     plan_solid,
     root_matrix,
     solid_block,
+    solid_reach,
     structure_key,
 )
 from .params import (
@@ -375,13 +377,18 @@ def _pack(solids: list[SdfSolid]) -> tuple[tuple, list[float], list]:
     return tuple(structures), values, curves
 
 
+def _curve_array(curves: list) -> np.ndarray:
+    """The planner's (n, 4) curve record blocks as one float32 array (one zero record when there are none)."""
+    crv = np.concatenate(curves) if curves else np.zeros((1, 4))
+    return np.ascontiguousarray(crv if len(crv) else np.zeros((1, 4)), dtype=np.float32)
+
+
 def make_sdf_geometry(solids: list[SdfSolid], device=None) -> SdfGeometry:
     """Generate (or reuse, by topology) the tracing code for ``solids`` and upload their numbers."""
     structures, values, curves = _pack(list(solids))
     intersect, occluded, stats, fields, _module = _tracers(structures)
     params = wp.array(np.asarray(values if values else [0.0], dtype=np.float32), dtype=float, device=device)
-    crv = np.asarray(curves if curves else [[0.0, 0.0, 0.0, 0.0]], dtype=np.float32).reshape(-1, 4)
-    curves_arr = wp.array(crv, dtype=wp.vec4, device=device)
+    curves_arr = wp.array(_curve_array(curves), dtype=wp.vec4, device=device)
     data = SdfData()
     data.params = params
     data.curves = curves_arr
@@ -405,11 +412,32 @@ def make_sdf_geometry(solids: list[SdfSolid], device=None) -> SdfGeometry:
 
 
 def upload_sdf_geometry(scene: Scene, device) -> GeometryUpload | None:
-    """The scene's SDF solids as a geometry kind (``geometry.interface``), keyed by their topology."""
+    """The scene's SDF solids as a geometry kind (``geometry.interface``), keyed by their topology.
+
+    Numbers the field cannot use raise SceneError (``codegen.check_node``); a solid whose numbers reach past
+    ``MAX_EXTENT`` (float32 squares them) is left out with a warning naming it.
+    """
     if not scene.sdf_solids:
         return None
-    geo = make_sdf_geometry(scene.sdf_solids, device)
-    return GeometryUpload("sdf", geo.data, geo.intersect, geo.occluded, geo.bounds, (geo.key,), keep_alive=[geo])
+    kept, warnings = [], []
+    for solid in scene.sdf_solids:
+        check_node(solid.root)
+        reach = solid_reach(solid)
+        why = None
+        if not np.isfinite(reach):
+            why = "its transform is not finite"
+        elif reach > MAX_EXTENT:
+            why = f"its sizes and positions reach {reach:.3g}, beyond the float32 limit of {MAX_EXTENT:g}"
+        if why:
+            warnings.append(f"SDF solid {solid.name or solid.root.kind!r}: {why}; left out")
+        else:
+            kept.append(solid)
+    if not kept:
+        return left_out("sdf", warnings)
+    geo = make_sdf_geometry(kept, device)
+    return GeometryUpload(
+        "sdf", geo.data, geo.intersect, geo.occluded, geo.bounds, (geo.key,), keep_alive=[geo], warnings=warnings
+    )
 
 
 def solid_bounds(solid: SdfSolid) -> tuple[np.ndarray, np.ndarray]:
@@ -464,8 +492,7 @@ def evaluate_fields(solids: list[SdfSolid], points: np.ndarray, device=None) -> 
         kernel = _field_kernel(structures)
         data = SdfData()
         data.params = wp.array(np.asarray(values, dtype=np.float32), dtype=float, device=device)
-        crv = np.asarray(curves if curves else [[0.0, 0.0, 0.0, 0.0]], dtype=np.float32).reshape(-1, 4)
-        data.curves = wp.array(crv, dtype=wp.vec4, device=device)
+        data.curves = wp.array(_curve_array(curves), dtype=wp.vec4, device=device)
         inputs = [data, wp.array(pts, dtype=wp.vec3, device=device), out]
         wp.launch(kernel, (len(solids), len(pts)), inputs=inputs, device=device)
     return out.numpy()
