@@ -1,4 +1,7 @@
-"""The default environment (a procedural sky made at run time) and loading environment maps from files."""
+"""The default environment (a procedural sky made at run time) and loading environment maps from files.
+
+No Warp and no pxr at import: the USD loader reads dome textures through ``read_environment_image`` too.
+"""
 
 from __future__ import annotations
 
@@ -9,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from ..scene.description import Environment
-from .latlong import uv_to_direction
+from ..scene.errors import SceneError
 
 # Sun placement: elevation above the horizon and direction in the horizontal plane (world = dome frame).
 SUN_ELEVATION_DEG = 35.0
@@ -21,6 +24,9 @@ ZENITH = (0.30, 0.45, 0.85)
 HORIZON = (0.85, 0.90, 1.00)
 GROUND = (0.28, 0.25, 0.22)
 SUPERSAMPLE = 8  # per-texel sub-samples (per axis) for the sun disc's coverage
+# The widest environment the device tables take: ``lights.envmap`` keeps each row's sampling guide as uint16.
+MAX_ENVIRONMENT_WIDTH = 65536
+_NO_REASON = "the file is truncated or corrupt (the decoder gave no reason)"
 
 
 def sun_direction() -> np.ndarray:
@@ -46,6 +52,8 @@ def _sky(d: np.ndarray) -> np.ndarray:
 
 @functools.cache
 def _default_image(width: int, height: int) -> np.ndarray:
+    from .latlong import uv_to_direction  # imports Warp: only when the sky is made
+
     jj, ii = np.meshgrid(np.arange(width), np.arange(height))
     d = uv_to_direction((jj + 0.5) / width, (ii + 0.5) / height)
     image = _sky(d)
@@ -88,9 +96,46 @@ def make_default_environment(width: int = 512, height: int = 256) -> Environment
     return Environment(image=_default_image(int(width), int(height)), name="default sky")
 
 
-def load_environment(path: str | Path, name: str | None = None) -> Environment:
-    """Read an EXR/HDR lat-long map (USD DomeLight convention) into an Environment (scale 1, no rotation)."""
+def image_problem(exc: SceneError) -> str:
+    """What went wrong in an image-reading ``SceneError``, without its file name, and never empty."""
+    text = str(exc)
+    if exc.file and text.startswith(f"{exc.file}: "):
+        text = text[len(exc.file) + 2 :]
+    text = " ".join(text.split())
+    return f"{text} {_NO_REASON}" if text.endswith(":") else text or _NO_REASON
+
+
+def _image_width(path: str | Path) -> int | None:
+    """The width in the file's header (None when the header cannot be read: ``read_image`` says why)."""
+    import OpenImageIO as oiio
+
+    inp = oiio.ImageInput.open(str(path))
+    if inp is None:
+        oiio.geterror()  # clear it: read_image reports the problem
+        return None
+    try:
+        return int(inp.spec().width)
+    finally:
+        inp.close()
+
+
+def read_environment_image(path: str | Path) -> np.ndarray:
+    """A lat-long image as float32 (H, W, 3); ``SceneError`` naming the file, with a non-empty reason, when it
+    cannot be read or is wider than ``MAX_ENVIRONMENT_WIDTH`` (checked from the header, before decoding)."""
     from ..images import expand_channels, read_image
 
-    img = expand_channels(read_image(path))
-    return Environment(image=img, name=name if name is not None else Path(path).stem)
+    width = _image_width(path) if Path(path).is_file() else None
+    if width is not None and width > MAX_ENVIRONMENT_WIDTH:
+        raise SceneError(
+            f"environment image is {width} texels wide; at most {MAX_ENVIRONMENT_WIDTH} are supported", file=str(path)
+        )
+    try:
+        image = read_image(path)
+    except SceneError as exc:
+        raise SceneError(image_problem(exc), file=str(path)) from exc
+    return expand_channels(image)
+
+
+def load_environment(path: str | Path, name: str | None = None) -> Environment:
+    """Read an EXR/HDR lat-long map (USD DomeLight convention) into an Environment (scale 1, no rotation)."""
+    return Environment(image=read_environment_image(path), name=name if name is not None else Path(path).stem)
