@@ -17,6 +17,9 @@ Node ``params`` (the names the geometry code reads, see ``warp_ibl.geometry.sdf`
   (1, 2 or 3), ``wrap`` ("nonperiodic", "periodic", "pinned"), ``curve_vertex_counts`` (C,),
   ``radii`` (N,) per control point, ``mode`` ("tube" or "spheres"), ``sphere_count``, ``smoothness``.
 
+Values are read at the loader's time code (time samples included). Every ``SceneError`` names the file (the
+layer of the strongest opinion), the prim and the attribute.
+
 A non-uniform scale is kept in ``parent_from_local``; the geometry multiplies the local distance by
 the matrix's smallest singular value, which keeps the field a 1-Lipschitz lower bound of the distance.
 """
@@ -31,8 +34,11 @@ from pxr import Usd, UsdGeom
 from ..scene.description import SdfNode, SdfSolid
 from ..scene.errors import SceneError
 from .schema import OPERATION_TYPES, PRIM_TYPES
+from .values import array, integer, number, shown, token, vector, where
 
 _AXES = {"X": 0, "Y": 1, "Z": 2}
+_SINGULAR = 1e-9  # smallest singular value of a transform's 3x3 below this: singular (a zero scale)
+_DEFAULT_TIME = Usd.TimeCode.Default()
 _OPS = {"WarpIblUnion": "union", "WarpIblSubtraction": "subtraction", "WarpIblIntersection": "intersection"}
 
 # The schema's fallbacks, repeated here so a stage opened before the plugin registered still reads the same.
@@ -64,224 +70,222 @@ def is_sdf_prim(prim: Usd.Prim) -> bool:
     return prim.GetTypeName() in PRIM_TYPES or prim.IsA(UsdGeom.BasisCurves)
 
 
-def read_sdf_solid(prim: Usd.Prim, world_from_prim: np.ndarray, material: int) -> SdfSolid:
-    """Read the CSG tree rooted at ``prim``; ``world_from_prim`` (4x4 column-vector) places it in the world.
+def read_sdf_solid(prim: Usd.Prim, world_from_prim: np.ndarray, material: int, time=_DEFAULT_TIME) -> SdfSolid:
+    """Read the CSG tree rooted at ``prim`` at ``time``; ``world_from_prim`` (4x4 column-vector) places it.
 
     The root's own transform is in ``world_from_prim``, so the root node's ``parent_from_local`` is the
     identity; every operand below carries its local xformOps. Raises ``SceneError`` for bad CSG.
     """
-    root = _read_node(prim, local=np.eye(4))
+    reader = _Reader(time)
+    root = reader.node(prim, local=np.eye(4))
     m = np.asarray(world_from_prim, dtype=np.float64).reshape(4, 4)
-    if not np.all(np.isfinite(m)) or np.linalg.svd(m[:3, :3], compute_uv=False).min() <= 1e-9:
-        raise SceneError("world transform is not finite or singular", prim=str(prim.GetPath()), attribute="xformOp")
+    if not np.all(np.isfinite(m)) or np.linalg.svd(m[:3, :3], compute_uv=False).min() <= _SINGULAR:
+        raise reader.error(prim, "xformOpOrder", "world transform is not finite or singular")
     return SdfSolid(root=root, world_from_object=m.copy(), material=int(material), name=str(prim.GetPath()))
 
 
-# ----------------------------------------------------------------------------------------------- helpers
+def _fallback(prim: Usd.Prim, name: str):
+    """The schema fallback of ``name`` for the prim's type."""
+    fb = _FALLBACKS[name]
+    if isinstance(fb, dict):
+        fb = fb.get(prim.GetTypeName(), fb.get("", None))
+    return fb
 
 
-def _local_matrix(prim: Usd.Prim) -> np.ndarray:
-    """The prim's local xformOps as a column-vector 4x4 (USD's matrices are row-vector: transpose)."""
-    xf = UsdGeom.Xformable(prim)
-    if not xf:
-        return np.eye(4)
-    m = np.array(xf.GetLocalTransformation(Usd.TimeCode.Default()), dtype=np.float64).T
-    if not np.all(np.isfinite(m)):
-        raise SceneError("local transform is not finite", prim=str(prim.GetPath()), attribute="xformOpOrder")
-    if np.linalg.svd(m[:3, :3], compute_uv=False).min() <= 1e-9:
-        raise SceneError("local transform is singular (zero scale?)", prim=str(prim.GetPath()), attribute="xformOp")
-    return m
+class _Reader:
+    """Reads SDF prims at one time code."""
 
+    def __init__(self, time):
+        self.time = time
 
-def _get(prim: Usd.Prim, name: str):
-    """An attribute's value, or the schema fallback (also when the plugin was registered too late)."""
-    attr = prim.GetAttribute(name)
-    value = attr.Get() if attr else None
-    if value is None:
-        fb = _FALLBACKS[name]
-        if isinstance(fb, dict):
-            fb = fb.get(prim.GetTypeName(), fb.get("", None))
-        value = fb
-    return value
+    # ------------------------------------------------------------------------------------------- helpers
+    def error(self, prim: Usd.Prim, attribute: str, message: str) -> SceneError:
+        """A ``SceneError`` naming the file, ``prim`` and ``attribute`` (may be "")."""
+        return SceneError(message, **where(prim, attribute, self.time))
 
+    def local_matrix(self, prim: Usd.Prim) -> np.ndarray:
+        """The prim's local xformOps as a column-vector 4x4 (USD's matrices are row-vector: transpose)."""
+        xf = UsdGeom.Xformable(prim)
+        if not xf:
+            return np.eye(4)
+        m = np.array(xf.GetLocalTransformation(self.time), dtype=np.float64).T
+        if not np.all(np.isfinite(m)):
+            raise self.error(prim, "xformOpOrder", "local transform is not finite")
+        if np.linalg.svd(m[:3, :3], compute_uv=False).min() <= _SINGULAR:
+            raise self.error(prim, "xformOpOrder", "local transform is singular (zero scale?)")
+        return m
 
-def _scalar(prim: Usd.Prim, name: str, *, minimum: float | None = 0.0) -> float:
-    value = _get(prim, name)
-    try:
-        x = float(value)
-    except (TypeError, ValueError) as e:
-        raise SceneError(f"expected a number, got {value!r}", prim=str(prim.GetPath()), attribute=name) from e
-    if not math.isfinite(x):
-        raise SceneError(f"value {x} is not finite", prim=str(prim.GetPath()), attribute=name)
-    if minimum is not None and x < minimum:
-        raise SceneError(f"value {x} must be >= {minimum}", prim=str(prim.GetPath()), attribute=name)
-    return x
+    def get(self, prim: Usd.Prim, name: str):
+        """An attribute's value, or the schema fallback (also when the plugin was registered too late)."""
+        attr = prim.GetAttribute(name)
+        value = attr.Get(self.time) if attr else None
+        return _fallback(prim, name) if value is None else value
 
+    def scalar(self, prim: Usd.Prim, name: str, *, minimum: float | None = 0.0) -> float:
+        x = number(self.get(prim, name), where(prim, name, self.time))
+        if not math.isfinite(x):
+            raise self.error(prim, name, f"value {x} is not finite")
+        if minimum is not None and x < minimum:
+            raise self.error(prim, name, f"value {x} must be >= {minimum}")
+        return x
 
-def _vector(prim: Usd.Prim, name: str, n: int = 3) -> np.ndarray:
-    v = np.array(_get(prim, name), dtype=np.float64).reshape(-1)
-    if v.shape != (n,) or not np.all(np.isfinite(v)):
-        raise SceneError(f"expected {n} finite numbers, got {v.tolist()}", prim=str(prim.GetPath()), attribute=name)
-    return v
+    def integer(self, prim: Usd.Prim, name: str) -> int:
+        return integer(self.get(prim, name), where(prim, name, self.time))
 
+    def vector(self, prim: Usd.Prim, name: str, n: int = 3) -> np.ndarray:
+        v = np.array(vector(self.get(prim, name), where(prim, name, self.time)), dtype=np.float64)
+        if v.shape != (n,) or not np.all(np.isfinite(v)):
+            raise self.error(prim, name, f"expected {n} finite numbers, got {v.tolist()}")
+        return v
 
-def _axis(prim: Usd.Prim) -> int:
-    token = str(_get(prim, "axis"))
-    if token not in _AXES:
-        raise SceneError(f"axis must be X, Y or Z, got {token!r}", prim=str(prim.GetPath()), attribute="axis")
-    return _AXES[token]
+    def token(self, prim: Usd.Prim, name: str, allowed: tuple[str, ...]) -> str:
+        return token(self.get(prim, name), allowed, where(prim, name, self.time))
 
+    def axis(self, prim: Usd.Prim) -> int:
+        return _AXES[self.token(prim, "axis", tuple(_AXES))]
 
-def _primitive_params(prim: Usd.Prim, type_name: str) -> tuple[str, dict]:
-    path = str(prim.GetPath())
-    if type_name == "WarpIblSphere":
-        return "sphere", {"radius": _scalar(prim, "radius")}
-    if type_name == "WarpIblBox":
-        size = _vector(prim, "size")
-        if np.any(size < 0):
-            raise SceneError(f"size {size.tolist()} must be >= 0", prim=path, attribute="size")
-        rounding = _scalar(prim, "rounding")
-        return "box", {"size": tuple(float(x) for x in size), "rounding": min(rounding, 0.5 * float(size.min()))}
-    if type_name == "WarpIblTorus":
-        return "torus", {
-            "major_radius": _scalar(prim, "majorRadius"),
-            "minor_radius": _scalar(prim, "minorRadius"),
-            "axis": _axis(prim),
+    def visible(self, prim: Usd.Prim) -> bool:
+        img = UsdGeom.Imageable(prim)
+        return not img or img.GetVisibilityAttr().Get(self.time) != UsdGeom.Tokens.invisible
+
+    # ------------------------------------------------------------------------------------------- prims
+    def primitive_params(self, prim: Usd.Prim, type_name: str) -> tuple[str, dict]:
+        if type_name == "WarpIblSphere":
+            return "sphere", {"radius": self.scalar(prim, "radius")}
+        if type_name == "WarpIblBox":
+            size = self.vector(prim, "size")
+            if np.any(size < 0):
+                raise self.error(prim, "size", f"size {size.tolist()} must be >= 0")
+            rounding = self.scalar(prim, "rounding")
+            return "box", {"size": tuple(float(x) for x in size), "rounding": min(rounding, 0.5 * float(size.min()))}
+        if type_name == "WarpIblTorus":
+            return "torus", {
+                "major_radius": self.scalar(prim, "majorRadius"),
+                "minor_radius": self.scalar(prim, "minorRadius"),
+                "axis": self.axis(prim),
+            }
+        if type_name == "WarpIblPlane":
+            n = self.vector(prim, "normal")
+            length = float(np.linalg.norm(n))
+            if length < 1e-12:
+                raise self.error(prim, "normal", "normal must be non-zero")
+            normal = tuple(float(x) for x in n / length)
+            return "plane", {"normal": normal, "offset": self.scalar(prim, "offset", minimum=None)}
+        if type_name == "WarpIblCone":
+            height = self.scalar(prim, "height")
+            angle = self.scalar(prim, "angle")
+            if angle >= 90.0:
+                raise self.error(prim, "angle", f"angle {angle} must be < 90 degrees")
+            if angle > 0.0:
+                bottom, top = height * math.tan(math.radians(angle)), 0.0
+            else:
+                bottom, top = self.scalar(prim, "bottomRadius"), self.scalar(prim, "topRadius")
+            return "cone", {"height": height, "bottom_radius": bottom, "top_radius": top, "axis": self.axis(prim)}
+        if type_name in ("WarpIblCapsule", "WarpIblCylinder"):
+            kind = "capsule" if type_name == "WarpIblCapsule" else "cylinder"
+            params = {"height": self.scalar(prim, "height"), "radius": self.scalar(prim, "radius")}
+            return kind, {**params, "axis": self.axis(prim)}
+        if type_name == "WarpIblCurve":
+            return "curve", self.curve_params(prim)
+        raise self.error(prim, "", f"unknown SDF prim type {type_name!r}")
+
+    def curve_params(self, prim: Usd.Prim) -> dict:
+        points = array(self.get(prim, "points"), where(prim, "points", self.time), width=3)
+        degree = self.integer(prim, "degree")
+        if degree not in (2, 3):
+            raise self.error(prim, "degree", f"degree must be 2 or 3, got {degree}")
+        if len(points) < degree + 1 or not np.all(np.isfinite(points)):
+            raise self.error(prim, "points", f"needs at least {degree + 1} finite control points, got {len(points)}")
+        radius = self.scalar(prim, "radius")
+        mode = self.token(prim, "mode", ("tube", "spheres"))
+        count = self.integer(prim, "sphereCount")
+        if count < 1:
+            raise self.error(prim, "sphereCount", f"sphereCount must be >= 1, got {count}")
+        return {
+            "points": points,
+            "basis": "bspline",
+            "degree": degree,
+            "wrap": "nonperiodic",
+            "curve_vertex_counts": np.array([len(points)], dtype=np.int64),
+            "radii": np.full(len(points), radius),
+            "mode": mode,
+            "sphere_count": count,
+            "smoothness": self.scalar(prim, "smoothness"),
         }
-    if type_name == "WarpIblPlane":
-        n = _vector(prim, "normal")
-        length = float(np.linalg.norm(n))
-        if length < 1e-12:
-            raise SceneError("normal must be non-zero", prim=path, attribute="normal")
-        return "plane", {"normal": tuple(float(x) for x in n / length), "offset": _scalar(prim, "offset", minimum=None)}
-    if type_name == "WarpIblCone":
-        height = _scalar(prim, "height")
-        angle = _scalar(prim, "angle")
-        if angle >= 90.0:
-            raise SceneError(f"angle {angle} must be < 90 degrees", prim=path, attribute="angle")
-        if angle > 0.0:
-            bottom, top = height * math.tan(math.radians(angle)), 0.0
-        else:
-            bottom, top = _scalar(prim, "bottomRadius"), _scalar(prim, "topRadius")
-        return "cone", {"height": height, "bottom_radius": bottom, "top_radius": top, "axis": _axis(prim)}
-    if type_name in ("WarpIblCapsule", "WarpIblCylinder"):
-        kind = "capsule" if type_name == "WarpIblCapsule" else "cylinder"
-        return kind, {"height": _scalar(prim, "height"), "radius": _scalar(prim, "radius"), "axis": _axis(prim)}
-    if type_name == "WarpIblCurve":
-        return "curve", _curve_params(prim)
-    raise SceneError(f"unknown SDF prim type {type_name!r}", prim=path)
 
+    def basis_curves_params(self, prim: Usd.Prim) -> dict:
+        """UsdGeom.BasisCurves -> curve params. Widths are diameters; a constant or per-vertex width is kept."""
+        curves = UsdGeom.BasisCurves(prim)
+        points = array(curves.GetPointsAttr().Get(self.time), where(prim, "points", self.time), width=3)
+        counts_at = where(prim, "curveVertexCounts", self.time)
+        counts = array(curves.GetCurveVertexCountsAttr().Get(self.time), counts_at, integers=True)
+        if len(points) == 0 or len(counts) == 0 or counts.sum() != len(points) or np.any(counts < 1):
+            raise self.error(prim, "points", f"curveVertexCounts {counts.tolist()} do not match {len(points)} points")
+        if not np.all(np.isfinite(points)):
+            raise self.error(prim, "points", "points are not finite")
+        ctype = curves.GetTypeAttr().Get(self.time) or "cubic"
+        basis = curves.GetBasisAttr().Get(self.time) or "bezier"
+        wrap = curves.GetWrapAttr().Get(self.time) or "nonperiodic"
+        if ctype not in ("linear", "cubic"):
+            raise self.error(prim, "type", f"unsupported curve type {shown(ctype)}")
+        if ctype == "cubic" and basis not in ("bezier", "bspline", "catmullRom"):
+            raise self.error(prim, "basis", f"unsupported cubic basis {shown(basis)}")
+        if wrap not in ("nonperiodic", "periodic", "pinned"):
+            raise self.error(prim, "wrap", f"unsupported wrap {shown(wrap)}")
+        widths = array(curves.GetWidthsAttr().Get(self.time), where(prim, "widths", self.time))
+        if len(widths) == 0:
+            widths = np.array([1.0])  # UsdGeom's implied width when none is authored
+        if not np.all(np.isfinite(widths)) or np.any(widths < 0):
+            raise self.error(prim, "widths", "widths must be finite and >= 0")
+        if len(widths) == len(points):
+            radii = 0.5 * widths
+        elif len(widths) == len(counts):  # uniform: one per curve
+            radii = 0.5 * np.repeat(widths, counts)
+        else:  # constant, or an interpolation we do not resolve per segment: use the mean width
+            radii = np.full(len(points), 0.5 * float(widths.mean()))
+        return {
+            "points": points,
+            "basis": "linear" if ctype == "linear" else basis,
+            "degree": 1 if ctype == "linear" else 3,
+            "wrap": wrap,
+            "curve_vertex_counts": counts,
+            "radii": radii,
+            "mode": "tube",
+            "sphere_count": 0,
+            "smoothness": 0.0,
+        }
 
-def _curve_params(prim: Usd.Prim) -> dict:
-    path = str(prim.GetPath())
-    points = np.array(_get(prim, "points"), dtype=np.float64).reshape(-1, 3)
-    degree = int(_get(prim, "degree"))
-    if degree not in (2, 3):
-        raise SceneError(f"degree must be 2 or 3, got {degree}", prim=path, attribute="degree")
-    if len(points) < degree + 1 or not np.all(np.isfinite(points)):
-        raise SceneError(
-            f"needs at least {degree + 1} finite control points, got {len(points)}", prim=path, attribute="points"
-        )
-    radius = _scalar(prim, "radius")
-    mode = str(_get(prim, "mode"))
-    if mode not in ("tube", "spheres"):
-        raise SceneError(f"mode must be 'tube' or 'spheres', got {mode!r}", prim=path, attribute="mode")
-    count = int(_get(prim, "sphereCount"))
-    if count < 1:
-        raise SceneError(f"sphereCount must be >= 1, got {count}", prim=path, attribute="sphereCount")
-    return {
-        "points": points,
-        "basis": "bspline",
-        "degree": degree,
-        "wrap": "nonperiodic",
-        "curve_vertex_counts": np.array([len(points)], dtype=np.int64),
-        "radii": np.full(len(points), radius),
-        "mode": mode,
-        "sphere_count": count,
-        "smoothness": _scalar(prim, "smoothness"),
-    }
-
-
-def _basis_curves_params(prim: Usd.Prim) -> dict:
-    """UsdGeom.BasisCurves -> curve params. Widths are diameters; a constant or per-vertex width is kept."""
-    path = str(prim.GetPath())
-    curves = UsdGeom.BasisCurves(prim)
-    points = np.array(curves.GetPointsAttr().Get() or [], dtype=np.float64).reshape(-1, 3)
-    counts = np.array(curves.GetCurveVertexCountsAttr().Get() or [], dtype=np.int64)
-    if len(points) == 0 or len(counts) == 0 or counts.sum() != len(points) or np.any(counts < 1):
-        raise SceneError(
-            f"curveVertexCounts {counts.tolist()} do not match {len(points)} points", prim=path, attribute="points"
-        )
-    if not np.all(np.isfinite(points)):
-        raise SceneError("points are not finite", prim=path, attribute="points")
-    ctype = str(curves.GetTypeAttr().Get() or "cubic")
-    basis = str(curves.GetBasisAttr().Get() or "bezier")
-    wrap = str(curves.GetWrapAttr().Get() or "nonperiodic")
-    if ctype not in ("linear", "cubic"):
-        raise SceneError(f"unsupported curve type {ctype!r}", prim=path, attribute="type")
-    if ctype == "cubic" and basis not in ("bezier", "bspline", "catmullRom"):
-        raise SceneError(f"unsupported cubic basis {basis!r}", prim=path, attribute="basis")
-    if wrap not in ("nonperiodic", "periodic", "pinned"):
-        raise SceneError(f"unsupported wrap {wrap!r}", prim=path, attribute="wrap")
-    widths = np.array(curves.GetWidthsAttr().Get() or [], dtype=np.float64).reshape(-1)
-    if len(widths) == 0:
-        widths = np.array([1.0])  # UsdGeom's implied width when none is authored
-    if not np.all(np.isfinite(widths)) or np.any(widths < 0):
-        raise SceneError("widths must be finite and >= 0", prim=path, attribute="widths")
-    if len(widths) == len(points):
-        radii = 0.5 * widths
-    elif len(widths) == len(counts):  # uniform: one per curve
-        radii = 0.5 * np.repeat(widths, counts)
-    else:  # constant, or an interpolation we do not resolve per segment: use the mean width
-        radii = np.full(len(points), 0.5 * float(widths.mean()))
-    return {
-        "points": points,
-        "basis": "linear" if ctype == "linear" else basis,
-        "degree": 1 if ctype == "linear" else 3,
-        "wrap": wrap,
-        "curve_vertex_counts": counts,
-        "radii": radii,
-        "mode": "tube",
-        "sphere_count": 0,
-        "smoothness": 0.0,
-    }
-
-
-def _is_visible(prim: Usd.Prim) -> bool:
-    img = UsdGeom.Imageable(prim)
-    return not img or img.GetVisibilityAttr().Get() != UsdGeom.Tokens.invisible
-
-
-def _read_node(prim: Usd.Prim, local: np.ndarray) -> SdfNode:
-    path = str(prim.GetPath())
-    type_name = prim.GetTypeName()
-    if prim.IsA(UsdGeom.BasisCurves):
-        return SdfNode(kind="curve", name=path, params=_basis_curves_params(prim), parent_from_local=local)
-    if type_name in OPERATION_TYPES:
-        children = []
-        for child in prim.GetChildren():
-            child_type = child.GetTypeName()
-            if is_sdf_prim(child):
-                if _is_visible(child):
-                    children.append(_read_node(child, _local_matrix(child)))
-            elif child_type.startswith("WarpIbl"):
-                raise SceneError(f"unknown SDF prim type {child_type!r}", prim=str(child.GetPath()))
-            elif child.IsA(UsdGeom.Gprim):
-                raise SceneError(
-                    f"a {child_type} cannot be an operand of {type_name}; use warp_ibl SDF prims or BasisCurves",
-                    prim=str(child.GetPath()),
-                )
-            # Anything else (Scope, Material, typeless def) is not an operand and is ignored.
-        if not children:
-            raise SceneError(f"{type_name} needs at least one visible SDF operand (child prim)", prim=path)
-        return SdfNode(
-            kind=_OPS[type_name],
-            name=path,
-            children=children,
-            parent_from_local=local,
-            smoothness=_scalar(prim, "smoothness"),
-        )
-    if type_name in PRIM_TYPES:
-        kind, params = _primitive_params(prim, type_name)
-        return SdfNode(kind=kind, name=path, params=params, parent_from_local=local)
-    raise SceneError(f"unknown SDF prim type {type_name!r}", prim=path)
+    def node(self, prim: Usd.Prim, local: np.ndarray) -> SdfNode:
+        path = str(prim.GetPath())
+        type_name = prim.GetTypeName()
+        if prim.IsA(UsdGeom.BasisCurves):
+            return SdfNode(kind="curve", name=path, params=self.basis_curves_params(prim), parent_from_local=local)
+        if type_name in OPERATION_TYPES:
+            children = []
+            for child in prim.GetChildren():
+                child_type = child.GetTypeName()
+                if is_sdf_prim(child):
+                    if self.visible(child):
+                        children.append(self.node(child, self.local_matrix(child)))
+                elif child_type.startswith("WarpIbl"):
+                    raise self.error(child, "", f"unknown SDF prim type {child_type!r}")
+                elif child.IsA(UsdGeom.Gprim):
+                    raise self.error(
+                        child,
+                        "",
+                        f"a {child_type} cannot be an operand of {type_name}; use warp_ibl SDF prims or BasisCurves",
+                    )
+                # Anything else (Scope, Material, typeless def) is not an operand and is ignored.
+            if not children:
+                raise self.error(prim, "", f"{type_name} needs at least one visible SDF operand (child prim)")
+            return SdfNode(
+                kind=_OPS[type_name],
+                name=path,
+                children=children,
+                parent_from_local=local,
+                smoothness=self.scalar(prim, "smoothness"),
+            )
+        if type_name in PRIM_TYPES:
+            kind, params = self.primitive_params(prim, type_name)
+            return SdfNode(kind=kind, name=path, params=params, parent_from_local=local)
+        raise self.error(prim, "", f"unknown SDF prim type {type_name!r}")
