@@ -7,24 +7,31 @@ prims and ``BasisCurves`` through ``sdf_prims``; materials through ``materials``
 (references, payloads, variants, instancing) is USD's: we only traverse the composed stage. Anything not
 supported is reported once per kind in ``Scene.warnings`` and skipped or approximated: every kind is a row of
 ``support.FEATURES`` (docs/usd_support.md), and its text comes from ``support.warning``.
+
+Every value is read at one time code: the given ``time``, else the stage's start time code (0 when it is not
+authored; USD holds the first sample before it), so an attribute that is only time-sampled reads as authored.
+Bad input (a composition arc to a missing file, a value of the wrong type, a token outside the schema's) is
+one ``SceneError`` line naming the file, the prim and the attribute.
 """
 
 from __future__ import annotations
 
 import math
+import traceback
 from collections import defaultdict
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
-from pxr import Sdf, Usd, UsdGeom, UsdLux, UsdShade
+from pxr import Pcp, Sdf, Tf, Usd, UsdGeom, UsdLux, UsdShade
 
-from ..images import expand_channels, read_image
+from ..lights.default_env import image_problem, read_environment_image
 from ..scene.description import Camera, Environment, MeshInstance, Scene, Shape, TriangleMesh
 from ..scene.errors import SceneError
-from .materials import MaterialReader, asset_file, attribute_file, prim_file
+from .materials import MaterialReader, asset_file
 from .sdf_prims import is_sdf_prim, read_sdf_solid
 from .support import warning
+from .values import array, attribute_file, finite, number, tf_message, token, usd_errors, vector, where
 
 __all__ = ["load_scene"]
 
@@ -43,35 +50,108 @@ _SHAPE_TYPES = (
     (UsdGeom.Plane, "plane"),
 )
 _MAX_NAMED = 4  # prims named per warning line
+_AXES = ("X", "Y", "Z")
+_USD_CLIPPING_RANGE = (1.0, 1000000.0)  # UsdGeom.Camera's clippingRange fallback
+_SINGULAR = 1e-18  # |det| of a 3x3 below this (relative to its largest entry cubed): a singular transform
+# Composition errors that leave part of the stage out (an arc to a file or prim that is not there, a cycle):
+# refused, since the render would not show what the stage says. Others (inconsistent property types, a
+# missing variant, permissions) are left to USD's own warnings.
+_REFUSED_COMPOSITION = frozenset(
+    (
+        Pcp.ErrorType_InvalidAssetPath,
+        Pcp.ErrorType_InvalidSublayerPath,
+        Pcp.ErrorType_UnresolvedPrimPath,
+        Pcp.ErrorType_InvalidPrimPath,
+        Pcp.ErrorType_ArcCycle,
+        Pcp.ErrorType_SublayerCycle,
+        Pcp.ErrorType_InternalAssetPath,
+        Pcp.ErrorType_VariableExpressionError,
+    )
+)
 
 
 def load_scene(stage_or_path, *, time=None, camera: str | None = None) -> Scene:
     """Read a USD stage (a file path or an open ``Usd.Stage``) into a ``Scene``.
 
-    ``time``: a ``Usd.TimeCode`` or a number (default ``Usd.TimeCode.Default()``). ``camera``: the prim path
-    of the camera to use (default: the first camera in traversal order; none -> ``scene.camera`` is None).
-    A path is opened with all payloads loaded; a given stage is read as it is composed (its load set).
-    Raises ``SceneError`` (naming file, prim and attribute) for bad input.
+    ``time``: a ``Usd.TimeCode`` or a finite number (default: the stage's start time code, 0 when unauthored).
+    ``camera``: the prim path of the camera to use (default: the first camera in traversal order; none ->
+    ``scene.camera`` is None). A path is opened with all payloads loaded; a given stage is read as it is
+    composed (its load set). Raises ``SceneError`` (one line naming file, prim and attribute) for bad input,
+    a stage that does not parse, and composition arcs (references, payloads, sublayers) that do not resolve.
     """
     if isinstance(stage_or_path, Usd.Stage):
         stage = stage_or_path
         source = stage.GetRootLayer().realPath or stage.GetRootLayer().identifier
-    else:
-        path = Path(stage_or_path)
-        source = str(path)
-        if not path.is_file():
-            raise SceneError("USD file not found", file=source)
+        error = _composition_error(stage, source)
+        if error is not None:
+            raise error
+        return _Loader(stage, _time_code(stage, time, source), source).load(camera)
+    source = str(stage_or_path)
+    try:
+        stage = _open(Path(stage_or_path), source)
+        return _Loader(stage, _time_code(stage, time, source), source).load(camera)
+    except SceneError as exc:
+        stage = None
+        raise _forget_stage(exc) from exc.__cause__
+
+
+def _forget_stage(error: SceneError) -> SceneError:
+    """``error`` with the locals of the finished frames of its tracebacks cleared, so that it keeps no stage
+    (and no layer) alive: USD reuses a loaded layer, so a stage held by an error would hide the fixed file from
+    the next ``load_scene`` of the same path."""
+    exc: BaseException | None = error
+    while exc is not None:
+        if exc.__traceback__ is not None:
+            traceback.clear_frames(exc.__traceback__)
+        exc = exc.__cause__ or exc.__context__
+    return error
+
+
+def _open(path: Path, source: str) -> Usd.Stage:
+    """Open a stage with every payload loaded; USD's own diagnostics about what we refuse are silenced."""
+    if not path.is_file():
+        raise SceneError("USD file not found", file=source)
+    with Tf.DiagnosticTrap() as trap:
         try:
             stage = Usd.Stage.Open(str(path), Usd.Stage.LoadAll)
         except Exception as exc:  # pxr raises Tf.ErrorException with the parser's message
-            raise SceneError(f"cannot open USD stage: {exc}", file=source) from exc
+            trap.Clear()
+            raise SceneError(f"cannot open USD stage: {tf_message(exc)}", file=source) from exc
         if stage is None:
+            trap.Clear()
             raise SceneError("cannot open USD stage", file=source)
-    if time is None:
-        time = Usd.TimeCode.Default()
-    elif not isinstance(time, Usd.TimeCode):
-        time = Usd.TimeCode(float(time))
-    return _Loader(stage, time, source).load(camera)
+        error = _composition_error(stage, source)
+        if error is not None:
+            trap.Clear()  # USD's multi-line warnings say the same
+            raise error
+    return stage
+
+
+def _composition_error(stage: Usd.Stage, source: str) -> SceneError | None:
+    """One ``SceneError`` for the stage's refused composition errors (the first, and how many more), or None."""
+    found = [e for e in stage.GetCompositionErrors() if e.errorType in _REFUSED_COMPOSITION]
+    texts = list(dict.fromkeys(" ".join(str(e).split()) for e in found))
+    if not texts:
+        return None
+    more = f" (and {len(texts) - 1} more)" if len(texts) > 1 else ""
+    return SceneError(f"cannot compose the stage: {texts[0]}{more}", file=source)
+
+
+def _time_code(stage: Usd.Stage, time, source: str) -> Usd.TimeCode:
+    """The time code to read at: ``time`` (a finite number or a ``Usd.TimeCode``), else the start time code."""
+    if isinstance(time, Usd.TimeCode):
+        if time.IsDefault():
+            return time
+        value, what = time.GetValue(), "time"
+    elif time is None:
+        value, what = stage.GetStartTimeCode(), "the stage's startTimeCode"
+    elif isinstance(time, bool) or not isinstance(time, int | float | np.integer | np.floating):
+        raise SceneError(f"time must be a number or a Usd.TimeCode, got {time!r}", file=source)
+    else:
+        value, what = float(time), "time"
+    if not math.isfinite(value):
+        raise SceneError(f"{what} must be finite, got {value}", file=source)
+    return Usd.TimeCode(value)
 
 
 class _Warnings:
@@ -99,15 +179,21 @@ def _col(m) -> np.ndarray:
     return np.array(m, dtype=np.float64).reshape(4, 4).T.copy()
 
 
-def _check_finite(array: np.ndarray, attr: Usd.Attribute, time) -> None:
-    if not np.all(np.isfinite(array)):
-        bad = int(np.argwhere(~np.isfinite(array.reshape(len(array), -1)))[0, 0])
+def _check_finite(values: np.ndarray, attr: Usd.Attribute, time) -> None:
+    if not np.all(np.isfinite(values)):
+        bad = int(np.argwhere(~np.isfinite(values.reshape(len(values), -1)))[0, 0])
         raise SceneError(
             f"non-finite value at index {bad}",
             file=attribute_file(attr, time),
             prim=str(attr.GetPrim().GetPath()),
             attribute=attr.GetName(),
         )
+
+
+def _singular(m: np.ndarray) -> bool:
+    """True when the 3x3 part of ``m`` cannot be inverted (a zero scale)."""
+    a = np.asarray(m, dtype=np.float64)[:3, :3]
+    return not abs(np.linalg.det(a)) > _SINGULAR * max(1.0, float(np.abs(a).max()) ** 3)
 
 
 def _normalize_rows(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -151,6 +237,7 @@ class _Loader:
         self.z_up = UsdGeom.GetStageUpAxis(stage) == UsdGeom.Tokens.z
         self.mesh_cache: dict[str, int | None] = {}  # mesh (or prototype mesh) path -> Scene.meshes index
         self.proto_cache: dict[str, list] = {}  # PointInstancer prototype path -> items relative to it
+        self.expanding: set[str] = set()  # prototypes being collected (one inside itself is refused)
         self.cameras: list[Usd.Prim] = []
         self.domes: list[Usd.Prim] = []
 
@@ -160,9 +247,11 @@ class _Loader:
             self._emit(kind, obj, self._world(m))
         cam_prim = self._camera_prim(camera_path)
         if cam_prim is not None:
-            self.scene.camera = self._camera(cam_prim)
+            with usd_errors(cam_prim, time=self.time):
+                self.scene.camera = self._camera(cam_prim)
         if self.domes:
-            self.scene.environment = self._environment(self.domes[0])
+            with usd_errors(self.domes[0], time=self.time):
+                self.scene.environment = self._environment(self.domes[0])
             for extra in self.domes[1:]:
                 self.warnings.add(warning("extra-dome"), str(extra.GetPath()))
         self.scene.warnings.extend(self.warnings.lines())
@@ -177,8 +266,7 @@ class _Loader:
         Items with a singular transform (a zero scale is a common way to hide things) are skipped: the
         renderer inverts these matrices.
         """
-        det = np.linalg.det(m[:3, :3])
-        if not abs(det) > 1e-18 * max(1.0, float(np.abs(m[:3, :3]).max()) ** 3):
+        if _singular(m):
             self.warnings.add(warning("singular-transform"), obj[2] if kind == "mesh" else obj.name)
             return
         if kind == "mesh":
@@ -202,9 +290,7 @@ class _Loader:
         return m
 
     def _where(self, prim: Usd.Prim, attr: str = "") -> dict:
-        a = prim.GetAttribute(attr) if attr else None
-        file = attribute_file(a, self.time) if a else prim_file(prim)
-        return {"file": file, "prim": str(prim.GetPath()), "attribute": attr}
+        return where(prim, attr, self.time)
 
     # ---- traversal ------------------------------------------------------------------------------------------
     def _hidden(self, prim: Usd.Prim) -> bool:
@@ -213,7 +299,7 @@ class _Loader:
         if vis and vis.Get(self.time) == UsdGeom.Tokens.invisible:
             return True
         purpose = prim.GetAttribute("purpose")
-        return bool(purpose) and purpose.Get() in (UsdGeom.Tokens.guide, UsdGeom.Tokens.proxy)
+        return bool(purpose) and purpose.Get(self.time) in (UsdGeom.Tokens.guide, UsdGeom.Tokens.proxy)
 
     def _collect(self, root: Usd.Prim, relative_to: Usd.Prim | None) -> list:
         """Renderable items under ``root``: (kind, object, matrix) with kind "mesh" (object = (mesh index,
@@ -221,62 +307,69 @@ class _Loader:
         ``relative_to`` is None (the top-level pass, which also records cameras and domes), else relative
         to ``relative_to``'s parent frame (prototypes of a PointInstancer).
         """
-        top = relative_to is None
         items = []
         it = iter(Usd.PrimRange(root, _TRAVERSAL))
         for prim in it:
             if prim.IsPseudoRoot():
                 continue
-            if self._hidden(prim):
-                it.PruneChildren()
-                continue
-            if is_sdf_prim(prim):
-                m = self._matrix(prim, relative_to)
-                material = self.materials.index_for(prim)
-                solid = read_sdf_solid(prim, m, material)
-                items.append(("sdf", solid, np.asarray(solid.world_from_object, dtype=np.float64)))
-                it.PruneChildren()
-                continue
-            if prim.IsA(UsdShade.Material) or prim.IsA(UsdShade.Shader):
-                it.PruneChildren()  # shading networks are read through bindings
-                continue
-            if prim.IsA(UsdGeom.Camera):
-                if top:
-                    self.cameras.append(prim)
-                continue
-            if prim.IsA(UsdLux.DomeLight) or prim.IsA(UsdLux.DomeLight_1):
-                if top:
-                    self.domes.append(prim)
-                else:
-                    self.warnings.add(warning("dome-in-prototype"), str(prim.GetPath()))
-                continue
-            if prim.HasAPI(UsdLux.LightAPI):
-                light = prim.GetTypeName() or "LightAPI"
-                self.warnings.add(warning("unsupported-light", type=light), str(prim.GetPath()))
-                if not prim.IsA(UsdGeom.Gprim):
-                    continue  # a mesh light's geometry is still rendered, without emission
-            if prim.IsA(UsdGeom.PointInstancer):
-                items.extend(self._point_instancer(prim, relative_to))
-                it.PruneChildren()
-                continue
-            if prim.IsA(UsdGeom.Mesh):
-                item = self._mesh_item(prim, relative_to)
-                if item is not None:
-                    items.append(item)
-                continue
-            shape = self._shape(prim)
-            if shape is not None:
-                if shape is not False:
-                    items.append(("shape", shape, self._matrix(prim, relative_to)))
-                continue
-            if prim.IsA(UsdGeom.Gprim):
-                self.warnings.add(warning("unsupported-gprim", type=prim.GetTypeName()), str(prim.GetPath()))
-                continue
-            if prim.GetTypeName() and not prim.IsA(Usd.Typed):
-                self.warnings.add(warning("unknown-type", type=prim.GetTypeName()), str(prim.GetPath()))
-            elif prim.GetTypeName() == "SkelRoot":
-                self.warnings.add(warning("skel"), str(prim.GetPath()))
+            try:
+                self._visit(prim, it, relative_to, items)
+            except Tf.ErrorException as exc:  # pxr's own errors (a bad xformOp, a bad relationship) as one line
+                raise SceneError(tf_message(exc), **self._where(prim)) from exc
         return items
+
+    def _visit(self, prim: Usd.Prim, it, relative_to: Usd.Prim | None, items: list) -> None:
+        """One prim of ``_collect``'s traversal: append its items, record cameras and domes, prune as needed."""
+        top = relative_to is None
+        if self._hidden(prim):
+            it.PruneChildren()
+            return
+        if is_sdf_prim(prim):
+            m = self._matrix(prim, relative_to)
+            material = self.materials.index_for(prim)
+            solid = read_sdf_solid(prim, m, material, time=self.time)
+            items.append(("sdf", solid, np.asarray(solid.world_from_object, dtype=np.float64)))
+            it.PruneChildren()
+            return
+        if prim.IsA(UsdShade.Material) or prim.IsA(UsdShade.Shader):
+            it.PruneChildren()  # shading networks are read through bindings
+            return
+        if prim.IsA(UsdGeom.Camera):
+            if top:
+                self.cameras.append(prim)
+            return
+        if prim.IsA(UsdLux.DomeLight) or prim.IsA(UsdLux.DomeLight_1):
+            if top:
+                self.domes.append(prim)
+            else:
+                self.warnings.add(warning("dome-in-prototype"), str(prim.GetPath()))
+            return
+        if prim.HasAPI(UsdLux.LightAPI):
+            light = prim.GetTypeName() or "LightAPI"
+            self.warnings.add(warning("unsupported-light", type=light), str(prim.GetPath()))
+            if not prim.IsA(UsdGeom.Gprim):
+                return  # a mesh light's geometry is still rendered, without emission
+        if prim.IsA(UsdGeom.PointInstancer):
+            items.extend(self._point_instancer(prim, relative_to))
+            it.PruneChildren()
+            return
+        if prim.IsA(UsdGeom.Mesh):
+            item = self._mesh_item(prim, relative_to)
+            if item is not None:
+                items.append(item)
+            return
+        shape = self._shape(prim)
+        if shape is not None:
+            if shape is not False:
+                items.append(("shape", shape, self._matrix(prim, relative_to)))
+            return
+        if prim.IsA(UsdGeom.Gprim):
+            self.warnings.add(warning("unsupported-gprim", type=prim.GetTypeName()), str(prim.GetPath()))
+            return
+        if prim.GetTypeName() and not prim.IsA(Usd.Typed):
+            self.warnings.add(warning("unknown-type", type=prim.GetTypeName()), str(prim.GetPath()))
+        elif prim.GetTypeName() == "SkelRoot":
+            self.warnings.add(warning("skel"), str(prim.GetPath()))
 
     # ---- meshes ---------------------------------------------------------------------------------------------
     def _mesh_item(self, prim: Usd.Prim, relative_to):
@@ -295,17 +388,17 @@ class _Loader:
             return None
         return ("mesh", (index, material, str(prim.GetPath())), self._matrix(prim, relative_to))
 
-    def _primvar(self, prim: Usd.Prim, name: str):
+    def _primvar(self, prim: Usd.Prim, name: str, widths: tuple[int, ...]):
         """(flattened values as numpy, interpolation, attribute) of an authored primvar, else None."""
         pv = UsdGeom.PrimvarsAPI(prim).GetPrimvar(name)
         if not pv or not pv.HasAuthoredValue():
             return None
-        values = pv.Get(self.time)
-        if values is None or len(values) == 0:
+        attr_name = pv.GetAttr().GetName()
+        values = array(pv.Get(self.time), self._where(prim, attr_name), width=widths)
+        if len(values) == 0:
             return None
-        values = np.asarray(values, dtype=np.float64)
         if pv.IsIndexed():
-            indices = np.asarray(pv.GetIndices(self.time), dtype=np.int64)
+            indices = array(pv.GetIndices(self.time), self._where(prim, attr_name + ":indices"), integers=True)
             if len(indices) and (indices.min() < 0 or indices.max() >= len(values)):
                 raise SceneError(
                     f"primvar index out of range [0, {len(values)})",
@@ -318,10 +411,10 @@ class _Loader:
         mesh = UsdGeom.Mesh(prim)
         path = str(prim.GetPath())
         points_attr = mesh.GetPointsAttr()
-        points = np.asarray(points_attr.Get(self.time) or [], dtype=np.float64).reshape(-1, 3)
+        points = array(points_attr.Get(self.time), self._where(prim, "points"), width=3)
         _check_finite(points, points_attr, self.time)
-        counts = np.asarray(mesh.GetFaceVertexCountsAttr().Get(self.time) or [], dtype=np.int64)
-        fvi = np.asarray(mesh.GetFaceVertexIndicesAttr().Get(self.time) or [], dtype=np.int64)
+        counts = self._ints(prim, mesh.GetFaceVertexCountsAttr())
+        fvi = self._ints(prim, mesh.GetFaceVertexIndicesAttr())
         if len(counts) and counts.min() < 0:
             raise SceneError("negative face vertex count", **self._where(prim, "faceVertexCounts"))
         if counts.sum() != len(fvi):
@@ -335,7 +428,7 @@ class _Loader:
         if np.any(counts < 3):
             self.warnings.add(warning("degenerate-faces"), path)
         ntri = np.maximum(counts - 2, 0)
-        holes = np.asarray(mesh.GetHoleIndicesAttr().Get(self.time) or [], dtype=np.int64)
+        holes = self._ints(prim, mesh.GetHoleIndicesAttr())
         holes = holes[(holes >= 0) & (holes < n_faces)]
         ntri[holes] = 0
         if ntri.sum() == 0:
@@ -381,12 +474,12 @@ class _Loader:
 
         # Normals: primvars:normals wins over the normals attribute; unusable rows fall back to smooth normals.
         normals = None
-        authored = self._primvar(prim, "normals")
+        authored = self._primvar(prim, "normals", (3,))
         if authored is None:
             attr = mesh.GetNormalsAttr()
-            values = attr.Get(self.time)
-            if values is not None and len(values):
-                authored = (np.asarray(values, dtype=np.float64), str(mesh.GetNormalsInterpolation()), attr)
+            values = array(attr.Get(self.time), self._where(prim, "normals"), width=3)
+            if len(values):
+                authored = (values, str(mesh.GetNormalsInterpolation()), attr)
         if authored is not None:
             normals, ok = _normalize_rows(expand(authored[0].reshape(-1, 3), authored[1], authored[2]))
         else:
@@ -408,9 +501,9 @@ class _Loader:
         names = [uv_name] if uv_name else []
         names += [n for n in ("st", "st0", "UVMap") if n not in names]
         for uv in names:
-            found = self._primvar(prim, uv)
+            found = self._primvar(prim, uv, (2, 3))
             if found is not None:
-                uvs = expand(found[0].reshape(len(found[0]), -1)[:, :2], found[1], found[2])
+                uvs = expand(found[0][:, :2], found[1], found[2])
                 if not np.all(np.isfinite(uvs)):
                     raise SceneError("non-finite texture coordinate", **self._where(prim, found[2].GetName()))
                 break
@@ -425,20 +518,24 @@ class _Loader:
             triangle_materials=triangle_materials,
         )
 
+    def _ints(self, prim: Usd.Prim, attr: Usd.Attribute) -> np.ndarray:
+        """An int array attribute at the time code (empty when unauthored)."""
+        return array(attr.Get(self.time), self._where(prim, attr.GetName()), integers=True)
+
     def _subset_materials(self, prim: Usd.Prim, n_faces: int, tri_face: np.ndarray) -> np.ndarray | None:
         """Per-triangle material indices from face GeomSubsets that carry their own binding (-1 elsewhere)."""
         face_material = None
         mesh_material = self.materials.bound_material(prim)
         for subset in UsdGeom.Subset.GetAllGeomSubsets(UsdGeom.Imageable(prim)):
             sub = subset.GetPrim()
-            if subset.GetElementTypeAttr().Get() != UsdGeom.Tokens.face:
+            if subset.GetElementTypeAttr().Get(self.time) != UsdGeom.Tokens.face:
                 continue
             material, rel = UsdShade.MaterialBindingAPI(sub).ComputeBoundMaterial(UsdShade.Tokens.full)
             if not material or not rel:
                 continue
             if rel.GetPrim() != sub and mesh_material is not None and material.GetPath() == mesh_material.GetPath():
                 continue  # the binding it inherits is the mesh's own
-            indices = np.asarray(subset.GetIndicesAttr().Get(self.time) or [], dtype=np.int64)
+            indices = self._ints(sub, subset.GetIndicesAttr())
             if len(indices) and (indices.min() < 0 or indices.max() >= n_faces):
                 raise SceneError(f"face index out of range [0, {n_faces})", **self._where(sub, "indices"))
             if face_material is None:
@@ -450,7 +547,7 @@ class _Loader:
     def _positive(self, prim: Usd.Prim, attr: str, value) -> float:
         if value is None:  # a blocked attribute
             raise SceneError("has no value (blocked?)", **self._where(prim, attr))
-        v = float(value)
+        v = number(value, self._where(prim, attr))
         if not math.isfinite(v) or v < 0.0:
             raise SceneError(f"must be a finite non-negative number, got {v}", **self._where(prim, attr))
         return v
@@ -461,13 +558,13 @@ class _Loader:
         params = {}
         if kind is None:
             if prim.IsA(UsdGeom.Cylinder_1) or prim.IsA(UsdGeom.Capsule_1):
-                top = prim.GetAttribute("radiusTop").Get(self.time)
-                bottom = prim.GetAttribute("radiusBottom").Get(self.time)
+                top = self._positive(prim, "radiusTop", prim.GetAttribute("radiusTop").Get(self.time))
+                bottom = self._positive(prim, "radiusBottom", prim.GetAttribute("radiusBottom").Get(self.time))
                 if top != bottom:
                     self.warnings.add(warning("unequal-radii", type=prim.GetTypeName()), str(prim.GetPath()))
                     return False
                 kind = "cylinder" if prim.IsA(UsdGeom.Cylinder_1) else "capsule"
-                params["radius"] = self._positive(prim, "radiusTop", top)
+                params["radius"] = top
             else:
                 return None
         get = lambda name: prim.GetAttribute(name).Get(self.time)  # noqa: E731
@@ -481,7 +578,8 @@ class _Loader:
             params["width"] = self._positive(prim, "width", get("width"))
             params["length"] = self._positive(prim, "length", get("length"))
         if kind != "sphere" and kind != "cube":
-            params["axis"] = str(get("axis") or ("Z"))
+            axis = get("axis")
+            params["axis"] = "Z" if axis is None else token(axis, _AXES, self._where(prim, "axis"))
         sizes = [v for k, v in params.items() if k in ("radius", "size", "width", "length")]
         if kind == "cone" or kind == "cylinder":
             sizes.append(params["height"])
@@ -496,20 +594,22 @@ class _Loader:
         pi = UsdGeom.PointInstancer(prim)
         path = str(prim.GetPath())
         targets = pi.GetPrototypesRel().GetForwardedTargets()
-        proto_indices = np.asarray(pi.GetProtoIndicesAttr().Get(self.time) or [], dtype=np.int64)
+        proto_indices = self._ints(prim, pi.GetProtoIndicesAttr())
         n = len(proto_indices)
         if n == 0:
             return []
         if len(proto_indices) and (proto_indices.min() < 0 or proto_indices.max() >= len(targets)):
             raise SceneError(f"prototype index out of range [0, {len(targets)})", **self._where(prim, "protoIndices"))
-        for name in ("positions", "orientations", "orientationsf", "scales"):
+        for name, width in (("positions", 3), ("orientations", 4), ("orientationsf", 4), ("scales", 3)):
             attr = prim.GetAttribute(name)
             values = attr.Get(self.time) if attr else None
+            if values is None and name == "positions":
+                raise SceneError(f"has no value for {n} instances", **self._where(prim, name))
             if values is None:
                 continue
-            if name == "positions" and len(values) != n or name != "positions" and len(values) not in (0, n):
-                raise SceneError(f"has {len(values)} values for {n} instances", **self._where(prim, name))
-            arr = np.asarray(values, dtype=np.float64)
+            arr = array(values, self._where(prim, name), width=width)
+            if name == "positions" and len(arr) != n or name != "positions" and len(arr) not in (0, n):
+                raise SceneError(f"has {len(arr)} values for {n} instances", **self._where(prim, name))
             if arr.size and not np.all(np.isfinite(arr)):
                 raise SceneError("non-finite value", **self._where(prim, name))
         xforms = pi.ComputeInstanceTransformsAtTime(
@@ -518,6 +618,7 @@ class _Loader:
         if len(xforms) != n:
             raise SceneError("cannot compute the instance transforms", **self._where(prim, "positions"))
         inst = np.transpose(np.asarray(xforms, dtype=np.float64).reshape(n, 4, 4), (0, 2, 1))
+        self._ints(prim, pi.GetInvisibleIdsAttr())  # a value of the wrong type: SceneError
         mask = np.asarray(pi.ComputeMaskAtTime(self.time) or [True] * n, dtype=bool)
         inst = self._matrix(prim, relative_to) @ inst  # instancer frame -> output frame
         items = []
@@ -527,8 +628,17 @@ class _Loader:
                 self.warnings.add(warning("missing-prototype"), f"{path} -> {target}")
                 continue
             key = str(target)
+            if key in self.expanding:
+                raise SceneError(
+                    f"prototype {key} contains this PointInstancer (recursive instancing)",
+                    **self._where(prim, "prototypes"),
+                )
             if key not in self.proto_cache:
-                self.proto_cache[key] = self._collect(proto, proto)
+                self.expanding.add(key)
+                try:
+                    self.proto_cache[key] = self._collect(proto, proto)
+                finally:
+                    self.expanding.discard(key)
             sel = np.nonzero((proto_indices == j) & mask)[0]
             for kind, obj, m in self.proto_cache[key]:
                 placed = inst[sel] @ m
@@ -560,32 +670,55 @@ class _Loader:
             (cam.GetVerticalApertureOffsetAttr(), "vertical_aperture_offset"),
         ):
             v = attr.Get(self.time)
-            v = float(getattr(Camera, field) if v is None else v)  # blocked -> the USD fallback
+            at = self._where(prim, attr.GetName())
+            v = float(getattr(Camera, field)) if v is None else number(v, at)  # blocked -> the USD fallback
             if not math.isfinite(v) or (not field.endswith("offset") and v <= 0.0):
-                raise SceneError(f"must be a finite positive number, got {v}", **self._where(prim, attr.GetName()))
+                raise SceneError(f"must be a finite positive number, got {v}", **at)
             values[field] = v
+        values["clipping_range"] = self._clipping_range(prim, cam.GetClippingRangeAttr())
         if cam.GetProjectionAttr().Get(self.time) == UsdGeom.Tokens.orthographic:
             self.warnings.add(warning("orthographic"), str(prim.GetPath()))
         f_stop = cam.GetFStopAttr().Get(self.time)
-        if f_stop and f_stop > 0.0:
+        if f_stop is not None and finite(f_stop, self._where(prim, "fStop")) > 0.0:
             self.warnings.add(warning("depth-of-field"), str(prim.GetPath()))
         world = self._world(self._matrix(prim, None))
+        if _singular(world):
+            owner, op = self._singular_op(prim)
+            raise SceneError("the camera's world transform is singular (a zero scale?)", **self._where(owner, op))
         return Camera(world_from_camera=world, name=str(prim.GetPath()), **values)
+
+    def _clipping_range(self, prim: Usd.Prim, attr: Usd.Attribute) -> tuple[float, float]:
+        """``clippingRange`` as (near, far) with 0 <= near < far (far may be infinite); blocked: the fallback."""
+        value = attr.Get(self.time)
+        if value is None:
+            return _USD_CLIPPING_RANGE
+        at = self._where(prim, attr.GetName())
+        clip = vector(value, at)
+        if len(clip) != 2 or not 0.0 <= clip[0] < clip[1]:
+            raise SceneError(f"must be (near, far) with 0 <= near < far, got {_shown_range(clip)}", **at)
+        return clip
+
+    def _singular_op(self, prim: Usd.Prim) -> tuple[Usd.Prim, str]:
+        """The prim (``prim`` or an ancestor) and xformOp that make a world transform singular."""
+        for p in (prim, *_ancestors(prim)):
+            for op in UsdGeom.Xformable(p).GetOrderedXformOps() if p.IsA(UsdGeom.Xformable) else ():
+                if _singular(np.array(op.GetOpTransform(self.time))):
+                    return p, op.GetName()
+        return prim, "xformOpOrder"
 
     def _environment(self, prim: Usd.Prim) -> Environment | None:
         """The first dome light as an Environment; None (default sky, with a warning) if its texture is missing."""
         light = UsdLux.LightAPI(prim)
         path = str(prim.GetPath())
         intensity = light.GetIntensityAttr().Get(self.time)
-        intensity = 1.0 if intensity is None else float(intensity)  # blocked -> the UsdLux fallbacks
-        exposure = float(light.GetExposureAttr().Get(self.time) or 0.0)
-        color = light.GetColorAttr().Get(self.time) or (1.0, 1.0, 1.0)
-        for attr, v in ((light.GetIntensityAttr(), intensity), (light.GetExposureAttr(), exposure)):
-            if not math.isfinite(v):
-                raise SceneError(f"non-finite value {v}", **self._where(prim, attr.GetName()))
-        color = tuple(float(c) for c in color)
-        if not all(math.isfinite(c) for c in color):
-            raise SceneError(f"non-finite colour {color}", **self._where(prim, "inputs:color"))
+        exposure = light.GetExposureAttr().Get(self.time)
+        color = light.GetColorAttr().Get(self.time)
+        # blocked -> the UsdLux fallbacks
+        intensity = 1.0 if intensity is None else finite(intensity, self._where(prim, "inputs:intensity"))
+        exposure = 0.0 if exposure is None else finite(exposure, self._where(prim, "inputs:exposure"))
+        color = (1.0, 1.0, 1.0) if color is None else vector(color, self._where(prim, "inputs:color"))
+        if len(color) != 3 or not all(math.isfinite(c) for c in color):
+            raise SceneError(f"must be 3 finite numbers, got {color}", **self._where(prim, "inputs:color"))
         scale = tuple(intensity * 2.0**exposure * c for c in color)
         if light.GetEnableColorTemperatureAttr().Get(self.time):
             self.warnings.add(warning("color-temperature"), path)
@@ -602,14 +735,31 @@ class _Loader:
                 layer = attribute_file(file_attr, self.time)
                 self.warnings.add(warning("dome-texture-missing", file=value.path, looked=authored, layer=layer), path)
                 return None
-            image = expand_channels(read_image(resolved))
+            try:
+                image = read_environment_image(resolved)
+            except SceneError as exc:
+                at = self._where(prim, "inputs:texture:file")
+                raise SceneError(f"{resolved}: {image_problem(exc)}", **at) from exc
             name = resolved
         else:  # no texture: a uniform dome of radiance `scale`
             image = np.ones((8, 16, 3), dtype=np.float32)
             name = path
         world = self._matrix(prim, None)
         if prim.IsA(UsdLux.DomeLight_1):
-            pole = prim.GetAttribute("poleAxis").Get()
+            pole = prim.GetAttribute("poleAxis").Get(self.time)
             if pole == "Z" or (pole == "scene" and self.z_up):
                 world = world @ _POLE_Y_TO_Z
         return Environment(image=image, scale=scale, world_from_dome=self._world(world), name=name)
+
+
+def _ancestors(prim: Usd.Prim):
+    """The prim's parents up to (not including) the pseudo-root."""
+    parent = prim.GetParent()
+    while parent and not parent.IsPseudoRoot():
+        yield parent
+        parent = parent.GetParent()
+
+
+def _shown_range(values: tuple[float, ...]) -> str:
+    """``(1, 0.5)``: numbers as a message shows them."""
+    return "(" + ", ".join(f"{v:g}" for v in values) + ")"

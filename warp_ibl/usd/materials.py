@@ -17,9 +17,11 @@ import numpy as np
 from pxr import Sdf, Sdr, Usd, UsdGeom, UsdShade
 
 from ..images import expand_channels, read_image
+from ..lights.default_env import image_problem
 from ..scene.description import Material, Scene, Texture
 from ..scene.errors import SceneError
 from .support import IGNORED_SURFACE_INPUTS, warning
+from .values import attribute_file, prim_file, vector, where
 
 _DEFAULT_TIME = Usd.TimeCode.Default()
 
@@ -67,25 +69,6 @@ def _sdr_default(node_id: str, name: str):
     return value
 
 
-def attribute_file(attr: Usd.Attribute, time=_DEFAULT_TIME) -> str:
-    """The file of the strongest opinion on ``attr`` (for error messages), else the prim's, else the stage's."""
-    try:
-        stack = attr.GetPropertyStack(time)
-        if stack:
-            layer = stack[0].layer
-            return layer.realPath or layer.identifier
-        return prim_file(attr.GetPrim())
-    except Exception:
-        return ""
-
-
-def prim_file(prim: Usd.Prim) -> str:
-    stack = prim.GetPrimStack()
-    if stack:
-        return stack[0].layer.realPath or stack[0].layer.identifier
-    return prim.GetStage().GetRootLayer().identifier
-
-
 def asset_file(attr: Usd.Attribute, value: Sdf.AssetPath, time=_DEFAULT_TIME) -> tuple[str, str]:
     """(resolved path or "", the path as authored made absolute against the authoring layer) of an asset value."""
     resolved = value.resolvedPath or ""
@@ -100,17 +83,13 @@ def asset_file(attr: Usd.Attribute, value: Sdf.AssetPath, time=_DEFAULT_TIME) ->
     return resolved, authored or layer_file
 
 
-def _finite_tuple(value, n: int, where: tuple[str, str, str]) -> tuple[float, ...]:
-    """A value (scalar or Gf vector) as an n-tuple of floats; NaN/Inf -> SceneError."""
-    if isinstance(value, bool | int | float):
-        vals = (float(value),) * n
-    else:
-        vals = tuple(float(x) for x in value)
-        if len(vals) == 1:
-            vals = vals * n
-        vals = (vals + (1.0,) * n)[:n]
+def _finite_tuple(value, n: int, at: dict) -> tuple[float, ...]:
+    """A value (scalar or Gf vector) as an n-tuple of floats (a scalar repeated, a short vector padded with 1);
+    NaN/Inf or a value that is not numbers -> SceneError at ``at`` (``SceneError`` keywords)."""
+    vals = vector(value, at)
+    vals = vals * n if len(vals) == 1 else (vals + (1.0,) * n)[:n]
     if not all(math.isfinite(v) for v in vals):
-        raise SceneError(f"value {vals} is not finite", file=where[0], prim=where[1], attribute=where[2])
+        raise SceneError(f"value {vals} is not finite", **at)
     return vals
 
 
@@ -131,6 +110,7 @@ class MaterialReader:
         self._display: dict[tuple, int] = {}  # displayColor -> index (gprims without material)
         self._textures: dict[tuple, int] = {}  # (file, linearize, scale, bias) -> texture index
         self._images: dict[tuple, np.ndarray] = {}  # (file, linearize) -> decoded image (read once)
+        self._unreadable: dict[str, str] = {}  # image file -> why it cannot be read (tried once)
         self._uv_names: dict[str, str | None] = {}
         self._unusable: set[str] = set()  # materials without a UsdPreviewSurface
         self._means: dict[int, np.ndarray] = {}  # texture index -> per-channel mean
@@ -197,8 +177,7 @@ class MaterialReader:
         value = self._primvar_first(gprim, "displayColor")
         if value is None:
             return 0  # Scene.materials[0]: the default grey
-        attr = gprim.GetAttribute("primvars:displayColor")
-        color = _finite_tuple(value, 3, (attribute_file(attr, self.time), str(gprim.GetPath()), attr.GetName()))
+        color = _finite_tuple(value, 3, where(gprim, "primvars:displayColor", self.time))
         color = tuple(max(c, 0.0) for c in color)
         if color not in self._display:
             self._display[color] = self.scene.add_material(Material(name=f"displayColor{color}", diffuse_color=color))
@@ -271,6 +250,8 @@ class MaterialReader:
         else:  # auto
             linearize = _is_integer_color_file(path)
         key = (path, linearize)
+        if path in self._unreadable:
+            raise SceneError(self._unreadable[path], file=path)
         if key not in self._images:
             img = read_image(path, linearize=linearize)
             # RGB, or RGBA where the file has alpha (an RGB file's alpha reads as 1 without a channel).
@@ -284,9 +265,10 @@ class MaterialReader:
         where a mesh has no UVs) or, when the file is missing, the texture's fallback.
         """
         tex_path = str(tex.GetPath())
-        scale = _finite_tuple(self._value(tex, "UsdUVTexture", "scale"), 4, ("", tex_path, "inputs:scale"))
-        bias = _finite_tuple(self._value(tex, "UsdUVTexture", "bias"), 4, ("", tex_path, "inputs:bias"))
-        fallback = _finite_tuple(self._value(tex, "UsdUVTexture", "fallback"), 4, ("", tex_path, "inputs:fallback"))
+        scale, bias, fallback = (
+            _finite_tuple(self._value(tex, "UsdUVTexture", name), 4, where(tex.GetPrim(), f"inputs:{name}", self.time))
+            for name in ("scale", "bias", "fallback")
+        )
         channel = _CHANNELS.get(output, 0)
         if n == 3 and output != "rgb":
             self.warn(warning("colour-from-channel", input=input_where), tex_path)
@@ -295,16 +277,26 @@ class MaterialReader:
             self.warn(warning("scalar-from-rgb", input=input_where), tex_path)
         file_attr = tex.GetInput("file")
         value = file_attr.Get(self.time) if file_attr else None
-        resolved, authored = ("", "")
+        resolved, authored = ("", "no file")
         if isinstance(value, Sdf.AssetPath) and value.path:
             resolved, authored = asset_file(file_attr.GetAttr(), value, self.time)
         const = fallback[:3] if n == 3 else (fallback[channel],)
         udim = resolved == "" and isinstance(value, Sdf.AssetPath) and "<UDIM>" in value.path
         if not resolved or udim:
-            self.warn(warning("udim" if udim else "texture-missing"), f"{tex_path} ({authored or 'no file'})")
+            # (the UDIM text has no {problem} field: str.format ignores it)
+            self.warn(warning("udim" if udim else "texture-missing", problem="not found"), f"{tex_path} ({authored})")
             return -1, channel, const
         color_space = str(self._value(tex, "UsdUVTexture", "sourceColorSpace") or "auto")
-        img, linearize = self._image(resolved, color_space)
+        try:
+            img, linearize = self._image(resolved, color_space)
+        except SceneError as exc:  # a corrupt or truncated file: like a missing one, the fallback is used
+            problem = self._unreadable.setdefault(resolved, image_problem(exc))
+            layer = attribute_file(file_attr.GetAttr(), self.time)
+            self.warn(
+                warning("texture-missing", problem=f"unreadable ({problem})"),
+                f"{tex_path} ({resolved}, attribute inputs:file, authored in {layer})",
+            )
+            return -1, channel, const
         if channel >= img.shape[2]:  # alpha of an RGB file: 1
             alpha = scale[3] * 1.0 + bias[3]
             return -1, 0, (alpha,)
@@ -340,8 +332,7 @@ class MaterialReader:
             src = self._source(shader, name)
             attr_name = f"inputs:{name}"
             if src[0] == "value":
-                where = (attribute_file(src[2], self.time), str(src[2].GetPrim().GetPath()), src[2].GetName())
-                return _finite_tuple(src[1], n, where)
+                return _finite_tuple(src[1], n, where(src[2].GetPrim(), src[2].GetName(), self.time))
             if src[0] == "output":
                 node = src[1]
                 node_id = node.GetShaderId()
@@ -363,11 +354,10 @@ class MaterialReader:
                         value = self._value(node, node_id, "fallback")
                     if value is None:
                         value = _sdr_default("UsdPreviewSurface", name)
-                    where = (prim_file(gprim), str(gprim.GetPath()), f"primvars:{varname}")
-                    return _finite_tuple(value, n, where)
+                    return _finite_tuple(value, n, where(gprim, f"primvars:{varname}", self.time))
                 shader_name = node_id or "(no info:id)"
                 self.warn(warning("shader-feeding", shader=shader_name), str(node.GetPath()))
-            return _finite_tuple(_sdr_default("UsdPreviewSurface", name), n, ("", shader_path, attr_name))
+            return _finite_tuple(_sdr_default("UsdPreviewSurface", name), n, where(shader.GetPrim(), attr_name))
 
         def clamp(name: str, v: float, lo: float, hi: float) -> float:
             if not lo <= v <= hi:
@@ -392,7 +382,7 @@ class MaterialReader:
             )
         out["ior"] = ior
         out["opacity"] = clamp("opacity", read("opacity", 1)[0], 0.0, 1.0)
-        out["emissive_color"] = tuple(max(c, 0.0) for c in read("emissiveColor", 3))
+        out["emissive_color"] = tuple(clamp("emissiveColor", c, 0.0, math.inf) for c in read("emissiveColor", 3))
         for name in IGNORED_SURFACE_INPUTS:
             inp = shader.GetInput(name)
             if inp and (inp.HasConnectedSource() or inp.GetAttr().HasAuthoredValue()):

@@ -22,6 +22,8 @@ import string
 from dataclasses import dataclass
 from pathlib import Path
 
+from ..lights.default_env import MAX_ENVIRONMENT_WIDTH
+
 SUPPORTED = "supported"
 APPROXIMATED = "approximated"
 SKIPPED = "warned-and-skipped"
@@ -59,7 +61,12 @@ FEATURES: tuple[Feature, ...] = (
     _f("up-axis", G, "stage `upAxis` Y or Z", SUPPORTED,
        "a Z-up stage is rotated to Y-up by -90 degrees about X (every world matrix, camera and dome included)"),
     _f("xform", G, "`Xformable` ops, `resetXformStack`", SUPPORTED,
-       "world matrices from `UsdGeom.XformCache` at the chosen time code (`load_scene(..., time=)`)"),
+       "world matrices from `UsdGeom.XformCache` at the time code read (`load_scene(..., time=)`, else the stage's "
+       "start time code); a transform that is not finite raises `SceneError`"),
+    _f("time-samples", G, "time-sampled attributes", SUPPORTED,
+       "every value (transforms, points, normals, gprim and SDF parameters, camera, dome and material inputs) is "
+       "read at `time=`, else at the stage's `startTimeCode` (0 when unauthored); before the first sample USD holds "
+       "it; a `time` that is not a finite number raises `SceneError`"),
     _f("motion", G, "time samples over the shutter, `velocities`, `accelerations`", APPROXIMATED,
        "the stage is read at one time code: no motion blur (no warning)"),
     _f("visibility", G, "`visibility`, `purpose`", SUPPORTED,
@@ -67,11 +74,12 @@ FEATURES: tuple[Feature, ...] = (
     _f("singular-transform", G, "gprims with a singular (zero-scale) world transform", SKIPPED,
        "the renderer inverts every object matrix", "prims with a singular (zero-scale) transform skipped"),
     _f("camera", G, "`Camera` (perspective)", SUPPORTED,
-       "the first in traversal order, or `camera=`: `focalLength`, apertures and aperture offsets, world matrix; the "
-       "aperture is conformed to the image by expanding it (UsdRender's `expandAperture`); no camera: the renderer "
-       "frames the scene's bounds"),
-    _f("camera-unread", G, "`Camera` `clippingRange`, `clippingPlanes`, `shutter:*`, `exposure*`", APPROXIMATED,
-       f"not read (no warning): nothing is clipped, and the image scale is 1, what the exposure fallbacks give "
+       "the first in traversal order, or `camera=`: `focalLength`, apertures and aperture offsets, `clippingRange` "
+       "(fallback (1, 1000000)), world matrix; the aperture is conformed to the image by expanding it (UsdRender's "
+       "`expandAperture`); no camera: the renderer frames the scene's bounds. A clipping range that is not "
+       "0 <= near < far, or a singular (zero-scale) world transform, raises `SceneError`"),
+    _f("camera-unread", G, "`Camera` `clippingPlanes`, `shutter:*`, `exposure*`", APPROXIMATED,
+       f"not read (no warning): no extra clipping planes, and the image scale is 1, what the exposure fallbacks give "
        f"({GEOM_SCHEMA})"),
     _f("orthographic", G, "`Camera` `projection = \"orthographic\"`", APPROXIMATED,
        "rendered as a perspective camera", "orthographic camera rendered as perspective"),
@@ -91,7 +99,8 @@ FEATURES: tuple[Feature, ...] = (
        APPROXIMATED, "not subdivided: the cage is rendered with smooth normals",
        "subdivision ({scheme}) not applied: cage rendered with smooth normals"),
     _f("implicit", G, "`Sphere`, `Cube`, `Cylinder`, `Cone`, `Capsule`, `Plane`", SUPPORTED,
-       "exact ray-surface solutions with the schema's attributes and `axis` (a negative size raises `SceneError`)"),
+       "exact ray-surface solutions with the schema's attributes and `axis` (a negative size, an `axis` other than "
+       "`X`, `Y`, `Z` or a value that is not a number raises `SceneError`)"),
     _f("implicit-1", G, "`Cylinder_1`, `Capsule_1` with `radiusTop` = `radiusBottom`", SUPPORTED,
        "as `Cylinder` / `Capsule`"),
     _f("unequal-radii", G, "`Cylinder_1`, `Capsule_1` with `radiusTop` != `radiusBottom`", SKIPPED, "",
@@ -101,7 +110,8 @@ FEATURES: tuple[Feature, ...] = (
        "one `TriangleMesh` per prototype mesh, one `MeshInstance` per placement"),
     _f("point-instancer", G, "`PointInstancer`", SUPPORTED,
        "`protoIndices`, `positions`, `orientations` / `orientationsf`, `scales`, `invisibleIds`; prototypes may "
-       "hold meshes, implicit gprims, SDF solids and further instancers"),
+       "hold meshes, implicit gprims, SDF solids and further instancers (a prototype that contains the instancer "
+       "itself raises `SceneError`)"),
     _f("missing-prototype", G, "`PointInstancer` prototype target that does not exist", SKIPPED,
        "its instances are skipped", "PointInstancer prototype not found (its instances skipped)"),
     _f("basis-curves", G, "`BasisCurves`", SUPPORTED,
@@ -118,7 +128,9 @@ FEATURES: tuple[Feature, ...] = (
     _f("dome", L, "`DomeLight`", SUPPORTED,
        f"the lat-long environment: `inputs:texture:file` resolved against the layer that authored it, radiance "
        f"scale = `intensity` * 2^`exposure` * `color`, the dome's rotation; +Y is the top pole and u = 0.5 looks "
-       f"down +Z, the OpenEXR lat-long convention the {LUX_SCHEMA} quotes; no texture: a uniform dome"),
+       f"down +Z, the OpenEXR lat-long convention the {LUX_SCHEMA} quotes; no texture: a uniform dome. An image "
+       f"that cannot be read or is wider than {MAX_ENVIRONMENT_WIDTH} texels (the renderer's limit) raises "
+       f"`SceneError`"),
     _f("dome-1", L, "`DomeLight_1` `poleAxis`", SUPPORTED,
        f"`Y`, `Z`, and `scene` (the stage's up axis), as the {LUX_SCHEMA} defines them"),
     _f("dome-unread", L, "`inputs:diffuse`, `inputs:specular`, `inputs:normalize`, `portals`, `guideRadius`, "
@@ -163,7 +175,8 @@ FEATURES: tuple[Feature, ...] = (
        "reported when connected or authored away from the default", "UsdPreviewSurface inputs:{name} unsupported "
        "(ignored)"),
     _f("clamped", S, "inputs outside their range (`diffuseColor`, `specularColor`, `roughness`, `metallic`, "
-       "`opacity` outside [0, 1])", APPROXIMATED, "clamped (`ior` is clamped to [1.0001, 4] silently)",
+       "`opacity` outside [0, 1], a negative `emissiveColor`)", APPROXIMATED,
+       "clamped (`ior` is clamped to [1.0001, 4] silently)",
        "inputs:{name} outside [{lo}, {hi}] clamped"),
     _f("texture", S, "`UsdUVTexture`", SUPPORTED,
        "`file` (read once per decoding), `st`, `sourceColorSpace` `sRGB`/`raw`/`auto` (auto: 8-bit RGB(A) files are "
@@ -172,8 +185,9 @@ FEATURES: tuple[Feature, ...] = (
        "texture is used the material's constant is the texture's mean (what a mesh without st shows)"),
     _f("texture-wrap", S, "`UsdUVTexture` `wrapS`, `wrapT`", APPROXIMATED,
        "not read (no warning): always `repeat`"),
-    _f("texture-missing", S, "`UsdUVTexture` `file` that does not resolve", SKIPPED, "the `fallback` value is used",
-       "texture file not found (UsdUVTexture fallback used)"),
+    _f("texture-missing", S, "`UsdUVTexture` `file` that does not resolve or cannot be read (a corrupt or truncated "
+       "image)", SKIPPED, "the `fallback` value is used; the warning names the texture prim, the file, the reason and "
+       "the layer that authored `inputs:file`", "texture file {problem} (UsdUVTexture fallback used)"),
     _f("udim", S, "UDIM textures (`<UDIM>` in `file`)", SKIPPED, "the `fallback` value is used",
        "UDIM textures unsupported (UsdUVTexture fallback used)"),
     _f("texture-on-input", S, "a texture on `opacity`, `emissiveColor`, `specularColor`, `ior`, "
