@@ -15,7 +15,6 @@ pytest.importorskip("mitsuba")
 
 ROOT = Path(__file__).resolve().parents[1]
 
-import mitsuba_scene as ms  # noqa: E402
 from scenes import rotate_x, rotate_y, usd_direction  # noqa: E402
 
 from warp_ibl.renderer.camera import camera_from_fov, look_at  # noqa: E402
@@ -29,6 +28,7 @@ from warp_ibl.scene.description import (  # noqa: E402
     Shape,
     TriangleMesh,
 )
+from warp_ibl.testing import mitsuba_scene as ms  # noqa: E402
 
 
 @pytest.fixture(scope="module")

@@ -280,11 +280,15 @@ def _mesh_object(name: str, positions, normals, uvs, bsdf):
         name, len(positions), n_tri, props=props, has_vertex_normals=True, has_vertex_texcoords=uvs is not None
     )
     params = mi.traverse(mesh)
-    params["vertex_positions"] = mi.Float(np.ascontiguousarray(positions, np.float32).ravel())
-    params["faces"] = mi.UInt32(np.arange(3 * n_tri, dtype=np.uint32))
-    params["vertex_normals"] = mi.Float(np.ascontiguousarray(normals, np.float32).ravel())
+
+    def put(key, values):  # the buffer's own type: mi.Float is a Python float in scalar variants
+        params[key] = type(params[key])(np.ascontiguousarray(values).ravel())
+
+    put("vertex_positions", np.asarray(positions, np.float32))
+    put("faces", np.arange(3 * n_tri, dtype=np.uint32))
+    put("vertex_normals", np.asarray(normals, np.float32))
     if uvs is not None:
-        params["vertex_texcoords"] = mi.Float(np.ascontiguousarray(uvs, np.float32).ravel())
+        put("vertex_texcoords", np.asarray(uvs, np.float32))
     params.update()
     return mesh
 
