@@ -59,7 +59,7 @@ def floor_scene(scale: float, kind: str) -> Scene:
 @pytest.mark.parametrize("scale", [1.0e4, 1.0e7])
 def test_large_quad_renders_like_the_plane_and_the_closed_form(scale):
     """Before the float64 path the quad came out 27% (1e4) and 36% (1e7) darker with 180 and 296 black pixels
-    of 1024 (one sample, one bounce): rays leaving the quad hit it again. Every pixel sees the floor."""
+    of 1024 (32x32, one sample, one bounce): rays leaving the quad hit it again. Every pixel sees the floor."""
     means = {}
     for kind in ("mesh", "plane"):
         img = render_scene(floor_scene(scale, kind), spp=2, size=24, max_depth=2).image

@@ -45,9 +45,10 @@ BIG = 1.0e6
 OPERATIONS = ("union", "subtraction", "intersection")
 #: Most spheres a sphere chain may have. The chain is a smooth union folded in order, which no bound can
 #: skip a sphere of exactly (a far sphere still shifts the fold), so every field evaluation visits all of them:
-#: 1e3 spheres trace at ~1/50 of a tube's speed; 1e6 would take hours per frame in launches that cannot be
-#: interrupted. A longer chain is refused (SceneError) in favour of the exact tube.
-MAX_CHAIN_SPHERES = 10_000
+#: 1e3 spheres trace ~100x slower than the exact tube of the same curve (32x32 pixels, 2 spp: 1 s against
+#: 0.01 s), 1e4 take 10 s, and 1e6 would take hours per frame in launches that cannot be interrupted. The
+#: limit is ~7x the bundled seed_curve.usda's 600; longer chains are refused (SceneError) for the tube.
+MAX_CHAIN_SPHERES = 4096
 
 # Per primitive kind, the params that are sizes (finite and >= 0) and those that only need to be finite.
 SIZE_PARAMS = {
