@@ -1,52 +1,98 @@
-"""Command line: ``warp-ibl render``, ``warp-ibl preview`` and ``warp-ibl bench``.
+"""Command line: ``warp-ibl render`` and ``warp-ibl preview``.
 
-User mistakes (a missing file, a bad prim) print one line naming the file, prim and attribute and exit
-with status 2; there is no traceback unless ``WARP_IBL_DEBUG=1``.
+Input mistakes (a bad option value, a missing file, a bad prim, an output that cannot be written) print one
+line ``warp-ibl: error: ...`` naming what is wrong and exit with status 2, before any rendering; a write that
+fails after rendering is one line too, with status 1. There is no traceback unless ``WARP_IBL_DEBUG=1``.
+SIGINT and SIGTERM during the passes write the image rendered so far and exit with 130 and 143 (``_Signals``).
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import os
+import signal
 import sys
+import threading
 from pathlib import Path
 
+EXIT_FAILED = 1  # the render ran but its images could not be written
+EXIT_INPUT = 2  # a mistake in the command line, the scene or the file system, found before rendering
+DEFAULT_SPP = 64
+DEFAULT_SIZE = 512
+MAX_EXPOSURE = 64.0  # stops either way: 2^64 keeps every float32 radiance finite in the tone mapping
+DEBUG_VARIABLE = "WARP_IBL_DEBUG"  # set: errors keep their traceback
 
-def _positive_int(text: str) -> int:
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text}")
-    return value
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with each mistake as one line (the usage is one ``--help`` away)."""
+
+    def error(self, message):
+        self.exit(EXIT_INPUT, f"warp-ibl: error: {message} (see '{self.prog} --help')\n")
 
 
-def _positive_float(text: str) -> float:
-    value = float(text)
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"must be positive, got {text}")
-    return value
+def int_option(low: int = 1, high: int | None = None):
+    """An argparse type: an integer from ``low`` to ``high`` (None: no upper bound)."""
+    want = "a positive integer" if (low, high) == (1, None) else f"an integer >= {low}"
+    if high is not None:
+        want = f"an integer from {low} to {high}"
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:  # not a number, or more digits than int() takes
+            value = None
+        if value is None or value < low or (high is not None and value > high):
+            raise argparse.ArgumentTypeError(f"must be {want}, got {text!r}")
+        return value
+
+    return parse
+
+
+def float_option(accept, want: str):
+    """An argparse type: a float for which ``accept`` is true (NaN never is unless it says so)."""
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            value = math.nan
+        if not accept(value):
+            raise argparse.ArgumentTypeError(f"must be {want}, got {text!r}")
+        return value
+
+    return parse
+
+
+_positive_seconds = float_option(lambda v: 0 < v < math.inf, "a positive finite number of seconds")
+_exposure = float_option(
+    lambda v: abs(v) <= MAX_EXPOSURE, f"a number of stops from -{MAX_EXPOSURE:g} to {MAX_EXPOSURE:g}"
+)
 
 
 def add_render_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("scene", nargs="?", help="USD stage to render (default: the bundled usd_scenes/default.usda)")
-    p.add_argument("-o", "--output", help="output EXR (an sRGB PNG preview is written beside it); "
-                   "default: <scene name>.exr in the current folder")  # fmt: skip
+    p.add_argument("-o", "--output", help="output image: .exr (default; a PNG preview is written beside it), .hdr "
+                   "(+ PNG), or a tone-mapped .png/.jpg/.jpeg/.tif/.tiff (+ the linear EXR); a folder: "
+                   "<scene name>.exr in it; default: <scene name>.exr in the current folder")  # fmt: skip
     budget = p.add_mutually_exclusive_group()
-    budget.add_argument("--spp", type=_positive_int, help="samples per pixel (default 64)")
-    budget.add_argument("--time", type=_positive_float, metavar="SECONDS",
+    budget.add_argument("--spp", type=int_option(), help=f"samples per pixel (default {DEFAULT_SPP})")
+    budget.add_argument("--time", type=_positive_seconds, metavar="SECONDS",
                         help="render passes until the next would not fit in SECONDS")  # fmt: skip
-    p.add_argument("--width", type=_positive_int, help="image width (default 512)")
-    p.add_argument("--height", type=_positive_int, help="image height (default 512)")
+    p.add_argument("--width", type=int_option(), help=f"image width (default {DEFAULT_SIZE})")
+    p.add_argument("--height", type=int_option(), help=f"image height (default {DEFAULT_SIZE})")
     p.add_argument(
         "--max-depth",
-        type=_positive_int,
+        type=int_option(),
         default=8,
         help="longest path in segments (1: environment and emitters only; 2: direct light; default 8)",
     )
-    p.add_argument("--seed", type=int, default=0, help="random seed; the same seed gives the same image")
+    p.add_argument("--seed", type=int_option(0), default=0, help="random seed; the same seed gives the same image")
     p.add_argument("--device", default="cpu", help="Warp device: cpu or cuda:0 (default cpu)")
-    p.add_argument("--threads", type=_positive_int, help="CPU worker threads (default: all cores)")
+    p.add_argument("--threads", type=int_option(), help="CPU worker threads (default: all cores)")
     p.add_argument("--env", metavar="FILE", help="lat-long EXR/HDR environment that replaces the stage's dome light")
-    p.add_argument("--exposure", type=float, default=0.0, help="exposure (stops) of the PNG preview only")
+    p.add_argument("--exposure", type=_exposure, default=0.0,
+                   help=f"exposure in stops (|EV| <= {MAX_EXPOSURE:g}) of the tone-mapped image only")  # fmt: skip
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--strategy", choices=["mis", "nee", "bsdf"], default="mis",
                    help="light sampling: NEE + BSDF with MIS (default), NEE only, or BSDF sampling only")  # fmt: skip
@@ -56,62 +102,200 @@ def add_render_arguments(p: argparse.ArgumentParser) -> None:
                    help="random numbers: independent PCG, or R2 low-discrepancy (pixel and first bounce)")  # fmt: skip
 
 
+class InputError(Exception):
+    """A mistake in the command line or the files it names: printed as one line, exit status 2."""
+
+
+class _Interrupted(BaseException):
+    """A signal that ends the run at once (a BaseException, like KeyboardInterrupt, so nothing swallows it)."""
+
+    def __init__(self, signum: int, message: str):
+        super().__init__(message)
+        self.signum = signum
+
+
+class _Signals:
+    """SIGINT and SIGTERM during one render, installed in the main thread and put back on exit (``main`` is
+    also called in-process). Until ``defer()`` a signal ends the run at once (loading and compiling write
+    nothing); after it, the first one only sets ``stop``, which the pass loop checks between batches of
+    ~0.25 s, so the image of the passes done is written, and a second one ends the run at once."""
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self):
+        self.stop = threading.Event()
+        self.signum: int | None = None
+        self._deferring = False
+        self._previous: dict[int, object] = {}
+
+    def __enter__(self) -> _Signals:
+        if threading.current_thread() is threading.main_thread():
+            for signum in self.SIGNALS:
+                self._previous[signum] = signal.signal(signum, self._handle)
+        return self
+
+    def __exit__(self, *exc_info) -> None:
+        for signum, handler in self._previous.items():
+            signal.signal(signum, signal.SIG_DFL if handler is None else handler)
+
+    def defer(self) -> None:
+        self._deferring = True
+
+    def _handle(self, signum, frame) -> None:
+        if self._deferring and self.signum is None:
+            self.signum = signum
+            self.stop.set()
+            return
+        raise _Interrupted(signum, "interrupted again: stopped without writing" if self._deferring
+                           else "interrupted before rendering: nothing written")  # fmt: skip
+
+
+def input_file(text: str, what: str) -> Path:
+    """An input file named on the command line, refused with one line if it cannot be opened."""
+    from .images import display_path
+
+    shown = display_path(text)
+    try:
+        text.encode("utf-8")
+    except UnicodeEncodeError:
+        raise InputError(f"{what} {shown}: the file name is not UTF-8 (USD and OpenImageIO cannot open it)") from None
+    path = Path(text)
+    if path.is_dir():
+        raise InputError(f"{what} {shown} is a folder")
+    if path.exists() and not path.is_file():
+        raise InputError(f"{what} {shown} is not a regular file")
+    if not path.is_file():
+        raise InputError(f"{what} {shown}: no such file")
+    if not os.access(path, os.R_OK):
+        raise InputError(f"{what} {shown} cannot be read (permission denied)")
+    return path
+
+
+def output_in(text: str | None, default_name: str) -> Path:
+    """The file an output option names: ``default_name`` in the current folder when it is None, in the folder
+    it names when that exists or the text ends in ``/`` or is ``.`` or ``..``."""
+    if text is None:
+        return Path(default_name)
+    path = Path(text)
+    folder = text.endswith(("/", os.sep)) or path.name in ("", ".", "..") or path.is_dir()
+    return path / default_name if folder else path
+
+
+def output_paths(output: str | None, scene_path: Path) -> list[Path]:
+    """The files a render writes, first the one ``-o`` names, each checked (``images.check_output_path``).
+
+    ``-o`` X.exr or X.hdr: that linear file and the tone-mapped X.png; X.png/.jpg/.jpeg/.tif/.tiff: that
+    tone-mapped file and the linear X.exr; an existing folder, or a name ending in ``/`` (or ``.``): the
+    scene's ``<name>.exr`` and ``<name>.png`` in it; no ``-o``: the same in the current folder."""
+    from .images import LINEAR_FORMATS, check_output_path, require_extension
+
+    first = output_in(output, scene_path.stem + ".exr")
+    ext = require_extension(first)
+    paths = [first, first.with_suffix(".png" if ext in LINEAR_FORMATS else ".exr")]
+    for path in paths:
+        check_output_path(path)
+    return paths
+
+
+def _metadata(scene_path: Path, env: Path | None, settings, result) -> dict:
+    """The EXR/HDR header attributes that say how the image was made."""
+    from . import __version__
+
+    return {
+        "Software": f"warp_ibl {__version__}",
+        "warp_ibl:version": __version__,
+        "warp_ibl:scene": os.fsdecode(scene_path.name),
+        "warp_ibl:environment": None if env is None else os.fsdecode(env.name),
+        "warp_ibl:spp": result.spp,
+        "warp_ibl:spp_target": settings.spp,
+        "warp_ibl:time_limit": settings.time_limit,
+        "warp_ibl:seed": settings.seed,
+        "warp_ibl:max_depth": settings.max_depth,
+        "warp_ibl:strategy": settings.strategy,
+        "warp_ibl:env_sampling": settings.env_sampling,
+        "warp_ibl:sampler": settings.sampler,
+        "warp_ibl:seconds": result.seconds,
+        "warp_ibl:interrupted": result.interrupted,
+    }
+
+
 def run_render(args: argparse.Namespace) -> int:
+    """Run ``warp-ibl render``: check every input and output, load, render, write; returns the exit status."""
+    from .api import default_scene_path
+    from .images import display_path, write_images
+    from .renderer.passes import RenderSettings, check_film_memory
+
+    scene_path = input_file(args.scene, "scene") if args.scene else default_scene_path()
+    env = input_file(args.env, "--env") if args.env else None
+    progress = not args.quiet and sys.stderr.isatty()
+    settings = RenderSettings(
+        width=args.width or DEFAULT_SIZE,
+        height=args.height or DEFAULT_SIZE,
+        spp=None if args.time else (args.spp or DEFAULT_SPP),
+        time_limit=args.time,
+        max_depth=args.max_depth,
+        seed=args.seed,
+        threads=args.threads,
+        progress=progress,
+        strategy=args.strategy,
+        env_sampling=args.env_sampling,
+        sampler=args.sampler,
+    )
+    try:
+        settings.validate()
+        check_film_memory(settings.width, settings.height)
+    except (ValueError, MemoryError) as exc:
+        raise InputError(str(exc)) from None
+    outputs = output_paths(args.output, scene_path)
+    with _Signals() as signals:
+        result, warnings_before = _render(args, scene_path, env, settings, signals)
+        if result.spp == 0:  # stopped before the first pass ended
+            raise _Interrupted(signals.signum or signal.SIGINT, "interrupted before rendering: nothing written")
+        write_images(
+            outputs, result.image, exposure=args.exposure, metadata=_metadata(scene_path, env, settings, result)
+        )
+    for w in result.warnings[warnings_before:]:
+        print(f"warning: {w}", file=sys.stderr)
+    h, w_ = result.image.shape[:2]
+    where = f"{result.threads} threads" if result.device == "cpu" else result.device
+    print(f"{display_path(scene_path.name)}: {w_}x{h}, {result.spp} spp, {result.seconds:.2f} s, "
+          f"{result.paths_per_second / 1e6:.2f} M paths/s ({where}) -> "
+          f"{', '.join(display_path(p) for p in outputs)}")  # fmt: skip
+    if signals.signum is not None:
+        print(f"warp-ibl: interrupted after {result.spp} spp", file=sys.stderr)
+        return 128 + signals.signum
+    return 0
+
+
+def _render(args, scene_path: Path, env: Path | None, settings, signals: _Signals):
+    """Load, compile and render under ``signals``; returns the RenderResult and how many warnings were printed."""
     import warp as wp
 
-    from .api import as_scene, default_scene_path, with_environment
-    from .images import write_exr, write_png
-    from .renderer.passes import PreparedScene, RenderSettings, render_prepared
+    from .api import as_scene, with_environment
+    from .renderer.passes import PreparedScene, render_prepared
     from .runtime import init_warp
 
-    scene_path = Path(args.scene) if args.scene else default_scene_path()
-    if not scene_path.is_file():
-        raise _UserError(f"{scene_path}: no such file")
     init_warp(args.device)
     if args.device != "cpu":
         try:
             wp.get_device(args.device)
         except Exception as exc:
-            raise _UserError(f"device {args.device!r} is not available: {exc}") from None
-    scene = with_environment(as_scene(scene_path), args.env)
+            raise InputError(f"device {args.device!r} is not available: {exc}") from None
+    scene = with_environment(as_scene(scene_path), env)
     prepared = PreparedScene(scene, args.device)
     for w in prepared.warnings:
         print(f"warning: {w}", file=sys.stderr)
-    settings = RenderSettings(
-        width=args.width or 512,
-        height=args.height or 512,
-        spp=None if args.time else (args.spp or 64),
-        time_limit=args.time,
-        max_depth=args.max_depth,
-        seed=args.seed,
-        threads=args.threads,
-        progress=not args.quiet and sys.stderr.isatty(),
-        strategy=args.strategy,
-        env_sampling=args.env_sampling,
-        sampler=args.sampler,
-    )
-    result = render_prepared(prepared, settings)
-    out = Path(args.output) if args.output else Path(scene_path.stem + ".exr")
-    exr = out.with_suffix(".exr")
-    png = out.with_suffix(".png")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    write_exr(exr, result.image)
-    write_png(png, result.image, exposure=args.exposure)
-    for w in result.warnings[len(prepared.warnings) :]:
-        print(f"warning: {w}", file=sys.stderr)
-    h, w_ = result.image.shape[:2]
-    where = f"{result.threads} threads" if result.device == "cpu" else result.device
-    print(f"{scene_path.name}: {w_}x{h}, {result.spp} spp, {result.seconds:.2f} s, "
-          f"{result.paths_per_second / 1e6:.2f} M paths/s ({where}) -> {exr}, {png}")  # fmt: skip
-    return 0
-
-
-class _UserError(Exception):
-    pass
+    prepared.compile(settings)  # may take minutes the first time: a signal here ends the run at once
+    signals.defer()
+    if not args.quiet and not settings.progress:  # no progress bar (stderr is not a terminal): say it started
+        budget = f"{settings.time_limit:g} s" if settings.time_limit else f"{settings.spp} spp"
+        note = "SIGINT/SIGTERM: stop and write the image so far"
+        print(f"rendering {settings.width}x{settings.height}, {budget} ({note})", file=sys.stderr, flush=True)
+    return render_prepared(prepared, settings, stop=signals.stop), len(prepared.warnings)
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="warp-ibl", description="Path-trace USD stages under HDR environment maps.")
+    parser = _Parser(prog="warp-ibl", description="Path-trace USD stages under HDR environment maps.")
     sub = parser.add_subparsers(dest="command", required=True)
     add_render_arguments(sub.add_parser("render", help="render a USD stage to EXR + PNG"))
     try:
@@ -123,10 +307,25 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _error(message: str, status: int) -> int:
+    """Print one error line and return ``status``; called in an ``except`` block, which it re-raises instead
+    when ``WARP_IBL_DEBUG`` is set."""
+    if os.environ.get(DEBUG_VARIABLE):
+        raise  # the exception the caller is handling
+    one_line = " ".join(part.strip() for part in message.splitlines() if part.strip())  # USD's errors span lines
+    print(f"warp-ibl: error: {one_line}", file=sys.stderr)
+    return status
+
+
 def main(argv: list[str] | None = None) -> int:
+    """The ``warp-ibl`` entry point; returns the exit status (argparse's own exits included)."""
+    from .images import ImageWriteError, OutputPathError
     from .scene.errors import SceneError
 
-    args = build_parser().parse_args(argv)
+    try:
+        args = build_parser().parse_args(argv)
+    except SystemExit as exc:  # --help (0) or a bad option (2, already printed)
+        return exc.code if isinstance(exc.code, int) else EXIT_INPUT
     try:
         if args.command == "render":
             return run_render(args)
@@ -135,14 +334,16 @@ def main(argv: list[str] | None = None) -> int:
 
             return run_preview(args)
         raise AssertionError(args.command)
-    except (SceneError, _UserError, FileNotFoundError) as exc:
-        if os.environ.get("WARP_IBL_DEBUG"):
-            raise
-        print(f"warp-ibl: error: {exc}", file=sys.stderr)
-        return 2
+    except (SceneError, InputError, OutputPathError, FileNotFoundError) as exc:
+        return _error(str(exc), EXIT_INPUT)
+    except ImageWriteError as exc:
+        return _error(str(exc), EXIT_FAILED)
+    except _Interrupted as exc:
+        print(f"warp-ibl: {exc}", file=sys.stderr)
+        return 128 + exc.signum
     except KeyboardInterrupt:
         print("warp-ibl: interrupted", file=sys.stderr)
-        return 130
+        return 128 + signal.SIGINT
 
 
 if __name__ == "__main__":

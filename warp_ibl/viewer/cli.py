@@ -1,38 +1,36 @@
 """``warp-ibl preview``: its arguments and its run, the only place in the viewer that reads a USD stage.
 
 The stage is read through ``warp_ibl.api.as_scene`` (as ``warp_ibl.preview`` does); a window opens where
-a display exists, otherwise (or with ``--screenshot``) a PNG is written.
+a display exists, otherwise (or with ``--screenshot``) a PNG is written. Every path and size is checked
+before the stage is read, so a mistake is one line (``warp_ibl.cli``) and no work.
 """
 
 from __future__ import annotations
 
-import argparse
 import sys
 import time
-from pathlib import Path
 
 from ..api import as_scene
+from ..cli import input_file, int_option, output_in
+from ..images import TONEMAPPED_EXTENSIONS, check_output_path, display_path
 from .plotter import has_display, preview
 
-
-def _positive_int(text: str) -> int:
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text}")
-    return value
+MAX_SDF_RESOLUTION = 1024  # ~1e9 grid cells; 25000 would ask for 171 TiB (the triangle budget coarsens far below)
+MAX_WINDOW_SIZE = 16384  # pixels per side: the largest framebuffer OpenGL drivers commonly allow
 
 
 def add_preview_arguments(parser) -> None:
     """Arguments of ``warp-ibl preview`` (``warp_ibl.cli`` adds them to its sub-command parser)."""
     parser.add_argument("scene", help="USD stage to preview (.usd, .usda, .usdc, .usdz)")
     parser.add_argument("--screenshot", metavar="OUT.png", help="write a PNG offscreen instead of opening a window")
-    parser.add_argument("--width", type=_positive_int, default=800, help="window / screenshot width in pixels (800)")
-    parser.add_argument("--height", type=_positive_int, default=600, help="window / screenshot height in pixels (600)")
+    size = int_option(1, MAX_WINDOW_SIZE)
+    parser.add_argument("--width", type=size, default=800, help="window / screenshot width in pixels (800)")
+    parser.add_argument("--height", type=size, default=600, help="window / screenshot height in pixels (600)")
     parser.add_argument(
         "--sdf-resolution",
-        type=_positive_int,
+        type=int_option(1, MAX_SDF_RESOLUTION),
         default=128,
-        help="about N^3 grid cells per SDF solid for its isosurface (128)",
+        help=f"about N^3 grid cells per SDF solid for its isosurface (128, at most {MAX_SDF_RESOLUTION})",
     )
     parser.add_argument(
         "--from-camera", action="store_true", help="look through the render camera (compare with a render)"
@@ -42,13 +40,18 @@ def add_preview_arguments(parser) -> None:
 def run_preview(args) -> int:
     """Run ``warp-ibl preview``: a window where a display exists, else (or with --screenshot) a PNG.
 
-    Returns 0; a bad stage raises ``SceneError`` (the CLI prints it and exits with status 2)."""
+    Returns 0; a bad stage or screenshot path raises ``SceneError`` or ``OutputPathError`` (the CLI prints it
+    and exits with status 2). ``--screenshot`` naming a folder writes ``<scene name>_preview.png`` in it."""
     t_start = time.perf_counter()
+    scene_path = input_file(args.scene, "scene")
+    default_name = scene_path.stem + "_preview.png"
     screenshot = args.screenshot
     if screenshot is None and not has_display():
-        screenshot = Path(args.scene).stem + "_preview.png"
-        print(f"no display: writing {screenshot}", file=sys.stderr)
-    scene = as_scene(args.scene)
+        screenshot = default_name
+        print(f"no display: writing {display_path(screenshot)}", file=sys.stderr)
+    if screenshot is not None:
+        screenshot = check_output_path(output_in(screenshot, default_name), TONEMAPPED_EXTENSIONS)
+    scene = as_scene(scene_path)
     for w in scene.warnings:
         print(f"warning: {w}", file=sys.stderr)
     plotter = preview(
@@ -61,7 +64,7 @@ def run_preview(args) -> int:
         off_screen=screenshot is not None,
     )
     if screenshot is not None:
-        print(f"wrote {screenshot} ({args.width}x{args.height}) in {time.perf_counter() - t_start:.2f} s")
+        print(f"wrote {display_path(screenshot)} ({args.width}x{args.height}) in {time.perf_counter() - t_start:.2f} s")
         plotter.close()
     else:
         plotter.show()

@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..images import write_8bit_image
 from ..scene.description import Camera, Scene
 from .bounds import SceneBounds, merge_boxes, scene_bounds
 from .camera import apply_camera, frustum_polydata, preview_camera, set_overview_camera
@@ -216,7 +217,8 @@ def preview(
     info.timings["build_s"] = time.perf_counter() - t_start
     if screenshot is not None:
         t0 = time.perf_counter()
-        plotter.screenshot(str(screenshot))
+        # Written through warp_ibl.images: a temporary file renamed over the old one once complete.
+        write_8bit_image(screenshot, plotter.screenshot(None, return_img=True))
         info.timings["first_screenshot_s"] = time.perf_counter() - t0
         info.timings["time_to_screenshot_s"] = time.perf_counter() - t_start
     return plotter
