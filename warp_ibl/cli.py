@@ -330,8 +330,10 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "render":
             return run_render(args)
         if args.command == "preview":
+            from .runtime import init_warp
             from .viewer import run_preview
 
+            init_warp("cpu")  # the preview evaluates SDFs on the CPU: no CUDA-driver warning
             return run_preview(args)
         raise AssertionError(args.command)
     except (SceneError, InputError, OutputPathError, FileNotFoundError) as exc:
