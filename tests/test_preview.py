@@ -602,3 +602,152 @@ def test_viewer_takes_a_scene_not_a_path():
 
     with pytest.raises(TypeError, match="Scene"):
         preview(SCENES / "seed_csg.usda")
+
+
+# --------------------------------------------------------------------------------------------
+# Lights
+# --------------------------------------------------------------------------------------------
+
+FACING_CAMERA = np.diag([1.0, -1.0, -1.0])  # a half turn about X: local -Z (the emitting side) towards +Z
+
+
+def _placed(x, y, z, rot=None, scale=1.0) -> np.ndarray:
+    m = _translate(x, y, z)
+    m[:3, :3] = (np.eye(3) if rot is None else np.asarray(rot)) * scale
+    return m
+
+
+def _light_scene(with_shape=True) -> Scene:
+    """One light of each kind in front of a camera at the origin looking down -Z (the rect and disk face it,
+    a second rect turns its back), two distant lights, and a sphere behind them all."""
+    from warp_ibl.renderer.camera import camera_from_fov
+    from warp_ibl.scene.description import Light
+
+    lights = [
+        Light("rect", _placed(-0.5, 0.8, -4.0, FACING_CAMERA), width=0.8, height=0.5, name="rect"),
+        Light("rect", _placed(-1.5, 0.8, -4.0), width=0.8, height=0.5, name="rect_back"),
+        Light("disk", _placed(0.6, 0.8, -4.0, FACING_CAMERA, 1.5), radius=0.2, name="disk"),
+        Light("sphere", _placed(1.6, 0.8, -4.0), radius=0.3, name="sphere"),
+        Light("sphere", _placed(-1.2, -0.6, -4.0), radius=0.3, treat_as_point=True, name="point"),
+        Light("cylinder", _placed(0.5, -0.6, -4.0), radius=0.15, length=1.2, name="cylinder"),
+        Light("distant", look_at((0, 0, 0), (0.0, -1.0, -1.0)), angle=0.0, name="sun"),
+        Light("distant", look_at((0, 0, 0), (1.0, -1.0, 0.0)), angle=5.0, name="cone"),
+    ]
+    shapes = [Shape("sphere", _translate(0.0, 0.0, -7.0), radius=1.0)] if with_shape else []
+    return Scene(camera=camera_from_fov((0, 0, 0), (0, 0, -1), 45.0, aspect=4 / 3), lights=lights, shapes=shapes)
+
+
+def _project(camera: Camera, width: int, height: int, p) -> tuple[int, int]:
+    """The pixel (column, row) a world point falls in: primary_ray's inverse."""
+    from warp_ibl.renderer.camera import film_window
+
+    q = np.linalg.inv(camera.world_from_camera) @ np.r_[np.asarray(p, dtype=np.float64), 1.0]
+    x, y = q[0] / -q[2], q[1] / -q[2]
+    win = film_window(camera, width, height)
+    return int((x - win.left) / (win.right - win.left) * width), int((win.top - y) / (win.top - win.bottom) * height)
+
+
+def _rgb8(color) -> np.ndarray:
+    return np.round(np.asarray(color) * 255.0)
+
+
+def _hide_all_but(plotter, info, keep) -> None:
+    for a in (*info.geometry_actors, *info.overlay_actors, *info.light_actors):
+        a.SetVisibility(a in keep)
+    plotter.renderer.axes_widget.SetEnabled(False)
+
+
+def test_light_bounds_leave_out_distant_lights():
+    """Area and point lights widen the framing bounds (the rect's corners, the point itself); distant
+    lights do not; lights alone are framed; a light that emits nothing is not drawn and says why."""
+    from warp_ibl.scene.description import Light
+    from warp_ibl.viewer.bounds import scene_bounds
+    from warp_ibl.viewer.lights import light_boxes, packed_lights
+
+    rect = Light("rect", _placed(3.0, 2.0, 0.0, FACING_CAMERA), width=2.0, height=1.0)
+    point = Light("sphere", _placed(-2.0, 1.0, 1.0), treat_as_point=True)
+    sun = Light("distant", look_at((0, 0, 0), (0, -1, 0)))
+    ball = Shape("sphere", radius=0.5)
+    bounds = scene_bounds(Scene(shapes=[ball], lights=[rect, point, sun]))
+    np.testing.assert_allclose(bounds.focus[0], (-2.0, -0.5, -0.5), atol=1e-12)
+    np.testing.assert_allclose(bounds.focus[1], (4.0, 2.5, 1.0), atol=1e-12)
+    np.testing.assert_allclose(np.array(bounds.box), np.array(bounds.focus), atol=1e-12)
+    assert len(bounds.framed) == 0  # what the renderer's default camera frames: geometry alone
+    assert scene_bounds(Scene(lights=[sun])).focus[1][0] == 1.0  # the empty scene's unit box
+    np.testing.assert_allclose(scene_bounds(Scene(lights=[rect])).focus[0], (2.0, 1.5, 0.0), atol=1e-12)
+    dark = Light("disk", radiance=(0.0, 0.0, 0.0), name="dark")
+    broken = Light("rect", width=-1.0, name="broken")
+    drawn, notes = packed_lights(Scene(lights=[dark, broken, point]))
+    assert [i for i, _ in drawn] == [2] and len(light_boxes(Scene(lights=[dark, point]))) == 1
+    assert "dark" in notes[0] and "emits nothing" in notes[0] and "broken" in notes[1] and "width" in notes[1]
+
+
+def test_each_light_kind_shows_its_colour_where_it_stands(offscreen):
+    """From the camera: every area and point light shows the light colour at its projected centre, a rect
+    turned away shows its dark back, and preview_info lists each light as drawn (scene order)."""
+    from warp_ibl.viewer import preview, preview_info
+    from warp_ibl.viewer.lights import LIGHT_BACK_COLOR, LIGHT_COLOR
+
+    scene = _light_scene()
+    w, h = 320, 240
+    plotter = preview(scene, width=w, height=h, from_camera=True, off_screen=True)
+    try:
+        info = preview_info(plotter)
+        shot = plotter.screenshot(None, return_img=True)[..., :3].astype(np.float64)
+    finally:
+        plotter.close()
+    assert [(d.name, d.kind) for d in info.lights] == [
+        ("rect", "rect"), ("rect_back", "rect"), ("disk", "disk"), ("sphere", "sphere"), ("point", "point"),
+        ("cylinder", "cylinder"), ("sun", "distant"), ("cone", "distant"),
+    ]  # fmt: skip
+    assert info.warnings == [] and len(info.light_actors) == len(info.lights)
+    np.testing.assert_allclose(info.lights[0].direction, (0.0, 0.0, 1.0), atol=1e-12)  # the rect emits to +Z
+    np.testing.assert_allclose(info.lights[6].direction, np.array([0.0, -1.0, -1.0]) / np.sqrt(2.0), atol=1e-12)
+    for d in info.lights[:6]:
+        col, row = _project(scene.camera, w, h, d.center)
+        expect = LIGHT_BACK_COLOR if d.name == "rect_back" else LIGHT_COLOR
+        assert np.abs(shot[row, col] - _rgb8(expect)).max() <= 2, (d.name, shot[row, col])
+    lit = np.all(np.abs(shot - _rgb8(LIGHT_COLOR)) <= 2, axis=2)
+    assert lit.sum() > 0.05 * w * h  # the shapes, not a pixel each
+    assert info.sun_direction is None  # lights without a dome: no built-in sky, as in a render
+
+
+def test_every_light_kind_is_seen_in_the_overview_twice(offscreen):
+    """The overview frames every light, the distant ones' arrows too: each light alone still puts light
+    coloured pixels on screen; and preview called again on the same scene draws the same picture."""
+    from warp_ibl.viewer import preview, preview_info
+    from warp_ibl.viewer.lights import LIGHT_COLOR
+
+    scene = _light_scene(with_shape=False)
+    kwargs = dict(width=160, height=120, off_screen=True)
+    first, second = preview(scene, **kwargs), preview(scene, **kwargs)
+    try:
+        a = first.screenshot(None, return_img=True)
+        np.testing.assert_array_equal(a, second.screenshot(None, return_img=True))
+        info = preview_info(first)
+        assert {d.kind for d in info.lights} == {"distant", "sphere", "point", "rect", "disk", "cylinder"}
+        for d in info.lights:
+            _hide_all_but(first, info, d.actors)
+            shot = first.screenshot(None, return_img=True)[..., :3].astype(np.float64)
+            lit = np.all(np.abs(shot - _rgb8(LIGHT_COLOR)) <= 2, axis=2).sum()
+            assert lit >= 3, (d.name, lit)
+    finally:
+        first.close()
+        second.close()
+
+
+def test_the_sky_follows_the_renderers_rule(offscreen):
+    """The built-in sky is drawn for a scene with neither dome nor lights, and not once it has a light."""
+    from warp_ibl.scene.description import Light
+    from warp_ibl.viewer import BACKGROUND, preview, preview_info
+
+    for lights, sky in (([], True), ([Light("distant")], False)):
+        plotter = preview(Scene(shapes=[Shape("sphere")], lights=lights), width=64, height=48, off_screen=True)
+        try:
+            info = preview_info(plotter)
+            assert (info.sun_direction is not None) == sky
+            _hide_all_but(plotter, info, info.overlay_actors[:1] if sky else [])
+            corner = plotter.screenshot(None, return_img=True)[0, 0, :3].astype(np.float64)
+        finally:
+            plotter.close()
+        assert (np.abs(corner - _rgb8(BACKGROUND)).max() <= 2) != sky, corner

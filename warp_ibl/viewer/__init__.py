@@ -3,7 +3,8 @@
 Everything is drawn from the plain ``Scene`` the renderer reads (``warp_ibl.preview`` loads USD into one):
 meshes with their materials' base colours (``colors``, ``tessellate``), the implicit USD gprims
 (``tessellate``), SDF/CSG solids as isosurfaces of the renderer's own distance field (``isosurface``),
-the render camera's frustum or the view through it (``camera``), and the environment as the background
+the UsdLux lights where the renderer puts them (``lights``), the render camera's frustum or the view
+through it (``camera``), and the environment as the background
 with a marker at its brightest direction (``sky``), in one plotter (``plotter``); ``bounds`` frames them
 and ``cli`` is ``warp-ibl preview``.
 """

@@ -1,7 +1,7 @@
-"""The pyvista plotter: ``preview`` puts a ``Scene``'s geometry, sky and camera in one, ``geometry_mask``
-reads its silhouette back.
+"""The pyvista plotter: ``preview`` puts a ``Scene``'s geometry, lights, sky and camera in one,
+``geometry_mask`` reads its silhouette back.
 
-The actors come from the other modules (``tessellate``, ``isosurface``, ``sky``, ``camera``); this one
+The actors come from the other modules (``tessellate``, ``isosurface``, ``lights``, ``sky``, ``camera``); this one
 owns the window: offscreen or not, the order actors are added in, the screenshot, and the depth buffer
 read for comparisons with the renderer's ``coverage_mask``.
 
@@ -27,6 +27,7 @@ from .bounds import SceneBounds, merge_boxes, scene_bounds
 from .camera import apply_camera, frustum_polydata, preview_camera, set_overview_camera
 from .colors import base_color, triangle_materials
 from .isosurface import MAX_SDF_TRIANGLES, MAX_TRIANGLES_PER_SOLID, sdf_solid_polydata
+from .lights import DrawnLight, add_lights
 from .sky import brightest_direction, env_background_image
 from .tessellate import mesh_polydata, shape_polydata, valid_triangles
 
@@ -62,6 +63,9 @@ class PreviewInfo:
     bounds: SceneBounds
     geometry_actors: list = field(default_factory=list)
     overlay_actors: list = field(default_factory=list)  # sky first, then sun marker, frustum: not geometry
+    lights: list[DrawnLight] = field(default_factory=list)  # the scene's lights as drawn, in scene order
+    light_actors: list = field(default_factory=list)  # their actors (not geometry either)
+    warnings: list[str] = field(default_factory=list)  # lights not drawn, and why
     sun_direction: np.ndarray | None = None
     sun_marker: np.ndarray | None = None  # where the sun marker is drawn
     timings: dict = field(default_factory=dict)
@@ -124,6 +128,8 @@ def _add_environment(plotter, scene: Scene, info: PreviewInfo, pv) -> None:
     from vtkmodules.vtkRenderingCore import vtkSkybox  # not `import vtk`: that loads every module (0.8 s)
 
     env = scene.environment
+    if env is None and scene.lights:
+        return  # the renderer's rule: lights without a dome see a black sky, and no built-in one
     if env is None:
         from ..lights.default_env import make_default_environment
 
@@ -161,6 +167,7 @@ def _add_frustum_and_overview(plotter, info: PreviewInfo) -> None:
     framed = [info.bounds.focus, (eye, eye)]
     if info.sun_marker is not None:
         framed.append((info.sun_marker, info.sun_marker))
+    framed += [(d.center, d.center) for d in info.lights if d.kind == "distant"]  # their arrows' tails
     set_overview_camera(plotter, camera, merge_boxes(framed))
 
 
@@ -174,7 +181,7 @@ def preview(
     from_camera: bool = False,
     off_screen: bool | None = None,
 ):
-    """Build a pyvista Plotter showing the scene's geometry; write ``screenshot`` (PNG) if given.
+    """Build a pyvista Plotter showing the scene's geometry and lights; write ``screenshot`` (PNG) if given.
 
     ``scene``: a ``warp_ibl`` ``Scene`` (``warp_ibl.preview`` takes USD paths and stages too).
     ``off_screen`` None means: offscreen when a screenshot is asked for or no display exists.
@@ -208,6 +215,8 @@ def preview(
     t0 = time.perf_counter()
     _add_sdf_solids(plotter, scene, info, sdf_resolution)
     info.timings["sdf_s"] = time.perf_counter() - t0
+    info.lights, info.warnings = add_lights(plotter, scene, info.bounds.focus, info.bounds.box)
+    info.light_actors = [a for d in info.lights for a in d.actors]
     _add_environment(plotter, scene, info, pv)
     plotter.add_axes()
     if from_camera:
@@ -233,15 +242,15 @@ def preview_info(plotter) -> PreviewInfo:
 
 
 def geometry_mask(plotter) -> np.ndarray:
-    """(H, W) bool, row 0 on top: pixels where scene geometry is seen (frustum, sun marker, sky and
-    axes hidden), read from the depth buffer; comparable with the renderer's ``coverage_mask``."""
+    """(H, W) bool, row 0 on top: pixels where scene geometry is seen (lights, frustum, sun marker, sky
+    and axes hidden), read from the depth buffer; comparable with the renderer's ``coverage_mask``."""
     from vtkmodules.util.numpy_support import vtk_to_numpy
     from vtkmodules.vtkCommonCore import vtkFloatArray
 
     info = preview_info(plotter)
     if not plotter._rendered:  # pyvista reads buffers only after a first show()
         plotter.show(auto_close=False, interactive=False)
-    hidden = [a for a in info.overlay_actors if a.GetVisibility()]
+    hidden = [a for a in (*info.overlay_actors, *info.light_actors) if a.GetVisibility()]
     for a in hidden:
         a.SetVisibility(False)
     axes = getattr(plotter.renderer, "axes_widget", None)
