@@ -131,8 +131,8 @@ def light_polydata(packed: PackedLight, marker_radius: float):
         res = ROUND_SEGMENTS
         return pv.Sphere(radius=float(rec.radius), center=c, theta_resolution=res, phi_resolution=res // 2)
     if packed.kind == KIND_CYLINDER:  # the side alone: its ends emit nothing and are open
-        length = 2.0 * float(np.linalg.norm(_vec(rec.axis_u)))
-        tube = pv.Cylinder(c, _vec(rec.normal), float(rec.radius), length, resolution=ROUND_SEGMENTS, capping=False)
+        size = {"radius": float(rec.radius), "height": 2.0 * float(np.linalg.norm(_vec(rec.axis_u)))}
+        tube = pv.Cylinder(center=c, direction=_vec(rec.normal), resolution=ROUND_SEGMENTS, capping=False, **size)
         return tube.triangulate()
     return pv.Sphere(radius=marker_radius, center=c)  # a point light
 
