@@ -112,6 +112,24 @@ def test_a_scene_of_nothing_but_untraceable_geometry_still_warns():
     assert len(geo.warnings) == 2 and "/World/Far" in geo.warnings[0] and "/World/Big" in geo.warnings[1]
 
 
+def test_many_placements_left_out_share_one_warning_and_nan_points_are_counted():
+    """A point-instancer-like crowd of far copies gives one line, not one per copy; triangles with a NaN corner
+    are dropped from the mesh with a line counting them, and the rest of the mesh draws."""
+    holey = quad_mesh("/World/Holey")
+    holey.points = holey.points.copy()
+    holey.points[3, 1] = np.nan  # only the second triangle uses point 3
+    scene = Scene(
+        meshes=[quad_mesh("/World/Rock"), holey],
+        instances=[MeshInstance(0, translate(0, 0, k * 1.0e13), name=f"/World/Rocks/{k}") for k in (1, 2, 3)]
+        + [MeshInstance(1, name="/World/Holey")],
+    )
+    geo = upload_geometry(scene, "cpu")
+    assert len(geo.warnings) == 2, geo.warnings
+    assert "1 triangles with non-finite points" in geo.warnings[0] and "/World/Holey" in geo.warnings[0]
+    assert "3 placements" in geo.warnings[1] and "/World/Rocks/1" in geo.warnings[1]
+    assert geo.upload_of("meshes").keep_alive[0].num_world_triangles == 1
+
+
 def test_scene_up_to_the_limit_renders_as_at_unit_scale():
     """The limit is not too strict: the floor and a sphere on it, all scaled and moved by 1e11, render as at 1."""
     images = []

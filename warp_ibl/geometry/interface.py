@@ -61,15 +61,24 @@ def left_out(kind: str, warnings: list[str]) -> GeometryUpload | None:
     return GeometryUpload(kind, None, None, None, empty_bounds(), (), warnings=list(warnings))
 
 
-def beyond_float32(lo, hi) -> str | None:
-    """Why a world box (lo, hi) cannot be traced in float32, or None when it can (see ``MAX_EXTENT``)."""
+def box_reach(lo, hi) -> float:
+    """The largest magnitude in a world box (lo, hi); inf when it is not finite."""
     corners = np.concatenate([np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64)])
-    if not np.all(np.isfinite(corners)):
+    return float(np.max(np.abs(corners))) if np.all(np.isfinite(corners)) else np.inf
+
+
+def reach_problem(reach: float) -> str | None:
+    """Why geometry whose coordinates reach ``reach`` cannot be traced in float32, or None when it can."""
+    if not np.isfinite(reach):
         return "its bounds are not finite"
-    reach = float(np.max(np.abs(corners)))
     if reach > MAX_EXTENT:
         return f"its bounds reach {reach:.3g}, beyond the float32 limit of {MAX_EXTENT:g}"
     return None
+
+
+def beyond_float32(lo, hi) -> str | None:
+    """Why a world box (lo, hi) cannot be traced in float32, or None when it can (see ``MAX_EXTENT``)."""
+    return reach_problem(box_reach(lo, hi))
 
 
 class GeometryKind(Protocol):

@@ -41,7 +41,7 @@ import warp as wp
 from warp_ibl.geometry.hit import OFFSET_ABS, OFFSET_REL, Hit, miss
 from warp_ibl.scene.description import Scene, TriangleMesh
 
-from .interface import GeometryUpload, beyond_float32, left_out
+from .interface import GeometryUpload, box_reach, left_out, reach_problem
 
 # float32's unit roundoff.
 EPS32 = 2.0**-24
@@ -224,18 +224,22 @@ def _needs_float64(size: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarr
 
 
 class _LeftOut:
-    """Placements left out, one warning per (mesh, reason) however many placements share it."""
+    """Placements left out, one warning per mesh and reason however many placements share it."""
 
     def __init__(self, scene: Scene):
         self.scene = scene
-        self.items: dict[tuple[int, str], list[str]] = {}
+        self.items: dict[tuple[int, bool], tuple[list[str], float]] = {}
 
-    def add(self, mesh: int, name: str, reason: str) -> None:
-        self.items.setdefault((mesh, reason), []).append(name)
+    def add(self, mesh: int, name: str, reach: float | None) -> None:
+        """``reach``: the placement's box_reach, None for a non-finite transform."""
+        names, worst = self.items.get((mesh, reach is None), ([], 0.0))
+        names.append(name)
+        self.items[(mesh, reach is None)] = (names, worst if reach is None else max(worst, reach))
 
     def warnings(self) -> list[str]:
         out = []
-        for (mesh, reason), names in self.items.items():
+        for (mesh, bad_transform), (names, reach) in self.items.items():
+            reason = "its transform is not finite" if bad_transform else reach_problem(reach)
             what = f"mesh {self.scene.meshes[mesh].name!r}"
             if len(names) == 1:
                 where = f"{what} placed as {names[0]!r}" if names[0] else what
@@ -271,15 +275,15 @@ def _placements(scene: Scene, cleaned: list[dict], left: _LeftOut) -> dict[int, 
             continue
         m = np.asarray(inst.world_from_object, dtype=np.float64).reshape(4, 4)
         if not np.all(np.isfinite(m)):
-            left.add(inst.mesh, inst.name, "its transform is not finite")
+            left.add(inst.mesh, inst.name, None)
             continue
         if abs(np.linalg.det(m[:3, :3])) <= 1.0e-300:
             continue  # a zero scale flattens the placement: nothing to hit
         with np.errstate(over="ignore", invalid="ignore"):
             w = _transform_points(m, c["obj_box"])
-        why = beyond_float32(w.min(axis=0), w.max(axis=0))
-        if why:
-            left.add(inst.mesh, inst.name, why)
+        reach = box_reach(w.min(axis=0), w.max(axis=0))
+        if reach_problem(reach):
+            left.add(inst.mesh, inst.name, reach)
             continue
         placements.setdefault(inst.mesh, []).append((m, int(inst.material), inst.name))
     return placements

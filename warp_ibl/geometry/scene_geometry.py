@@ -2,7 +2,8 @@
 
 ``upload_geometry(scene, device)`` calls each kind's upload function (``geometry.interface``) once and
 returns a ``SceneGeometry``: the ``GeometryData`` struct the kernels take (a kind the scene lacks keeps an
-empty placeholder that no code reads), the uploads of the kinds present and their union's bounds.
+empty placeholder that no code reads), the uploads of the kinds that draw something, their union's bounds, and
+every kind's warnings (also of kinds that left all their items out).
 ``make_scene_queries`` chains the present kinds' queries into the scene's ``intersect`` / ``occluded``;
 absent kinds compile no code. Adding a kind: its module's upload function, a slot in ``GeometryData``, a row
 in ``_KINDS``.

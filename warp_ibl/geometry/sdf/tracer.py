@@ -27,7 +27,7 @@ import warp as wp
 
 from ...scene.description import Scene, SdfSolid
 from ..hit import Hit, miss
-from ..interface import MAX_EXTENT, GeometryUpload, left_out
+from ..interface import GeometryUpload, left_out, reach_problem
 from .codegen import (
     BIG,
     SdfData,
@@ -414,20 +414,15 @@ def make_sdf_geometry(solids: list[SdfSolid], device=None) -> SdfGeometry:
 def upload_sdf_geometry(scene: Scene, device) -> GeometryUpload | None:
     """The scene's SDF solids as a geometry kind (``geometry.interface``), keyed by their topology.
 
-    Numbers the field cannot use raise SceneError (``codegen.check_node``); a solid whose numbers reach past
-    ``MAX_EXTENT`` (float32 squares them) is left out with a warning naming it.
+    Numbers the field cannot use raise SceneError (``codegen.check_node``); a solid whose sizes and positions
+    reach past ``MAX_EXTENT`` (``codegen.solid_reach``) is left out with a warning naming it.
     """
     if not scene.sdf_solids:
         return None
     kept, warnings = [], []
     for solid in scene.sdf_solids:
         check_node(solid.root)
-        reach = solid_reach(solid)
-        why = None
-        if not np.isfinite(reach):
-            why = "its transform is not finite"
-        elif reach > MAX_EXTENT:
-            why = f"its sizes and positions reach {reach:.3g}, beyond the float32 limit of {MAX_EXTENT:g}"
+        why = reach_problem(solid_reach(solid))
         if why:
             warnings.append(f"SDF solid {solid.name or solid.root.kind!r}: {why}; left out")
         else:
