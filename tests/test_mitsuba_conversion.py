@@ -15,17 +15,19 @@ pytest.importorskip("mitsuba")
 
 ROOT = Path(__file__).resolve().parents[1]
 
-from scenes import rotate_x, rotate_y, usd_direction  # noqa: E402
+from scenes import lambert, rotate_x, rotate_y, usd_direction  # noqa: E402
 
 from warp_ibl.renderer.camera import camera_from_fov, look_at  # noqa: E402
 from warp_ibl.renderer.passes import PreparedScene, RenderSettings, render_prepared  # noqa: E402
 from warp_ibl.scene.description import (  # noqa: E402
     Camera,
     Environment,
+    Light,
     Material,
     MeshInstance,
     Scene,
     Shape,
+    Texture,
     TriangleMesh,
 )
 from warp_ibl.testing import mitsuba_scene as ms  # noqa: E402
@@ -207,3 +209,123 @@ def test_material_mapping():
     assert rough_glass["type"] == "roughdielectric" and np.isclose(rough_glass["alpha"], 0.09)
     plastic = ms.bsdf_dict(Material(metallic=0.25, roughness=0.5))["bsdf"]
     assert plastic["type"] == "blendbsdf" and plastic["weight"] == 0.25
+
+
+# --- lights ------------------------------------------------------------------------------------------
+
+LIGHT_AT = (1.5, 2.0, 0.0)  # above the plane, outside the camera's view
+
+
+def _aimed(position, target=(0.0, 0.0, 0.0), scale=1.0) -> np.ndarray:
+    """A light frame at ``position`` with its local -Z (where distant, rect and disk lights emit) at ``target``."""
+    m = look_at(position, target)
+    m[:3, :3] *= scale
+    return m
+
+
+def _cylinder_frame() -> np.ndarray:
+    """A cylinder light (local X) lying along world Z at LIGHT_AT, radially scaled by 2."""
+    m = np.eye(4)
+    m[:3, :3] = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]]) @ np.diag([1.0, 2.0, 2.0])
+    m[:3, 3] = LIGHT_AT
+    return m
+
+
+# One light per kind, under scales and with normalize where it matters: radiances are warp_ibl's units.
+LIGHTS = {
+    "distant": Light("distant", _aimed((1.0, 2.0, 0.5)), radiance=(2.0, 1.5, 1.0), angle=0.0),
+    "distant_cone": Light("distant", _aimed((1.0, 2.0, 0.5)), radiance=(3.0, 3.0, 2.0), angle=10.0, normalize=True),
+    "sphere": Light("sphere", _aimed(LIGHT_AT, scale=1.5), radiance=(5.0, 4.0, 3.0), radius=0.2),
+    "point": Light("sphere", _aimed(LIGHT_AT), radiance=(20.0, 20.0, 10.0), radius=0.3, treat_as_point=True),
+    "rect": Light(
+        "rect", _aimed(LIGHT_AT, scale=1.5), radiance=(20.0, 15.0, 10.0), width=1.0, height=0.6, normalize=True
+    ),  # fmt: skip
+    "disk": Light("disk", _aimed(LIGHT_AT, scale=1.2), radiance=(6.0, 6.0, 4.0), radius=0.4),
+    "cylinder": Light(
+        "cylinder", _cylinder_frame(), radiance=(10.0, 8.0, 6.0), radius=0.1, length=1.0, normalize=True
+    ),  # fmt: skip
+}
+
+
+def _lit_plane(light: Light) -> tuple[Scene, Camera]:
+    """A grey Lambertian plane (y = 0) seen from above, lit by ``light`` alone (no dome: a black sky)."""
+    cam = camera_from_fov((0.0, 6.0, 0.5), (0.0, 0.0, 0.0), 20.0)
+    plane = Shape(kind="plane", axis="Y", width=6.0, length=6.0)
+    return Scene(camera=cam, materials=[lambert((0.5, 0.5, 0.5))], shapes=[plane], lights=[light]), cam
+
+
+@pytest.mark.parametrize("name", list(LIGHTS))
+def test_a_plane_lit_by_each_light_kind_agrees(mi, name):
+    """Direct light on a diffuse plane: the mean over the central region agrees within 2% (and within 4% in
+    each quadrant, so a mirrored or misplaced light shows); no envmap is added; only the cone says it is an
+    approximation (exact here: the plane sees the whole cone)."""
+    scene, cam = _lit_plane(LIGHTS[name])
+    w = h = 32
+    conv = ms.scene_to_mitsuba(scene, cam, w, h, max_depth=2)
+    assert conv.skipped == [] and conv.scene.environment() is None and len(conv.scene.emitters()) == 1
+    assert bool(conv.approximated) == (name == "distant_cone"), conv.approximated
+    a = warp_render(scene, cam, w, h, spp=256, max_depth=2)[8:24, 8:24]
+    b = ms.render_mitsuba(conv, 256)[0][8:24, 8:24]
+    ratio = a.mean() / b.mean()
+    print(f"{name}: warp_ibl {a.mean():.5f} mitsuba {b.mean():.5f} ratio {ratio:.4f}")
+    assert b.mean() > 0.01 and abs(ratio - 1.0) < 0.02, (a.mean(), b.mean())
+    quadrants = [x.reshape(2, 8, 2, 8, 3).mean(axis=(1, 3)) for x in (a, b)]
+    np.testing.assert_allclose(quadrants[0], quadrants[1], rtol=0.04)
+
+
+@pytest.mark.parametrize("mirrored", [False, True])
+def test_a_rect_lights_colour_map_and_side_match(mi, mirrored):
+    """A textured rect light seen directly, then from behind: the same texels in the same place (also under
+    a mirroring transform, which keeps it emitting along its -Z), and black but opaque from behind."""
+    blocks = np.array([[[4, 0, 0], [0, 4, 0], [0, 0, 4]], [[4, 4, 0], [0, 4, 4], [1, 1, 1]]], np.float32)
+    texture = np.kron(blocks, np.ones((8, 8, 1), np.float32))  # sharp blocks: bilinear filtering blurs little
+    frame = _aimed((0.0, 0.0, -3.0), (0.0, 0.0, 0.0)) @ np.diag([-1.0 if mirrored else 1.0, 1.0, 1.0, 1.0])
+    rect = Light("rect", frame, radiance=(0.5, 0.5, 0.5), width=1.5, height=1.0, texture=0)
+    for eye, lit in (((0.0, 0.0, 3.0), True), ((0.0, 0.0, -6.0), False)):
+        cam = camera_from_fov(eye, (0.0, 0.0, -3.0), 40.0)
+        scene = Scene(camera=cam, textures=[Texture(image=texture)], lights=[rect],
+                      environment=Environment(image=np.full((8, 16, 3), 0.25, np.float32)))  # fmt: skip
+        a = warp_render(scene, cam, 48, 48, spp=16, max_depth=1)
+        b = mitsuba_render(scene, cam, 48, 48, spp=16, max_depth=1)
+        err = np.abs(a - b).mean()
+        print(f"rect colour map (mirrored {mirrored}, lit side {lit}): mean |warp_ibl - mitsuba| {err:.5f}")
+        assert err < 0.01, err
+        inside = a[18:30, 18:30]
+        if lit:  # a mirrored or upside-down map would be far off
+            assert inside.max() > 1.0 and min(np.abs(a - b[::-1]).mean(), np.abs(a - b[:, ::-1]).mean()) > 10 * err
+        else:
+            assert np.all(inside == 0.0) and np.all(b[18:30, 18:30] == 0.0)  # the sky (0.25) does not show through
+
+
+def test_light_mapping_keeps_warp_ibls_world_sizes_and_sides(mi):
+    """Mitsuba's light shapes have warp_ibl's world areas (radiance was normalized by those) and emit on
+    warp_ibl's side; emitters take pack_light's units."""
+    from warp_ibl.lights.records import pack_light
+
+    for name in ("sphere", "rect", "disk", "cylinder"):
+        light = LIGHTS[name]
+        d, note = ms.light_dict(light, Scene())
+        shape = mi.load_dict(d)
+        rec = pack_light(light).record
+        assert note is None and np.isclose(shape.surface_area(), rec.area, rtol=1e-5), name
+        assert np.allclose(d["emitter"]["radiance"]["value"], np.array(rec.radiance)), name
+    rect = mi.load_dict(ms.light_dict(LIGHTS["rect"], Scene())[0])
+    ps = rect.sample_position(0.0, mi.Point2f(0.5, 0.5))
+    np.testing.assert_allclose(np.array(ps.n), np.array(pack_light(LIGHTS["rect"]).record.normal), atol=1e-5)
+    d, _ = ms.light_dict(LIGHTS["distant"], Scene())
+    np.testing.assert_allclose(d["direction"], -np.array([1.0, 2.0, 0.5]) / np.linalg.norm([1.0, 2.0, 0.5]))
+    assert d["type"] == "directional" and d["irradiance"]["value"] == [2.0, 1.5, 1.0]
+    d, _ = ms.light_dict(LIGHTS["point"], Scene())
+    assert d["type"] == "point" and np.allclose(d["intensity"]["value"], np.pi * 0.09 * np.array([20.0, 20.0, 10.0]))
+    assert ms.light_dict(Light("disk", radiance=(0.0, 0.0, 0.0)), Scene()) == (None, None)
+
+
+def test_scene_lighting_follows_warp_ibls_rule(mi):
+    """No lights and no dome: the built-in sky; lights alone: no envmap; a light warp_ibl refuses is
+    skipped with its reason."""
+    cam = camera_from_fov((0.0, 0.0, 5.0), (0.0, 0.0, 0.0), 40.0)
+    assert ms.scene_to_mitsuba(Scene(camera=cam), cam, 8, 8).scene.environment() is not None
+    broken = Light("rect", width=-1.0, name="broken")
+    conv = ms.scene_to_mitsuba(Scene(camera=cam, lights=[broken, LIGHTS["point"]]), cam, 8, 8)
+    assert conv.scene.environment() is None and len(conv.scene.emitters()) == 1
+    assert len(conv.skipped) == 1 and "broken" in conv.skipped[0] and "width" in conv.skipped[0]

@@ -24,6 +24,20 @@ The conversion starts from the ``Scene`` (not from USD again). What maps exactly
   bitmap row 0 is v = 0, warp_ibl's texture row 0 is v = 1: uvs are flipped). Sphere, Cube and Plane
   shapes map onto Mitsuba's sphere, cube and rectangle; other shapes and SDF solids are not converted
   (``Conversion.skipped`` lists them).
+- Lights (``Scene.lights``), from ``warp_ibl.lights.records.pack_light``'s world-space record, so the units
+  and the normalization by world area are warp_ibl's: a parallel distant light -> ``directional``
+  (irradiance; Mitsuba's ``direction`` is where the light travels, UsdLux's -Z); a distant light with an
+  angle -> ``directional`` with the cone's irradiance on a surface facing it (L pi sin^2 of the half-angle):
+  exact for a diffuse surface that sees the whole cone, but it casts hard shadows, lights a surface the cone
+  partly sets behind as if it did not, and is not seen by camera or mirror rays (``Conversion.approximated``
+  says so); a sphere -> ``sphere`` shape with an ``area`` emitter; a point light (treatAsPoint) -> ``point``
+  (intensity pi r^2 L); rect and disk -> ``rectangle`` / ``disk`` ([-1, 1]^2 and the unit disk in local XY,
+  emitting on the side of their +Z normal, one-sided as UsdLux's: placed by a proper rotation that takes
+  +Z to the light's -Z, as a mirror in ``to_world`` confuses Mitsuba's sides), a rect's colour map as the
+  emitter's bitmap (times the radiance, turned to UsdLux's texture coordinates); cylinder -> ``cylinder``
+  (open, from ``p0`` to ``p1`` along its local Z, emitting outward, like UsdLux's side-only cylinder along
+  local X). Light shapes get a black BSDF: warp_ibl's area lights are opaque emitters that reflect nothing.
+  A scene with lights and no dome gets no envmap (a black sky); with neither, the built-in sky.
 - Materials: pure Lambert (specular workflow with a black specular colour) -> ``diffuse``; metallic 1 ->
   ``roughconductor`` (GGX, alpha = roughness^2, ``specular_reflectance`` = base colour, no complex
   Fresnel), or ``conductor`` when smooth; glass (opacity < 1) -> ``dielectric`` / ``roughdielectric``
@@ -45,8 +59,19 @@ from pathlib import Path
 
 import numpy as np
 
+from ..lights.records import (
+    KIND_CYLINDER,
+    KIND_DELTA_DISTANT,
+    KIND_DISK,
+    KIND_DISTANT,
+    KIND_POINT,
+    KIND_RECT,
+    KIND_SPHERE,
+    pack_light,
+)
 from ..renderer.camera import film_window
-from ..scene.description import Camera, Environment, Material, Scene
+from ..scene.description import Camera, Environment, Light, Material, Scene
+from ..scene.errors import SceneError
 
 # Where Debian's libllvm19 puts its library (Dr.Jit's LLVM backend crashes with the system LLVM 14/15).
 LLVM19_CANDIDATES = (
@@ -202,18 +227,28 @@ def _rgb(c) -> list[float]:
     return [min(max(float(x), 0.0), 1.0) if np.isfinite(x) else 0.0 for x in c]
 
 
+def texture_rgb(scene: Scene, index: int) -> np.ndarray:
+    """Scene.textures[index] as warp_ibl reads its colour: (H, W, 3) float32, one or two channels as grey
+    (UsdUVTexture's expansion), NaN/Inf as 0."""
+    img = np.asarray(scene.textures[index].image, dtype=np.float32)
+    if img.ndim == 2:
+        img = img[:, :, None]
+    if img.shape[2] < 3:
+        img = np.repeat(img[:, :, :1], 3, axis=2)
+    return np.ascontiguousarray(np.nan_to_num(img[:, :, :3], nan=0.0, posinf=0.0, neginf=0.0))
+
+
+def _bitmap_dict(img: np.ndarray) -> dict:
+    mi, _ = setup_mitsuba()
+    bitmap = mi.Bitmap(np.ascontiguousarray(img, dtype=np.float32))
+    return {"type": "bitmap", "bitmap": bitmap, "raw": True, "filter_type": "bilinear", "wrap_mode": "repeat"}
+
+
 def _texture_dict(scene: Scene, index: int, fallback) -> dict | list:
     """A Mitsuba bitmap texture for Scene.textures[index] (linear data, repeat wrap), or the constant."""
     if index < 0 or index >= len(scene.textures):
         return {"type": "rgb", "value": _rgb(fallback)}
-    mi, _ = setup_mitsuba()
-    img = np.asarray(scene.textures[index].image, dtype=np.float32)
-    if img.ndim == 2:
-        img = img[:, :, None]
-    if img.shape[2] == 1:
-        img = np.repeat(img, 3, axis=2)
-    img = np.ascontiguousarray(np.nan_to_num(img[:, :, :3], nan=0.0, posinf=0.0, neginf=0.0))
-    return {"type": "bitmap", "bitmap": mi.Bitmap(img), "raw": True, "filter_type": "bilinear", "wrap_mode": "repeat"}
+    return _bitmap_dict(texture_rgb(scene, index))
 
 
 def material_kind(mat: Material) -> str:
@@ -365,6 +400,82 @@ def shape_dict(shape, scene: Scene) -> dict | None:
     return {"type": kind, "to_world": mi.ScalarTransform4f(m @ local), "bsdf": bsdf_dict(mat, scene)}
 
 
+# --- lights ---------------------------------------------------------------------------------------
+
+BLACK_BSDF = {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.0, 0.0, 0.0]}}
+CONE_APPROXIMATION = (
+    "a directional light with the cone's irradiance (hard shadows, exact only where the whole cone is above the "
+    "horizon, not seen by camera or mirror rays)"
+)
+
+
+def _v(x) -> np.ndarray:
+    return np.asarray(x, dtype=np.float64).reshape(3)
+
+
+def _floats(x) -> list[float]:
+    return [float(c) for c in _v(x)]
+
+
+def _spectrum(value) -> dict:
+    return {"type": "rgb", "value": _floats(value)}
+
+
+def _planar_to_world(rec) -> tuple[np.ndarray, bool]:
+    """Mitsuba rectangle/disk ``to_world`` for a rect or disk record, and whether its local y is -axis_v.
+
+    Columns: local x -> axis_u, local y -> +-axis_v, local z -> the emission normal; the sign of y is the
+    one that keeps the matrix a rotation times a scale (positive determinant)."""
+    u, v, n = _v(rec.axis_u), _v(rec.axis_v), _v(rec.normal)
+    flipped = float(np.cross(u, v) @ n) < 0.0  # as for every light whose transform keeps handedness
+    m = np.eye(4)
+    m[:3, 0], m[:3, 1], m[:3, 2], m[:3, 3] = u, -v if flipped else v, n, _v(rec.center)
+    return m, flipped
+
+
+def light_dict(light: Light, scene: Scene) -> tuple[dict | None, str | None]:
+    """The Mitsuba emitter (or emitting shape) of one UsdLux light and what it approximates, if anything
+    (see the module docstring); ``(None, None)`` for a light that emits nothing (warp_ibl ignores it too).
+    Raises ``SceneError`` where warp_ibl's renderer would."""
+    mi, _ = setup_mitsuba()
+    packed = pack_light(light, len(scene.textures))
+    if packed is None:
+        return None, None
+    rec, kind = packed.record, packed.kind
+    radiance = _v(rec.radiance)
+    if kind in (KIND_DELTA_DISTANT, KIND_DISTANT):
+        irradiance = radiance
+        if kind == KIND_DISTANT:  # radiance L over a cone of half-angle t: E = L pi sin^2 t on a facing surface
+            omc = float(rec.one_minus_cos)
+            irradiance = radiance * np.pi * (omc * (2.0 - omc) if float(rec.cos_max) > 0.0 else 1.0)
+        d = {
+            "type": "directional",
+            "direction": _floats(-_v(rec.normal)),
+            "irradiance": _spectrum(irradiance),
+        }
+        return d, CONE_APPROXIMATION if kind == KIND_DISTANT else None
+    if kind == KIND_POINT:
+        return {"type": "point", "position": _floats(rec.center), "intensity": _spectrum(radiance)}, None
+    emitter = {"type": "area", "radiance": _spectrum(radiance)}
+    if kind == KIND_SPHERE:
+        shape = {"type": "sphere", "center": _floats(rec.center), "radius": float(rec.radius)}
+    elif kind in (KIND_RECT, KIND_DISK):
+        m, flipped = _planar_to_world(rec)
+        shape = {"type": "rectangle" if kind == KIND_RECT else "disk", "to_world": mi.ScalarTransform4f(m)}
+        if int(rec.texture) >= 0:
+            # warp_ibl reads column (1 - a) / 2 and row (1 + b) / 2 from the top; Mitsuba u = (1 + x) / 2 and
+            # v = (1 + y) / 2 from the top with x = a, y = -+b: the map turns accordingly.
+            img = texture_rgb(scene, int(rec.texture))[:: -1 if flipped else 1, ::-1]
+            emitter["radiance"] = _bitmap_dict(img * radiance.astype(np.float32))
+    elif kind == KIND_CYLINDER:
+        c, half = _v(rec.center), _v(rec.axis_u)
+        shape = {"type": "cylinder", "p0": _floats(c - half), "p1": _floats(c + half), "radius": float(rec.radius)}
+    else:
+        raise SceneError(f"light kind {kind} has no Mitsuba mapping", prim=light.name)
+    shape.update(emitter=emitter, bsdf=BLACK_BSDF)
+    return shape, None
+
+
 # --- the whole scene ------------------------------------------------------------------------------
 
 
@@ -378,6 +489,7 @@ class Conversion:
     height: int
     skipped: list[str] = field(default_factory=list)
     material_kinds: dict = field(default_factory=dict)
+    approximated: list[str] = field(default_factory=list)  # what converted only approximately (distant cones)
     build_seconds: float = 0.0
 
 
@@ -390,7 +502,8 @@ def scene_dict(
     env_upsample: int = 2,
     environment: Environment | None = None,
 ) -> tuple[dict, list[str]]:
-    """The Mitsuba scene dict (meshes as ready Mitsuba objects) and the names of what was skipped."""
+    """The Mitsuba scene dict (meshes as ready Mitsuba objects), the names of what was skipped and notes on
+    what was approximated."""
     d = {
         "type": "scene",
         # Mitsuba's max_depth counts path segments like warp_ibl's; rr_depth 4 ~ warp_ibl's RR after 3 bounces.
@@ -398,12 +511,24 @@ def scene_dict(
         "sensor": sensor_dict(camera, width, height),
     }
     env = environment or scene.environment
-    if env is None:
+    if env is None and not scene.lights:  # warp_ibl's rule: the built-in sky lights a scene without lights
         from warp_ibl.lights.default_env import make_default_environment
 
         env = make_default_environment()
-    d["emitter"] = emitter_dict(env, env_upsample)
-    skipped = []
+    if env is not None:
+        d["emitter"] = emitter_dict(env, env_upsample)
+    skipped, approximated = [], []
+    for i, light in enumerate(scene.lights):
+        label = f"light {light.name or i} ({light.kind})"
+        try:
+            emitter, note = light_dict(light, scene)
+        except SceneError as e:
+            skipped.append(f"{label}: {e}")
+            continue
+        if emitter is not None:
+            d[f"light_{i}"] = emitter
+        if note:
+            approximated.append(f"{label}: {note}")
     for i, obj in enumerate(mesh_instance_objects(scene)):
         d[f"mesh_{i}"] = obj
     for i, shape in enumerate(scene.shapes):
@@ -414,7 +539,7 @@ def scene_dict(
             d[f"shape_{i}"] = s
     for i, solid in enumerate(scene.sdf_solids):
         skipped.append(f"sdf solid {solid.name or i}")
-    return d, skipped
+    return d, skipped, approximated
 
 
 def scene_to_mitsuba(
@@ -429,10 +554,10 @@ def scene_to_mitsuba(
     """Build the Mitsuba scene (camera: the one warp_ibl renders with, e.g. ``PreparedScene.camera``)."""
     mi, variant = setup_mitsuba()
     t0 = time.perf_counter()
-    d, skipped = scene_dict(scene, camera, width, height, max_depth, env_upsample, environment)
+    d, skipped, approximated = scene_dict(scene, camera, width, height, max_depth, env_upsample, environment)
     ms = mi.load_dict(d)
     kinds = {m.name: material_kind(m) for m in scene.materials}
-    return Conversion(ms, variant, width, height, skipped, kinds, time.perf_counter() - t0)
+    return Conversion(ms, variant, width, height, skipped, kinds, approximated, time.perf_counter() - t0)
 
 
 def render_mitsuba(conv: Conversion, spp: int, seed: int = 0, chunk: int = 64) -> tuple[np.ndarray, float]:
