@@ -116,7 +116,18 @@ def _every_warning_stage(tmp_path: Path) -> Usd.Stage:
     sky.CreateTextureFormatAttr("mirroredBall")
     sky.CreateEnableColorTemperatureAttr(True)
     UsdLux.DomeLight.Define(stage, "/Sky2")
-    UsdLux.RectLight.Define(stage, "/Rect")
+    # Lights with what is not modelled: shaping, shadows off, linking, multipliers, filters; an unsupported kind.
+    spot = UsdLux.SphereLight.Define(stage, "/Spot")
+    UsdLux.ShapingAPI.Apply(spot.GetPrim()).CreateShapingConeAngleAttr(30.0)
+    UsdLux.ShadowAPI.Apply(spot.GetPrim()).CreateShadowEnableAttr(False)
+    spot.CreateDiffuseAttr(0.5)
+    linked = UsdLux.LightAPI(UsdLux.RectLight.Define(stage, "/Linked").GetPrim())
+    linked.GetLightLinkCollectionAPI().CreateExcludesRel().AddTarget("/Flat")
+    linked.CreateFiltersRel().AddTarget("/Spot")
+    UsdLux.PortalLight.Define(stage, "/Portal")
+    # A MaterialX document usd-core cannot compose
+    (tmp_path / "look.mtlx").write_text('<?xml version="1.0"?>\n<materialx version="1.38"/>\n')
+    stage.DefinePrim("/MxLook").GetReferences().AddReference(str(tmp_path / "look.mtlx"))
     # UsdGeom
     cam = UsdGeom.Camera.Define(stage, "/Cam")
     cam.CreateProjectionAttr(UsdGeom.Tokens.orthographic)
@@ -136,6 +147,7 @@ def _every_warning_stage(tmp_path: Path) -> Usd.Stage:
     pi = UsdGeom.PointInstancer.Define(stage, "/Instancer")
     proto = UsdGeom.Xform.Define(stage, "/Instancer/Protos/P")
     UsdLux.DomeLight.Define(stage, "/Instancer/Protos/P/Dome")
+    UsdLux.SphereLight.Define(stage, "/Instancer/Protos/P/Lamp")
     UsdGeom.Sphere.Define(stage, "/Instancer/Protos/P/Ball")
     pi.CreatePrototypesRel().SetTargets([proto.GetPath(), Sdf.Path("/Instancer/Protos/Gone")])
     pi.CreateProtoIndicesAttr([0])
@@ -211,9 +223,14 @@ def _warning_calls():
 
 
 def _keys(arg: ast.expr) -> list[str]:
-    """The table keys a ``warning(...)`` argument can take (a literal, or a conditional of literals)."""
+    """The table keys a ``warning(...)`` argument can take (a literal, a conditional of literals, or ``key``:
+    the loop over ``usd.lights.unmodelled_features``, whose keys are ``usd.lights.UNMODELLED``)."""
+    from warp_ibl.usd.lights import UNMODELLED
+
     if isinstance(arg, ast.Constant) and isinstance(arg.value, str):
         return [arg.value]
+    if isinstance(arg, ast.Name) and arg.id == "key":
+        return list(UNMODELLED)
     if isinstance(arg, ast.IfExp):
         return _keys(arg.body) + _keys(arg.orelse)
     return []
@@ -222,7 +239,7 @@ def _keys(arg: ast.expr) -> list[str]:
 def test_every_warning_site_takes_its_text_from_the_table():
     used = set()
     calls = list(_warning_calls())
-    assert len(calls) >= len(support.WARNING_KINDS) - 1
+    assert calls
     for file, line, arg in calls:
         where = f"{file}:{line}"
         assert isinstance(arg, ast.Call) and getattr(arg.func, "id", None) == "warning", (

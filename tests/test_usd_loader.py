@@ -453,8 +453,8 @@ def test_invisible_and_guide_prims_skipped():
 def test_unsupported_prims_warned_once_per_kind():
     stage = new_stage()
     for i in range(6):
-        UsdLux.RectLight.Define(stage, f"/Rect{i}")
-    UsdLux.SphereLight.Define(stage, "/Bulb")
+        UsdLux.PortalLight.Define(stage, f"/Portal{i}")
+    UsdLux.GeometryLight.Define(stage, "/MeshLight")
     UsdGeom.Points.Define(stage, "/Pts0")
     UsdGeom.Points.Define(stage, "/Pts1")
     UsdGeom.NurbsPatch.Define(stage, "/Nurbs")
@@ -464,10 +464,10 @@ def test_unsupported_prims_warned_once_per_kind():
     assert [s.name for s in scene.shapes] == ["/Kept"]
     w = scene.warnings
     assert len(w) == 5, w
-    rect = [x for x in w if "RectLight" in x]
-    assert len(rect) == 1 and "/Rect0" in rect[0] and "6 in all" in rect[0]
+    portal = [x for x in w if "PortalLight" in x]
+    assert len(portal) == 1 and "/Portal0" in portal[0] and "6 in all" in portal[0]
     assert sum("Points" in x and "/Pts0" in x and "/Pts1" in x for x in w) == 1
-    assert sum("SphereLight" in x for x in w) == 1 and sum("NurbsPatch" in x for x in w) == 1
+    assert sum("GeometryLight" in x for x in w) == 1 and sum("NurbsPatch" in x for x in w) == 1
     assert sum("NoSuchSchemaType" in x for x in w) == 1
 
 

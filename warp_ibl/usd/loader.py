@@ -17,6 +17,7 @@ one ``SceneError`` line naming the file, the prim and the attribute.
 from __future__ import annotations
 
 import math
+import re
 import traceback
 from collections import defaultdict
 from dataclasses import replace
@@ -28,6 +29,7 @@ from pxr import Pcp, Sdf, Tf, Usd, UsdGeom, UsdLux, UsdShade
 from ..lights.default_env import image_problem, read_environment_image
 from ..scene.description import Camera, Environment, MeshInstance, Scene, Shape, TriangleMesh
 from ..scene.errors import SceneError
+from .lights import light_kind, read_light, unmodelled_features
 from .materials import MaterialReader, asset_file
 from .sdf_prims import is_sdf_prim, read_sdf_solid
 from .support import warning
@@ -127,10 +129,30 @@ def _open(path: Path, source: str) -> Usd.Stage:
     return stage
 
 
+_MTLX_ASSET = re.compile(r"@([^@]*\.mtlx)(?::SDF_FORMAT_ARGS[^@]*)?@", re.IGNORECASE)
+
+
+def _is_mtlx_arc(text: str) -> bool:
+    """A composition error about a MaterialX document: usd-core has no .mtlx file-format plugin, so such arcs
+    never compose; they are reported as a warning (``mtlx-references``) and the rest of the stage renders."""
+    match = _MTLX_ASSET.search(text)
+    return match is not None and "Cannot determine file format" in text
+
+
+def mtlx_references(stage: Usd.Stage) -> list[str]:
+    """The MaterialX documents the stage references that usd-core could not compose."""
+    docs = []
+    for e in stage.GetCompositionErrors():
+        text = " ".join(str(e).split())
+        if _is_mtlx_arc(text):
+            docs.append(_MTLX_ASSET.search(text).group(1))
+    return list(dict.fromkeys(docs))
+
+
 def _composition_error(stage: Usd.Stage, source: str) -> SceneError | None:
     """One ``SceneError`` for the stage's refused composition errors (the first, and how many more), or None."""
     found = [e for e in stage.GetCompositionErrors() if e.errorType in _REFUSED_COMPOSITION]
-    texts = list(dict.fromkeys(" ".join(str(e).split()) for e in found))
+    texts = [t for t in dict.fromkeys(" ".join(str(e).split()) for e in found) if not _is_mtlx_arc(t)]
     if not texts:
         return None
     more = f" (and {len(texts) - 1} more)" if len(texts) > 1 else ""
@@ -240,6 +262,7 @@ class _Loader:
         self.expanding: set[str] = set()  # prototypes being collected (one inside itself is refused)
         self.cameras: list[Usd.Prim] = []
         self.domes: list[Usd.Prim] = []
+        self.lights: list[Usd.Prim] = []  # UsdLux lights other than domes (``usd.lights``)
 
     # ---- driver ---------------------------------------------------------------------------------------------
     def load(self, camera_path: str | None) -> Scene:
@@ -254,6 +277,14 @@ class _Loader:
                 self.scene.environment = self._environment(self.domes[0])
             for extra in self.domes[1:]:
                 self.warnings.add(warning("extra-dome"), str(extra.GetPath()))
+        for prim in self.lights:
+            with usd_errors(prim, time=self.time):
+                m = self._world(self._matrix(prim, None))
+                self.scene.lights.append(read_light(prim, m, self.scene, self.time))
+                for key in unmodelled_features(prim, self.time):
+                    self.warnings.add(warning(key), str(prim.GetPath()))
+        for doc in mtlx_references(self.stage):
+            self.warnings.add(warning("mtlx-references"), doc)
         self.scene.warnings.extend(self.warnings.lines())
         return self.scene
 
@@ -343,6 +374,12 @@ class _Loader:
                 self.domes.append(prim)
             else:
                 self.warnings.add(warning("dome-in-prototype"), str(prim.GetPath()))
+            return
+        if light_kind(prim) is not None:
+            if top:
+                self.lights.append(prim)
+            else:
+                self.warnings.add(warning("light-in-prototype"), str(prim.GetPath()))
             return
         if prim.HasAPI(UsdLux.LightAPI):
             light = prim.GetTypeName() or "LightAPI"

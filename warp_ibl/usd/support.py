@@ -150,11 +150,36 @@ FEATURES: tuple[Feature, ...] = (
        "DomeLight colour temperature ignored"),
     _f("dome-in-prototype", L, "a dome light inside a `PointInstancer` prototype", SKIPPED, "",
        "DomeLight inside a PointInstancer prototype ignored"),
-    _f("unsupported-light", L, "`DistantLight`, `SphereLight`, `RectLight`, `DiskLight`, `CylinderLight`, "
-       "`GeometryLight`, `PortalLight`, `PluginLight`, `LightAPI` (mesh lights)", SKIPPED,
+    _f("lights", L, "`DistantLight`, `SphereLight`, `RectLight`, `DiskLight`, `CylinderLight`", SUPPORTED,
+       f"`intensity`, `exposure`, `color`, `enableColorTemperature` / `colorTemperature` (blackbody, white at "
+       f"6500 K), `normalize` (divide by the world-space area; a distant light by pi sin^2(angle / 2)), the "
+       f"transform and visibility, under the `inputs:` names or the older unprefixed ones. Distant: `angle` (the "
+       f"sun's disk, a delta light at 0); sphere: `radius`, `treatAsPoint` (a point light with the irradiance of "
+       f"its sphere); rect: `width`, `height`, `texture:file`; disk: `radius`; cylinder: `length`, `radius` "
+       f"(`treatAsLine`, a hint the {LUX_SCHEMA} lets renderers disregard, is not read). Rect and disk emit along "
+       f"local -Z from one side; area lights are opaque emitters seen by the camera and by reflections. A "
+       f"negative size raises `SceneError`"),
+    _f("light-shaping", L, "`ShapingAPI` (cone angle and softness, focus, IES profiles)", SKIPPED,
+       "the light emits as if unshaped", "ShapingAPI not modelled (the light emits unshaped)"),
+    _f("light-shadow-off", L, "`ShadowAPI` with `shadow:enable` false", SKIPPED,
+       "the light's shadows are cast anyway", "ShadowAPI shadow:enable false not modelled (shadows are cast)"),
+    _f("light-linking", L, "light and shadow linking (`collection:lightLink`, `collection:shadowLink`) that "
+       "exclude anything", SKIPPED, "every light lights everything",
+       "light linking not modelled (the light lights everything)"),
+    _f("light-multipliers", L, "`inputs:diffuse`, `inputs:specular` other than 1", SKIPPED,
+       "non-physical controls, read as 1", "light diffuse/specular multipliers not modelled (read as 1)"),
+    _f("light-filters", L, "`light:filters`", SKIPPED, "", "light filters not modelled"),
+    _f("light-in-prototype", L, "a light inside a `PointInstancer` prototype", SKIPPED, "",
+       "light inside a PointInstancer prototype ignored"),
+    _f("unsupported-light", L, "`GeometryLight`, `PortalLight`, `PluginLight`, `LightAPI` on other prims (mesh "
+       "lights)", SKIPPED,
        "the light is ignored; a mesh light's geometry is still rendered, without emission (emissive surfaces come "
        "from `emissiveColor`)", "unsupported light {type} ignored"),
     # ---- UsdShade -----------------------------------------------------------------------------------------------
+    _f("mtlx-references", S, "references to MaterialX documents (`.mtlx`)", SKIPPED,
+       "usd-core has no MaterialX file-format plugin, so these arcs do not compose; the stage renders without "
+       "them and their materials fall back to the default surface",
+       "MaterialX documents cannot be composed by usd-core (their materials use the default surface)"),
     _f("binding", S, "material binding", SUPPORTED,
        "`ComputeBoundMaterial` with the `full` purpose, falling back to all-purpose; inherited and collection "
        "bindings"),
