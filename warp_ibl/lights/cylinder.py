@@ -11,29 +11,8 @@ import warp as wp
 
 from ..geometry.hit import T_MISS
 from ..materials.sampling import make_frame, to_world
-from .light import LightSample, no_light
+from .light import LightSample, towards_area
 from .records import LightRecord
-
-
-@wp.func
-def _towards(rec: LightRecord, p: wp.vec3, x: wp.vec3, n: wp.vec3) -> LightSample:
-    w = x - p
-    d2 = wp.dot(w, w)
-    if d2 <= 0.0:
-        return no_light()
-    d = wp.sqrt(d2)
-    direction = w / d
-    cos_l = -wp.dot(n, direction)
-    if cos_l <= 0.0:
-        return no_light()
-    s = LightSample()
-    s.direction = direction
-    s.radiance = rec.radiance
-    s.pdf = d2 / (rec.area * cos_l)
-    s.distance = d
-    s.delta = 0
-    s.light = -1
-    return s
 
 
 @wp.func
@@ -48,13 +27,13 @@ def cylinder_sample(rec: LightRecord, p: wp.vec3, u: wp.vec2) -> LightSample:
     phi = 2.0 * wp.pi * u[1]
     n = to_world(make_frame(rec.normal), wp.vec3(wp.cos(phi), wp.sin(phi), 0.0))
     x = rec.center + rec.axis_u * (2.0 * u[0] - 1.0) + n * rec.radius
-    return _towards(rec, p, x, n)
+    return towards_area(p, x, n, rec.radiance, rec.area)
 
 
 @wp.func
 def cylinder_eval(rec: LightRecord, ro: wp.vec3, rd: wp.vec3, t: float) -> LightSample:
     x = ro + rd * t
-    return _towards(rec, ro, x, _side_normal(rec, x))
+    return towards_area(ro, x, _side_normal(rec, x), rec.radiance, rec.area)
 
 
 @wp.func

@@ -10,7 +10,7 @@ import warp as wp
 
 from ..geometry.hit import T_MISS
 from ..materials.sampling import make_frame, to_world
-from .light import LightSample, no_light
+from .light import LightSample, at_infinity, no_light
 from .records import LightRecord
 
 
@@ -20,14 +20,8 @@ def distant_sample(rec: LightRecord, u: wp.vec2) -> LightSample:
     cos_t = 1.0 - x
     sin_t = wp.sqrt(wp.max(0.0, x * (2.0 - x)))
     phi = 2.0 * wp.pi * u[1]
-    s = LightSample()
-    s.direction = to_world(make_frame(rec.normal), wp.vec3(sin_t * wp.cos(phi), sin_t * wp.sin(phi), cos_t))
-    s.radiance = rec.radiance
-    s.pdf = 1.0 / (2.0 * wp.pi * rec.one_minus_cos)
-    s.distance = T_MISS
-    s.delta = 0
-    s.light = -1
-    return s
+    d = to_world(make_frame(rec.normal), wp.vec3(sin_t * wp.cos(phi), sin_t * wp.sin(phi), cos_t))
+    return at_infinity(d, rec.radiance, 1.0 / (2.0 * wp.pi * rec.one_minus_cos))
 
 
 @wp.func
@@ -37,14 +31,7 @@ def distant_eval(rec: LightRecord, d: wp.vec3) -> LightSample:
     w = d - rec.normal
     if 0.5 * wp.dot(w, w) > rec.one_minus_cos:
         return no_light()
-    s = LightSample()
-    s.direction = d
-    s.radiance = rec.radiance
-    s.pdf = 1.0 / (2.0 * wp.pi * rec.one_minus_cos)
-    s.distance = T_MISS
-    s.delta = 0
-    s.light = -1
-    return s
+    return at_infinity(d, rec.radiance, 1.0 / (2.0 * wp.pi * rec.one_minus_cos))
 
 
 @wp.func

@@ -21,10 +21,9 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
-from ..geometry.hit import T_MISS
 from ..scene.description import Environment
 from .envmap import LUMINANCE, EnvData, build_env_tables, env_eval, env_radiance, env_sample, pooled_sample, upload_env
-from .light import LightSample
+from .light import LightSample, at_infinity
 
 SAMPLINGS = ("importance", "uniform")
 INV_4PI = wp.constant(1.0 / (4.0 * math.pi))
@@ -51,18 +50,6 @@ def uniform_sphere(u: wp.vec2) -> wp.vec3:
     return wp.vec3(r * wp.cos(phi), y, r * wp.sin(phi))
 
 
-@wp.func
-def _at_infinity(direction: wp.vec3, radiance: wp.vec3, pdf: float) -> LightSample:
-    s = LightSample()
-    s.direction = direction
-    s.radiance = radiance
-    s.pdf = pdf
-    s.distance = T_MISS
-    s.delta = 0
-    s.light = -1
-    return s
-
-
 @functools.cache
 def environment_funcs(options: EnvironmentOptions):
     """``(sample, eval_escaped)`` for these options (one pair per distinct options, compiled once)."""
@@ -75,18 +62,18 @@ def environment_funcs(options: EnvironmentOptions):
         if wp.static(importance):
             if data.use_pool != 0 and exact_u == 0:
                 s = pooled_sample(data.pool, u[0])
-                return _at_infinity(s.direction, s.radiance, s.pdf)
+                return at_infinity(s.direction, s.radiance, s.pdf)
             s = env_sample(data.env, u)
-            return _at_infinity(s.direction, s.radiance, s.pdf)
+            return at_infinity(s.direction, s.radiance, s.pdf)
         d = uniform_sphere(u)
-        return _at_infinity(d, env_radiance(data.env, d), INV_4PI)
+        return at_infinity(d, env_radiance(data.env, d), INV_4PI)
 
     @wp.func
     def eval_escaped(data: EnvironmentData, d: wp.vec3) -> LightSample:
         seen = env_eval(data.env, d)  # radiance and the importance pdf from one texel lookup
         if wp.static(importance):
-            return _at_infinity(d, seen.radiance, seen.pdf)
-        return _at_infinity(d, seen.radiance, INV_4PI)
+            return at_infinity(d, seen.radiance, seen.pdf)
+        return at_infinity(d, seen.radiance, INV_4PI)
 
     return sample, eval_escaped
 

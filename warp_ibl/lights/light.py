@@ -20,6 +20,8 @@ from __future__ import annotations
 
 import warp as wp
 
+from ..geometry.hit import T_MISS
+
 
 @wp.struct
 class LightSample:
@@ -40,6 +42,42 @@ def no_light() -> LightSample:
     s.radiance = wp.vec3(0.0)
     s.pdf = 0.0
     s.distance = 0.0
+    s.delta = 0
+    s.light = -1
+    return s
+
+
+@wp.func
+def at_infinity(direction: wp.vec3, radiance: wp.vec3, pdf: float) -> LightSample:
+    """A sample of a light at infinity (the environment, a distant light's cone)."""
+    s = LightSample()
+    s.direction = direction
+    s.radiance = radiance
+    s.pdf = pdf
+    s.distance = T_MISS
+    s.delta = 0
+    s.light = -1
+    return s
+
+
+@wp.func
+def towards_area(p: wp.vec3, x: wp.vec3, normal: wp.vec3, radiance: wp.vec3, area: float) -> LightSample:
+    """Point ``x`` of an area emitter (outward unit ``normal``, uniform-area density 1 / ``area``) seen from ``p``:
+    the solid-angle pdf d^2 / (area cos_l) (pbrt-v4, ``Shape::Sample(ctx)``); nothing from behind the emitter."""
+    w = x - p
+    d2 = wp.dot(w, w)
+    if d2 <= 0.0:
+        return no_light()
+    d = wp.sqrt(d2)
+    direction = w / d
+    cos_l = -wp.dot(normal, direction)
+    if cos_l <= 0.0:
+        return no_light()
+    s = LightSample()
+    s.direction = direction
+    s.radiance = radiance
+    s.pdf = d2 / (area * cos_l)
+    s.distance = d
     s.delta = 0
     s.light = -1
     return s

@@ -17,7 +17,7 @@ import warp as wp
 from ..geometry.hit import T_MISS
 from ..materials.sampling import sample_concentric_disk
 from ..materials.textures import TextureData, texture_sample
-from .light import LightSample, no_light
+from .light import LightSample, towards_area
 from .records import KIND_RECT, LightRecord
 
 PARALLEL_EPS = wp.constant(1.0e-12)  # |rd . normal| below this: the ray runs along the plane
@@ -64,23 +64,7 @@ def planar_funcs(with_texture: bool):
 
     @wp.func
     def towards(rec: LightRecord, tex: TextureData, p: wp.vec3, x: wp.vec3, ab: wp.vec2) -> LightSample:
-        w = x - p
-        d2 = wp.dot(w, w)
-        if d2 <= 0.0:
-            return no_light()
-        d = wp.sqrt(d2)
-        direction = w / d
-        cos_l = -wp.dot(rec.normal, direction)
-        if cos_l <= 0.0:
-            return no_light()  # p is behind the emitting side
-        s = LightSample()
-        s.direction = direction
-        s.radiance = emitted(rec, tex, ab)
-        s.pdf = d2 / (rec.area * cos_l)
-        s.distance = d
-        s.delta = 0
-        s.light = -1
-        return s
+        return towards_area(p, x, rec.normal, emitted(rec, tex, ab), rec.area)
 
     @wp.func
     def sample(rec: LightRecord, tex: TextureData, p: wp.vec3, u: wp.vec2) -> LightSample:
