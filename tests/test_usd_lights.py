@@ -159,3 +159,23 @@ def test_standard_shader_ball_renders_lit(shared_dir):
     assert np.isfinite(result.image).all()
     assert result.image.mean() > 1e-3 and (result.image.max(axis=2) > 0).mean() > 0.5
     assert math.isfinite(float(result.image.sum()))
+
+
+def test_materialx_references_are_one_warning_of_ours(tmp_path):
+    """usd-core cannot compose .mtlx arcs (no MaterialX file-format plugin): the stage still loads, with one
+    warning line of warp_ibl's and none of USD's multi-line composition warnings."""
+    import subprocess
+    import sys
+
+    (tmp_path / "look.mtlx").write_text('<?xml version="1.0"?>\n<materialx version="1.38"/>\n')
+
+    def build(stage):
+        stage.DefinePrim("/Look").GetReferences().AddReference(str(tmp_path / "look.mtlx"))
+        UsdLux.SphereLight.Define(stage, "/Lamp")
+
+    path = _stage(tmp_path, build)
+    code = f"import warp_ibl; s = warp_ibl.load_scene({path!r}); print(len(s.lights), s.warnings)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert "_ReportErrors" not in out.stderr and "Cannot determine file format" not in out.stderr, out.stderr
+    assert out.stdout.startswith("1 ") and "MaterialX documents cannot be composed" in out.stdout

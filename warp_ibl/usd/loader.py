@@ -126,6 +126,8 @@ def _open(path: Path, source: str) -> Usd.Stage:
         if error is not None:
             trap.Clear()  # USD's multi-line warnings say the same
             raise error
+        # The MaterialX arcs become one warning of ours (``mtlx-references``): drop USD's copies of them.
+        trap.EraseMatching(lambda d: _is_mtlx_arc(" ".join(str(d.commentary).split())))
     return stage
 
 
