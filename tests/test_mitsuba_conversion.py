@@ -1,4 +1,5 @@
-"""Scene -> Mitsuba 3 conversion (warp_ibl/testing/mitsuba_scene.py): dome orientation, camera, geometry, materials.
+"""Scene -> Mitsuba 3 conversion (warp_ibl/testing/mitsuba_scene.py): dome orientation, camera, geometry, materials,
+lights.
 
 Mitsuba is the optional ``bench`` extra: every test here skips without it. The truths are the USD
 DomeLight spec (computed directly in NumPy) and warp_ibl's own renders of the same Scene.
@@ -11,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-pytest.importorskip("mitsuba")
+pytest.importorskip("mitsuba", reason="Mitsuba 3 is the optional bench extra (pip install mitsuba), not in CI")
 
 ROOT = Path(__file__).resolve().parents[1]
 
