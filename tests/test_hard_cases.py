@@ -223,3 +223,29 @@ def test_far_from_origin():
                   shapes=[Shape(kind="sphere", radius=1.0, world_from_object=translate(*far))])  # fmt: skip
     img = run(scene, spp=32, max_depth=16).image
     assert abs(img.mean() - 0.5) < 0.05, img.mean()
+
+
+@pytest.mark.parametrize("distance", [10.0, 1e4, 1e5])
+def test_a_far_camera_sees_a_small_surface_at_its_true_brightness(distance):
+    """A camera 1e4-1e5 units from a unit quad (a mesh and a rotated implicit plane): the hit point, computed
+    as ro + rd t in float32, is off the surface by ~|ro| ulps, so secondary rays must be offset by as much
+    (geometry.hit.spawn_origin). Closed form: albedo 0.5 under a constant sky of 1 is 0.5 everywhere."""
+    import math
+
+    from scenes import constant_env, lambert, rotate_x, rotate_y
+
+    pts = np.array([[-1, 0, -1], [1, 0, -1], [1, 0, 1], [-1, 0, 1]], np.float32)
+    quad = TriangleMesh(name="quad", points=pts, triangles=np.array([[0, 2, 1], [0, 3, 2]], np.int32),
+                        corner_normals=np.tile([0, 1, 0], (6, 1)).astype(np.float32))  # fmt: skip
+    eye = np.array([0.3, 2.0, 1.0]) / np.linalg.norm([0.3, 2.0, 1.0]) * distance
+    cam = camera_from_fov(eye, (0, 0, 0), math.degrees(2 * math.atan(0.5 / distance)))  # the view: 1 unit wide
+    kinds = {
+        "mesh": {"meshes": [quad], "instances": [MeshInstance(mesh=0, world_from_object=rotate_y(20))]},
+        "plane": {"shapes": [Shape(kind="plane", width=2, length=2, axis="Y",
+                                   world_from_object=rotate_x(0.001) @ rotate_y(20))]},  # fmt: skip
+    }
+    for kind, geometry in kinds.items():
+        scene = Scene(camera=cam, environment=constant_env(1.0), materials=[lambert((0.5,) * 3)], **geometry)
+        img = render_prepared(PreparedScene(scene, "cpu"), RenderSettings(width=16, height=16, spp=16, max_depth=4))
+        assert img.image[..., 1].mean() == pytest.approx(0.5, rel=0.01), kind
+        assert img.image[..., 1].min() > 0.0, kind

@@ -38,6 +38,18 @@ def miss() -> Hit:
 
 
 @wp.func
+def spawn_origin(p: wp.vec3, geo_normal: wp.vec3, direction: wp.vec3, extent: float) -> wp.vec3:
+    """``offset_origin`` for a hit point computed as ``p = ro + rd t`` in float32: its error grows with
+    |ro| + t as much as with |p| (a camera 1e4 away from a unit quad puts p 6e-4 off the surface, far past
+    the 1e-4 offset), so the offset grows with the larger of |p|_inf and ``extent`` = |ro|_inf + t."""
+    scale = wp.max(wp.max(wp.max(wp.abs(p[0]), wp.abs(p[1])), wp.abs(p[2])), extent)
+    eps = OFFSET_ABS + OFFSET_REL * scale
+    if wp.dot(direction, geo_normal) < 0.0:
+        eps = -eps
+    return p + geo_normal * eps
+
+
+@wp.func
 def offset_origin(p: wp.vec3, geo_normal: wp.vec3, direction: wp.vec3) -> wp.vec3:
     """Move a surface point off the surface, to the side ``direction`` leaves through.
 

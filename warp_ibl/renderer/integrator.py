@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import warp as wp
 
-from ..geometry.hit import T_MISS, offset_origin
+from ..geometry.hit import T_MISS, spawn_origin
 from ..lights.light_set import SHADOW_T_SCALE
 from ..lights.records import AREA_KINDS, KIND_DISTANT
 from ..materials.bsdf import bsdf_eval_pdf, bsdf_has_smooth_lobe, bsdf_sample
@@ -189,6 +189,8 @@ def _path_kernels(features: Features, queries, light_funcs):
                 break
 
             p = ro + rd * hit.t
+            # p carries float32 error of (|ro| + t) ulps: the spawn offset covers it (geometry.hit)
+            extent = wp.max(wp.max(wp.abs(ro[0]), wp.abs(ro[1])), wp.abs(ro[2])) + hit.t
             wo = -rd
             surface = surface_at(scene.materials, scene.textures, hit.material, hit.uv)
             radiance += wp.cw_mul(throughput, surface.emission)
@@ -216,7 +218,7 @@ def _path_kernels(features: Features, queries, light_funcs):
                     # The light must leave on the side the BSDF scatters to, judged by the true
                     # surface (shading normals must not let light leak through).
                     if max_component(f) > 0.0:
-                        shadow_origin = offset_origin(p, hit.geo_normal, light.direction)
+                        shadow_origin = spawn_origin(p, hit.geo_normal, light.direction, extent)
                         # Stop short of the sampled point, which lies on the light itself.
                         t_shadow = light.distance
                         if t_shadow < T_MISS:
@@ -240,7 +242,7 @@ def _path_kernels(features: Features, queries, light_funcs):
             throughput = wp.cw_mul(throughput, bs.weight)
             prev_pdf = bs.pdf
             prev_delta = bs.delta
-            ro = offset_origin(p, hit.geo_normal, bs.wi)
+            ro = spawn_origin(p, hit.geo_normal, bs.wi, extent)
             rd = bs.wi
 
             if depth + 1 >= RR_START:
