@@ -245,7 +245,7 @@ FEATURES: tuple[Feature, ...] = (
        "exact signed distance fields, sphere-traced; every attribute has a schema fallback"),
     _f("sdf-curve", C, "`WarpIblCurve`", SUPPORTED,
        "a degree-2 or 3 B-spline as an exact tube (`mode = \"tube\"`) or a chain of smoothly united spheres "
-       "(`\"spheres\"`)"),
+       "(`\"spheres\"`, at most 4096: a longer chain raises `SceneError`)"),
     _f("sdf-operations", C, "`WarpIblUnion`, `WarpIblSubtraction`, `WarpIblIntersection`", SUPPORTED,
        "hard or smooth (`smoothness` k); child prims are the operands; bad CSG (no operand, a gprim operand, an "
        "unknown `WarpIbl*` type, a bad axis, degree or mode, a negative size) raises `SceneError`"),
