@@ -147,6 +147,45 @@ def furnace_scene() -> Scene:
     )
 
 
+SUN_LUX = 3.0  # the race scene's distant sun: illuminance on a surface facing it (normalized)
+GRID_LIGHTS = 10  # the many-lights scene: GRID_LIGHTS x GRID_LIGHTS small sphere lights
+
+
+def _race() -> Scene:
+    from warp_ibl.usd.loader import load_scene
+
+    return load_scene(ROOT / "usd_scenes" / "race.usda")
+
+
+def race_sun_scene() -> Scene:
+    """The race scene lit by a distant sun of the real sun's size (0.53 degrees) and no environment."""
+    from warp_ibl.scene.description import Light
+
+    scene = _race()
+    scene.environment = None
+    tilt = np.eye(4)
+    c, s = np.cos(np.radians(-55.0)), np.sin(np.radians(-55.0))  # local -Z tilted 35 degrees above the horizon
+    tilt[1, 1], tilt[1, 2], tilt[2, 1], tilt[2, 2] = c, -s, s, c
+    scene.lights = [Light(kind="distant", world_from_light=tilt, radiance=(SUN_LUX,) * 3, angle=0.53, normalize=True,
+                          name="sun")]  # fmt: skip
+    return scene
+
+
+def many_lights_scene() -> Scene:
+    """The race scene under its environment plus a grid of 100 small sphere lights above it."""
+    from warp_ibl.scene.description import Light
+
+    scene = _race()
+    lo, hi = -3.0, 3.0
+    for i in range(GRID_LIGHTS):
+        for j in range(GRID_LIGHTS):
+            x = lo + (hi - lo) * (i + 0.5) / GRID_LIGHTS
+            z = lo + (hi - lo) * (j + 0.5) / GRID_LIGHTS
+            scene.lights.append(Light(kind="sphere", world_from_light=translate(x, 2.5, z), radius=0.04,
+                                      radiance=(40.0, 30.0, 20.0), name=f"lamp_{i}_{j}"))  # fmt: skip
+    return scene
+
+
 def usd_scene(path: Path, hdri: str | None = None):
     def build() -> Scene:
         from warp_ibl.usd.loader import load_scene
@@ -175,6 +214,7 @@ class BenchScene:
 
 def suite() -> list[BenchScene]:
     teapot = SHARED / "usd_assets" / "Teapot" / "Teapot.usd"
+    shader_ball = SHARED / "usd_assets" / "StandardShaderBall" / "standard_shader_ball_scene.usda"
     scenes = [
         BenchScene(
             "race",
@@ -203,6 +243,27 @@ def suite() -> list[BenchScene]:
             note="tiny sun ~3e4 x the mean",
         ),
         BenchScene("furnace", furnace_scene, [], mitsuba=True, analytic=FURNACE_L, note="analytic: every pixel 0.75"),
+        BenchScene(
+            "race_sun",
+            race_sun_scene,
+            [ROOT / "usd_scenes" / "race.usda"],
+            mitsuba=True,
+            note="distant sun (0.53 deg, 3 lux), no environment",
+        ),
+        BenchScene(
+            "lights_100",
+            many_lights_scene,
+            [ROOT / "usd_scenes" / "race.usda", SHARED / "hdri" / "forest.exr"],
+            mitsuba=True,
+            note="100 small sphere lights + the environment",
+        ),
+        BenchScene(
+            "shader_ball",
+            usd_scene(shader_ball),
+            [shader_ball],
+            mitsuba=True,
+            note="StandardShaderBall: a closed room lit by 5 RectLights",
+        ),
     ]
     return scenes
 
