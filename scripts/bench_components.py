@@ -4,7 +4,10 @@
 
 Each kernel calls one building block 100 times per thread on fresh random inputs; the best of 5 launches
 is reported, with a random-direction baseline for reference. It answers "what limits the throughput": the
-numbers add up to the cost of a bounce (intersect + NEE + BSDF sampling).
+numbers add up to the cost of a bounce (intersect + NEE + BSDF sampling). Light samples: each UsdLux kind's
+own sample from a point on the race floor, and a light set's queries with 1 or 100 sphere lights beside
+the environment (its light pool filled, as in a render): the NEE sample (alias pick, the kind's sample, the
+pmf), and the area-light hit and occlusion tests of rays leaving the floor upwards.
 """
 
 import argparse
@@ -12,12 +15,15 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import warp as wp
 
 ROOT = Path(__file__).resolve().parents[1]
 
+from warp_ibl.geometry.hit import T_MISS  # noqa: E402
 from warp_ibl.geometry.shapes import AXIS_RECT, ROUND_SPHERE, ShapesData, make_shape_funcs, shape_kinds, upload_shapes  # noqa: E402
 from warp_ibl.lights.default_env import load_environment, make_default_environment  # noqa: E402
+from warp_ibl.lights.environment import EnvironmentOptions  # noqa: E402
 from warp_ibl.lights.envmap import (  # noqa: E402
     EnvData,
     build_env_tables,
@@ -26,11 +32,21 @@ from warp_ibl.lights.envmap import (  # noqa: E402
     pooled_sample,
     upload_env,
 )
+from warp_ibl.lights.light_set import LightsData, light_set_funcs, upload_lights  # noqa: E402
+from warp_ibl.lights.records import LightRecord, pack_light  # noqa: E402
 from warp_ibl.materials.bsdf import SurfaceParams, bsdf_eval_pdf, bsdf_sample, make_surface_params  # noqa: E402
+from warp_ibl.materials.textures import TextureData, upload_textures  # noqa: E402
+from warp_ibl.scene.description import Light, Scene  # noqa: E402
 from warp_ibl.testing.envmap_batch import light_pool  # noqa: E402
+from warp_ibl.testing.light_batch import record_sample  # noqa: E402
 from warp_ibl.usd.loader import load_scene  # noqa: E402
 
 CALLS = 100
+ONE_LIGHT_RADIUS = 0.5  # the one-light set's sphere; N lights have radius ONE_LIGHT_RADIUS / sqrt(N)
+MANY_LIGHTS = 100  # sphere lights in the many-light set (scripts/bench_lights.py renders the same)
+LIGHT_GRID_Y = 3.5  # height of the many-light grid over the race floor
+LIGHT_GRID_X, LIGHT_GRID_Z = (-4.0, 4.0), (-3.0, 3.0)  # its extent, centred on the race spheres
+EMIT_DOWN = np.array([[1.0, 0, 0, 0], [0, 0, 1, 0], [0, -1, 0, 0], [0, 0, 0, 1]])  # local -Z (rect, disk) to world -Y
 
 
 @wp.func
@@ -114,6 +130,113 @@ def occluded_body(data: ShapesData, u: wp.vec3) -> wp.vec3:
     return wp.vec3(0.0)
 
 
+# Light samples from a point on the race floor; s.direction * s.pdf stays finite when a sample fails.
+FLOOR_POINT = wp.constant(wp.vec3(0.3, 0.0, 0.8))
+
+
+@wp.struct
+class LightInputs:
+    rec: LightRecord
+    tex: TextureData
+
+
+@wp.func
+def light_sample_body(data: LightInputs, u: wp.vec3) -> wp.vec3:
+    s = record_sample(data.rec, data.tex, FLOOR_POINT, wp.vec2(u[0], u[1]))  # the kind's sample, by rec.kind
+    return s.direction * s.pdf
+
+
+@wp.struct
+class SetInputs:
+    lights: LightsData
+    tex: TextureData
+
+
+@wp.func
+def upward(u: wp.vec3) -> wp.vec3:
+    """A random direction into the upper hemisphere (+Y)."""
+    d = direction_from(u)
+    return wp.vec3(d[0], wp.abs(d[1]), d[2])
+
+
+def set_bodies(key) -> dict:
+    """Loop bodies of a light set's queries for this key: the NEE sample (pick + sample + pmf), the area lights
+    a BSDF ray from the floor may hit (every ray asks) and whether they block a shadow ray (every NEE asks)."""
+    sample, _escaped, hit, occluded = light_set_funcs(key)
+
+    @wp.func
+    def sample_body(data: SetInputs, u: wp.vec3) -> wp.vec3:
+        s = sample(data.lights, data.tex, FLOOR_POINT, u[2], wp.vec2(u[0], u[1]), 0)
+        return s.direction * s.pdf
+
+    @wp.func
+    def hit_body(data: SetInputs, u: wp.vec3) -> wp.vec3:
+        s = hit(data.lights, data.tex, FLOOR_POINT, upward(u), T_MISS)
+        return wp.vec3(s.distance, s.pdf, 0.0)
+
+    @wp.func
+    def occluded_body(data: SetInputs, u: wp.vec3) -> wp.vec3:
+        if occluded(data.lights, FLOOR_POINT, upward(u), T_MISS, -1):
+            return wp.vec3(1.0)
+        return wp.vec3(0.0)
+
+    return {"sample": sample_body, "hit": hit_body, "occluded": occluded_body}
+
+
+def light_translate(x, y, z) -> np.ndarray:
+    m = np.eye(4)
+    m[:3, 3] = (x, y, z)
+    return m
+
+
+def sphere_grid(count: int, radius: float) -> list[Light]:
+    """``count`` small sphere lights on a grid over the race floor (scripts/bench_lights.py's many lights)."""
+    side = int(np.ceil(np.sqrt(count)))
+    cells = (np.arange(side) + 0.5) / side  # cell centres: one light sits over the middle of the spheres
+    xs = LIGHT_GRID_X[0] + cells * (LIGHT_GRID_X[1] - LIGHT_GRID_X[0])
+    zs = LIGHT_GRID_Z[0] + cells * (LIGHT_GRID_Z[1] - LIGHT_GRID_Z[0])
+    spots = [(x, LIGHT_GRID_Y, z) for x in xs for z in zs][:count]
+    return [Light(kind="sphere", world_from_light=light_translate(*c), radius=radius, radiance=(10.0,) * 3)
+            for c in spots]  # fmt: skip
+
+
+def light_rows(env_desc, pool, bounds) -> list[tuple[str, float]]:
+    """ns per light sample: each kind alone, then light sets of 1 and 100 spheres beside the environment."""
+    tex = upload_textures([], "cpu")
+    emit_down = light_translate(0.0, 3.0, 0.0) @ EMIT_DOWN
+    kinds = [
+        ("sphere", Light(kind="sphere", world_from_light=light_translate(0.0, 3.0, 0.0), radius=0.5)),
+        ("rect", Light(kind="rect", world_from_light=emit_down, width=1.0, height=0.5)),
+        ("disk", Light(kind="disk", world_from_light=emit_down, radius=0.5)),
+        ("cylinder", Light(kind="cylinder", world_from_light=light_translate(0.0, 3.0, 0.0), length=1.0, radius=0.1)),
+        ("distant, 10 degree cone", Light(kind="distant", angle=10.0)),
+        ("point (treatAsPoint)", Light(kind="sphere", world_from_light=light_translate(0.0, 3.0, 0.0),
+                                       treat_as_point=True)),
+    ]  # fmt: skip
+    rows = []
+    kernel = loop_kernel(LightInputs, light_sample_body)
+    for name, light in kinds:
+        data = LightInputs()
+        data.rec = pack_light(light).record
+        data.tex = tex
+        rows.append((f"light sample, {name}", time_kernel(kernel, [data])))
+    for count in (1, MANY_LIGHTS):
+        radius = ONE_LIGHT_RADIUS / np.sqrt(count)  # the same total area, hence power
+        upload = upload_lights(Scene(environment=env_desc, lights=sphere_grid(count, radius)), "cpu",
+                               EnvironmentOptions(), bounds)  # fmt: skip
+        environment = upload.data.environment
+        environment.pool = pool
+        environment.use_pool = 1
+        upload.data.environment = environment  # struct fields are copied on assignment: set it whole
+        data = SetInputs()
+        data.lights = upload.data
+        data.tex = tex
+        lights = f"{count} sphere{'s' if count > 1 else ''} + env"
+        for query, body in set_bodies(upload.key).items():
+            rows.append((f"light set {query}, {lights}", time_kernel(loop_kernel(SetInputs, body), [data])))
+    return rows
+
+
 def time_kernel(kernel, inputs, threads=20000, repeats=5) -> float:
     out = wp.zeros(threads, dtype=wp.vec3, device="cpu")
     wp.launch(kernel, dim=16, inputs=[*inputs, out], device="cpu")  # compile and warm up
@@ -154,6 +277,7 @@ def main() -> int:
     race = "race: 3 spheres + plane"
     rows.append((f"shapes intersect ({race})", time_kernel(loop_kernel(ShapesData, intersect_body), [shapes])))
     rows.append((f"shapes occluded ({race})", time_kernel(loop_kernel(ShapesData, occluded_body), [shapes])))
+    rows += light_rows(env_desc, pool, (np.full(3, -5.0), np.full(3, 5.0)))
     print(f"{'building block':<48} {'ns/call':>8}")
     for name, ns in rows:
         print(f"{name:<48} {ns:8.1f}")
