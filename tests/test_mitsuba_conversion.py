@@ -312,7 +312,8 @@ def test_light_mapping_keeps_warp_ibls_world_sizes_and_sides(mi):
         assert np.allclose(d["emitter"]["radiance"]["value"], np.array(rec.radiance)), name
     rect = mi.load_dict(ms.light_dict(LIGHTS["rect"], Scene())[0])
     ps = rect.sample_position(0.0, mi.Point2f(0.5, 0.5))
-    np.testing.assert_allclose(np.array(ps.n), np.array(pack_light(LIGHTS["rect"]).record.normal), atol=1e-5)
+    normal = np.array(ps.n, dtype=np.float64).reshape(-1)  # (3,) in scalar variants, (3, 1) in vectorized ones
+    np.testing.assert_allclose(normal, np.array(pack_light(LIGHTS["rect"]).record.normal), atol=1e-5)
     d, _ = ms.light_dict(LIGHTS["distant"], Scene())
     np.testing.assert_allclose(d["direction"], -np.array([1.0, 2.0, 0.5]) / np.linalg.norm([1.0, 2.0, 0.5]))
     assert d["type"] == "directional" and d["irradiance"]["value"] == [2.0, 1.5, 1.0]
