@@ -45,6 +45,7 @@ class Features:
     has_textures: bool
     strategy: str = "mis"  # "mis": NEE + BSDF sampling, power heuristic; "nee": NEE only; "bsdf": BSDF only
     sampler: str = "independent"  # or "lowdiscrepancy": R2 sequence, per-pixel random shift, first bounce
+    aovs: tuple[str, ...] = ()  # the AOV films the kernel fills (renderer.passes.AOV_NAMES), () for none
 
 
 STRATEGIES = ("mis", "nee", "bsdf")
@@ -111,6 +112,11 @@ def _path_kernels(features: Features, queries, light_funcs):
     # Without NEE, BSDF-sampled rays that escape carry the whole estimate; without MIS, NEE owns direct
     # light after non-delta bounces and escaped BSDF rays only count after delta bounces (or the camera).
     low_discrepancy = features.sampler == "lowdiscrepancy"
+    want_albedo = "albedo" in features.aovs
+    want_normal = "normal" in features.aovs
+    want_depth = "depth" in features.aovs
+    want_first_hit = want_albedo or want_normal or want_depth
+    want_variance = "variance" in features.aovs
     scene_intersect, scene_occluded = queries
     light_sample, light_escaped, light_hit, light_occluded = light_funcs
     multiple_lights = features.light_key.multiple
@@ -164,6 +170,9 @@ def _path_kernels(features: Features, queries, light_funcs):
         throughput = wp.vec3(1.0)
         prev_pdf = float(0.0)
         prev_delta = int(1)  # the camera ray is not MIS-weighted
+        first_albedo = wp.vec3(0.0)
+        first_normal = wp.vec3(0.0)
+        first_depth = wp.vec2(0.0)
 
         for depth in range(frame.max_depth):
             # `depth` surface interactions precede this ray, so it is segment depth + 1 of the path.
@@ -194,6 +203,14 @@ def _path_kernels(features: Features, queries, light_funcs):
             wo = -rd
             surface = surface_at(scene.materials, scene.textures, hit.material, hit.uv)
             radiance += wp.cw_mul(throughput, surface.emission)
+            if wp.static(want_first_hit):
+                if depth == 0:  # the AOVs of the first visible surface
+                    first_albedo = surface.base_color
+                    first_normal = hit.normal
+                    if wp.dot(first_normal, rd) > 0.0:
+                        first_normal = -first_normal  # facing the camera
+                    forward = wp.normalize(cam.world_from_camera * wp.vec3(0.0, 0.0, -1.0))
+                    first_depth = wp.vec2(wp.dot(p - cam.origin, forward), 1.0)
             if depth + 1 >= frame.max_depth:
                 break
 
@@ -253,8 +270,16 @@ def _path_kernels(features: Features, queries, light_funcs):
 
         if wp.isfinite(radiance):
             frame.accum[y, x] = frame.accum[y, x] + radiance
+            if wp.static(want_variance):
+                frame.accum_sq[y, x] = frame.accum_sq[y, x] + wp.cw_mul(radiance, radiance)
         else:
             wp.atomic_add(frame.nonfinite, 0, 1)
+        if wp.static(want_albedo):
+            frame.aov_albedo[y, x] = frame.aov_albedo[y, x] + first_albedo
+        if wp.static(want_normal):
+            frame.aov_normal[y, x] = frame.aov_normal[y, x] + first_normal
+        if wp.static(want_depth):
+            frame.aov_depth[y, x] = frame.aov_depth[y, x] + first_depth
 
     @wp.kernel(enable_backward=False, module="unique")
     def coverage_pass(scene: SceneInputs, width: int, height: int, mask: wp.array2d(dtype=wp.int32)):

@@ -38,6 +38,13 @@ class PassInputs:
     max_depth: int
     accum: wp.array2d(dtype=wp.vec3)  # (height, width) running sum of path samples
     nonfinite: wp.array(dtype=int)  # (1,) count of path samples dropped as not finite
+    # AOV films, (height, width) where the render asked for them (1 x 1 stand-ins the kernel never touches
+    # otherwise): sums over samples of the first surface hit's base colour, its camera-facing shading normal,
+    # (depth, 1) of samples that hit, and the squared path samples (for the variance of the mean).
+    aov_albedo: wp.array2d(dtype=wp.vec3)
+    aov_normal: wp.array2d(dtype=wp.vec3)
+    aov_depth: wp.array2d(dtype=wp.vec2)
+    accum_sq: wp.array2d(dtype=wp.vec3)
 
 
 def scene_inputs(camera: CameraData, geometry: GeometryData, lights: LightsData, materials, textures):

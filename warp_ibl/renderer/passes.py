@@ -60,6 +60,7 @@ class RenderSettings:
     strategy: str = "mis"  # light-transport variant, see warp_ibl.renderer.integrator.Features
     env_sampling: str = "importance"
     sampler: str = "independent"
+    aovs: tuple[str, ...] = ()  # arbitrary output variables to fill besides the beauty (AOV_NAMES)
 
     def validate(self) -> None:
         """Refuse settings that cannot render as asked, with a ValueError naming the setting."""
@@ -86,6 +87,8 @@ class RenderSettings:
         for name, allowed in (("strategy", STRATEGIES), ("env_sampling", SAMPLINGS), ("sampler", SAMPLERS)):
             if getattr(self, name) not in allowed:
                 raise ValueError(f"{name} must be one of {allowed}, got {getattr(self, name)!r}")
+        if isinstance(self.aovs, str) or any(a not in AOV_NAMES for a in self.aovs):
+            raise ValueError(f"aovs must be names from {AOV_NAMES}, got {self.aovs!r}")
 
 
 def check_film_memory(width: int, height: int) -> None:
@@ -111,6 +114,8 @@ class RenderResult:
     nonfinite_samples: int
     warnings: list[str] = field(default_factory=list)
     interrupted: bool = False  # stopped early by ``stop`` (a Ctrl-C): ``spp`` passes were completed
+    aovs: dict[str, np.ndarray] = field(default_factory=dict)  # the AOVs asked for (see AOV_NAMES)
+    denoised: np.ndarray | None = None  # set by warp_ibl.render(..., denoise=True)
 
     @property
     def paths_per_second(self) -> float:
@@ -177,18 +182,19 @@ class PreparedScene:
             )  # fmt: skip
         return self._lights[options]
 
-    def features(self, strategy: str = "mis", env_sampling: str = "importance", sampler: str = "independent"):
+    def features(self, strategy: str = "mis", env_sampling: str = "importance", sampler: str = "independent", aovs=()):
         return Features(
             geometry_key=self.geometry.key,
             light_key=self.lights(env_sampling).key,
             has_textures=bool(self.scene.textures),
             strategy=strategy,
             sampler=sampler,
+            aovs=tuple(sorted(set(aovs) & KERNEL_AOVS)),
         )
 
-    def kernels(self, strategy: str = "mis", env_sampling: str = "importance", sampler: str = "independent"):
+    def kernels(self, strategy: str = "mis", env_sampling: str = "importance", sampler: str = "independent", aovs=()):
         """(trace, coverage) kernels for this scene and these integrator options (built once, then cached)."""
-        features = self.features(strategy, env_sampling, sampler)
+        features = self.features(strategy, env_sampling, sampler, aovs)
         return make_trace_kernel(features, make_scene_queries(self.geometry), light_set_funcs(features.light_key))
 
     def has_environment(self) -> bool:
@@ -199,7 +205,7 @@ class PreparedScene:
         """Load the trace kernel's module on the main thread (workers must not compile). Returns seconds."""
         s = settings or RenderSettings()
         t0 = time.perf_counter()
-        wp.load_module(self.kernels(s.strategy, s.env_sampling, s.sampler)[0].module, device=self.device)
+        wp.load_module(self.kernels(s.strategy, s.env_sampling, s.sampler, s.aovs)[0].module, device=self.device)
         if self.has_environment():
             wp.load_module(fill_light_pool.module, device=self.device)
         return time.perf_counter() - t0
@@ -242,10 +248,11 @@ def render_prepared(
     width, height, device = settings.width, settings.height, prepared.device
     check_film_memory(width, height)
     prepared.compile(settings)
-    trace_kernel = prepared.kernels(settings.strategy, settings.env_sampling, settings.sampler)[0]
+    trace_kernel = prepared.kernels(settings.strategy, settings.env_sampling, settings.sampler, settings.aovs)[0]
     camera = camera or prepared.camera
     accum = wp.zeros((height, width), dtype=wp.vec3, device=device)
     nonfinite = wp.zeros(1, dtype=int, device=device)
+    films = AovFilms(settings.aovs, width, height, device)
 
     is_cpu = wp.get_device(device).is_cpu
     threads = max(1, min(settings.threads or os.cpu_count() or 1, height)) if is_cpu else 1
@@ -273,6 +280,7 @@ def render_prepared(
         frame.width, frame.height, frame.row_start, frame.row_step = width, height, row_start, threads
         frame.seed, frame.pass_seed, frame.sample_index = seed, _hash32(settings.seed, pass_index), pass_index
         frame.max_depth, frame.accum, frame.nonfinite = settings.max_depth, accum, nonfinite
+        films.attach(frame)
         rows = (height - row_start + threads - 1) // threads
         wp.launch(trace_kernel, dim=(rows, width), inputs=[inputs[row_start], frame], device=device)
 
@@ -325,7 +333,61 @@ def render_prepared(
     if bad:
         warnings.append(f"{bad} path samples were not finite and were dropped (a bug: please report it)")
     interrupted = stop is not None and stop.is_set() and (target is None or done < target)
-    return RenderResult(image.astype(np.float32), done, seconds, threads, device, bad, warnings, interrupted)
+    result = RenderResult(image.astype(np.float32), done, seconds, threads, device, bad, warnings, interrupted)
+    result.aovs = films.finish(done, image, accum)
+    return result
+
+
+# Arbitrary output variables: the first visible surface's base colour, camera-facing shading normal and depth
+# along the view axis (averaged over the pixel's samples), the samples per pixel, and the variance of the
+# pixel's mean estimate (per channel, from the sum of squared path samples).
+AOV_NAMES = ("albedo", "normal", "depth", "samples", "variance")
+KERNEL_AOVS = frozenset(("albedo", "normal", "depth", "variance"))  # "samples" needs no kernel code
+
+
+class AovFilms:
+    """The device films of the AOVs a render asked for (1 x 1 stand-ins for the others) and their averages."""
+
+    def __init__(self, aovs, width: int, height: int, device):
+        self.aovs = tuple(aovs)
+        size = (height, width)
+        stand_in = (1, 1)
+
+        def film(name, dtype):
+            return wp.zeros(size if name in self.aovs else stand_in, dtype=dtype, device=device)
+
+        self.albedo = film("albedo", wp.vec3)
+        self.normal = film("normal", wp.vec3)
+        self.depth = film("depth", wp.vec2)
+        self.squares = film("variance", wp.vec3)
+
+    def attach(self, frame) -> None:
+        frame.aov_albedo, frame.aov_normal, frame.aov_depth, frame.accum_sq = (
+            self.albedo, self.normal, self.depth, self.squares
+        )  # fmt: skip
+
+    def finish(self, done: int, mean: np.ndarray, accum) -> dict[str, np.ndarray]:
+        n = max(done, 1)
+        out: dict[str, np.ndarray] = {}
+        if "albedo" in self.aovs:
+            out["albedo"] = (self.albedo.numpy() / n).astype(np.float32)
+        if "normal" in self.aovs:
+            nrm = self.normal.numpy().astype(np.float64)
+            length = np.linalg.norm(nrm, axis=2, keepdims=True)
+            out["normal"] = np.divide(nrm, length, out=np.zeros_like(nrm), where=length > 0).astype(np.float32)
+        if "depth" in self.aovs:
+            d = self.depth.numpy().astype(np.float64)
+            hit = d[..., 1] > 0
+            out["depth"] = np.where(hit, d[..., 0] / np.where(hit, d[..., 1], 1.0), np.inf).astype(np.float32)
+        if "samples" in self.aovs:
+            out["samples"] = np.full(mean.shape[:2], float(done), dtype=np.float32)
+        if "variance" in self.aovs:
+            # sample variance s^2 = (sum x^2 - n mean^2) / (n - 1); the mean's variance is s^2 / n
+            sq = self.squares.numpy().astype(np.float64)
+            m = mean.astype(np.float64)
+            s2 = np.maximum(sq - n * m * m, 0.0) / max(n - 1, 1)
+            out["variance"] = (s2 / n).astype(np.float32) if done > 1 else np.full_like(m, np.inf, np.float32)
+        return out
 
 
 def render_scene(
@@ -343,6 +405,7 @@ def render_scene(
     strategy: str = "mis",
     env_sampling: str = "importance",
     sampler: str = "independent",
+    aovs: tuple[str, ...] = (),
 ) -> RenderResult:
     """Render a ``Scene`` once (upload, compile, passes); ``warp_ibl.render`` is the USD-facing wrapper.
 
@@ -353,7 +416,7 @@ def render_scene(
         raise TypeError(f"render_scene takes a warp_ibl.scene.Scene, got {type(scene).__name__}")
     settings = RenderSettings(
         width=width, height=height, spp=spp, time_limit=time_limit, max_depth=max_depth, seed=seed, threads=threads,
-        progress=progress, strategy=strategy, env_sampling=env_sampling, sampler=sampler,
+        progress=progress, strategy=strategy, env_sampling=env_sampling, sampler=sampler, aovs=tuple(aovs),
     )  # fmt: skip
     settings.validate()  # before the upload: a bad setting costs nothing
     check_film_memory(width, height)
