@@ -423,6 +423,29 @@ def run_warp_line(prepared, size, times, ref, cfg, seed_base) -> list[dict]:
     return out
 
 
+DENOISED = "warp_ibl mis + OIDN (biased)"
+
+
+def run_denoised_line(prepared, size, times, ref, seed_base) -> list[dict]:
+    """The default configuration with its albedo and normal AOVs, denoised by Open Image Denoise after each
+    budget; the reported seconds include the denoise step. Biased: reported apart from the unbiased lines."""
+    from warp_ibl.denoise import denoise
+
+    aovs = {"aovs": ("albedo", "normal")}
+    prepared.compile(warp_settings(size, spp=1, cfg=aovs))
+    render_prepared(prepared, warp_settings(16, spp=1, cfg=aovs))
+    out = []
+    for k, t in enumerate(times):
+        res = render_prepared(prepared, warp_settings(size, time_limit=t, seed=seed_base + k, cfg=aovs))
+        t0 = time.perf_counter()
+        image = denoise(res.image, res.aovs["albedo"], res.aovs["normal"])
+        seconds = res.seconds + time.perf_counter() - t0
+        m = error_metrics(image, ref)
+        mpaths = res.spp * size * size / max(seconds, 1e-9) / 1e6
+        out.append({"budget_s": t, "seconds": seconds, "spp": res.spp, "mpaths_per_s": mpaths, **m})
+    return out
+
+
 def run_mitsuba_line(conv, size, times, ref, seed_base) -> list[dict]:
     """Mitsuba at equal wall time: each budget renders chunks (about a sixth of the budget each, sized
     from the last measured speed) while the next chunk still fits, like warp_ibl's time_limit. The
@@ -889,6 +912,8 @@ def main() -> int:
     )
     ap.add_argument("--scenes", nargs="*", default=None, help="subset of the suite (by name)")
     ap.add_argument("--no-mitsuba", action="store_true")
+    ap.add_argument("--denoised", action="store_true",
+                    help="add a line per scene denoised with Open Image Denoise (biased; needs pyoidn)")  # fmt: skip
     ap.add_argument("--refresh-refs", action="store_true", help="re-render cached references")
     ap.add_argument("--skip-chi2", action="store_true")
     ap.add_argument("--skip-cross", action="store_true")
@@ -964,6 +989,11 @@ def main() -> int:
                 f"{bs.name} {name}: {last['seconds']:.1f} s, {last['spp']} spp, {last['mpaths_per_s']:.2f} Mpaths/s, "
                 f"relMSE {last['relmse']:.3g} (trimmed {last['relmse_trimmed']:.3g}), FLIP {last['flip']:.3g}"
             )
+        if args.denoised and not args.refs_only:
+            steps = run_denoised_line(prepared, size, times, wref, seed_base=300 + 10 * k)
+            entry["lines"].append({"renderer": "warp_ibl", "config": DENOISED, "steps": steps})
+            last = steps[-1]
+            log(f"{bs.name} denoised: {last['seconds']:.1f} s, relMSE {last['relmse']:.3g}, FLIP {last['flip']:.3g}")
         if bs.mitsuba and variant:
             from warp_ibl.testing.mitsuba_scene import scene_to_mitsuba
 
