@@ -5,6 +5,9 @@ it is complete, so a write that fails half-way (a full disk, a file-size limit) 
 was. Linear images (EXR, Radiance HDR) are written by OpenImageIO and read back before the rename (its PNG
 writer reports no truncation and its JPEG writer ends the process on a write error, so the 8-bit formats
 are encoded in memory by Pillow and written by Python, which raises on every failed write).
+
+An EXR can hold AOV layers beside the beauty (``AOV_CHANNELS``: ``albedo.R``, ``N.X``, ``Z``, ...), as
+float32 channels; ``read_exr_layers`` reads them back by layer.
 """
 
 from __future__ import annotations
@@ -14,7 +17,8 @@ import io
 import os
 import secrets
 import tempfile
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -28,6 +32,17 @@ TONEMAPPED_EXTENSIONS = tuple(TONEMAPPED_FORMATS)
 IMAGE_EXTENSIONS = (*LINEAR_FORMATS, *TONEMAPPED_FORMATS)
 JPEG_QUALITY = 95
 TEMP_PREFIX = ".warp_ibl-"  # temporary files written beside an output, renamed over it when complete
+BEAUTY = "beauty"  # read_exr_layers' name for the R, G, B channels
+BEAUTY_CHANNELS = ("R", "G", "B")
+# Each AOV's EXR channels (conventional names: N for the normal, Z for depth), in the order written.
+# The keys are warp_ibl.renderer.passes.AOV_NAMES; one channel is an (H, W) layer, three an (H, W, 3).
+AOV_CHANNELS = {
+    "albedo": ("albedo.R", "albedo.G", "albedo.B"),
+    "normal": ("N.X", "N.Y", "N.Z"),
+    "depth": ("Z",),
+    "samples": ("samples",),
+    "variance": ("variance.R", "variance.G", "variance.B"),
+}
 
 
 def srgb_to_linear(x: np.ndarray) -> np.ndarray:
@@ -56,12 +71,8 @@ def expand_channels(image: np.ndarray, *, alpha: bool = False) -> np.ndarray:
     return np.ascontiguousarray(np.concatenate([rgb, a], axis=2), dtype=np.float32)
 
 
-def read_image(path: str | Path, *, linearize: bool | None = None) -> np.ndarray:
-    """Read an image as float32 (H, W, C), row 0 at the top.
-
-    ``linearize``: decode sRGB to linear. None means "auto": 8-bit (and 16-bit integer) formats are
-    taken as sRGB-encoded, float formats (EXR, HDR) as linear.
-    """
+def _read_pixels(path: str | Path):
+    """Every channel of an image file as float32 (H, W, C), and its OpenImageIO spec."""
     import OpenImageIO as oiio
 
     path = Path(path)
@@ -72,15 +83,25 @@ def read_image(path: str | Path, *, linearize: bool | None = None) -> np.ndarray
         raise SceneError(f"cannot read image: {oiio.geterror()}", file=str(path))
     try:
         spec = inp.spec()
-        is_float = spec.format.basetype in (oiio.FLOAT, oiio.HALF, oiio.DOUBLE)
         pixels = inp.read_image(0, 0, 0, spec.nchannels, oiio.FLOAT)
     finally:
         inp.close()
     if pixels is None:
         raise SceneError(f"cannot decode image: {oiio.geterror()}", file=str(path))
-    img = np.asarray(pixels, dtype=np.float32).reshape(spec.height, spec.width, spec.nchannels)
+    return np.asarray(pixels, dtype=np.float32).reshape(spec.height, spec.width, spec.nchannels), spec
+
+
+def read_image(path: str | Path, *, linearize: bool | None = None) -> np.ndarray:
+    """Read an image as float32 (H, W, C), row 0 at the top.
+
+    ``linearize``: decode sRGB to linear. None means "auto": 8-bit (and 16-bit integer) formats are
+    taken as sRGB-encoded, float formats (EXR, HDR) as linear.
+    """
+    import OpenImageIO as oiio
+
+    img, spec = _read_pixels(path)
     if linearize is None:
-        linearize = not is_float
+        linearize = spec.format.basetype not in (oiio.FLOAT, oiio.HALF, oiio.DOUBLE)
     if linearize:
         rgb = min(img.shape[2], 3)
         img[..., :rgb] = srgb_to_linear(img[..., :rgb]).astype(np.float32)
@@ -185,15 +206,45 @@ def exr_pixel_type(image: np.ndarray) -> str:
     return "float" if peak > HALF_MAX else "half"
 
 
-def _write_linear(path: Path, image: np.ndarray, metadata: dict | None, written_as: Path) -> None:
-    """Write ``image`` with OpenImageIO at ``path`` (the format from its extension), then read it back."""
+def _layer_pixels(name: str, layer: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """An AOV layer as float32 (H, W, C) with C its channel count, or a ValueError naming it."""
+    if name not in AOV_CHANNELS:
+        raise ValueError(f"unknown AOV layer {name!r}; known: {', '.join(AOV_CHANNELS)}")
+    n = len(AOV_CHANNELS[name])
+    pixels = np.asarray(layer, dtype=np.float32)
+    if pixels.ndim == 2:
+        pixels = pixels[..., None]
+    if pixels.shape != (*shape, n):
+        raise ValueError(f"AOV layer {name!r} has shape {np.shape(layer)}, expected {shape} with {n} channel(s)")
+    return pixels
+
+
+def _write_linear(
+    path: Path, image: np.ndarray, metadata: dict | None, written_as: Path, layers: Mapping[str, np.ndarray]
+) -> None:
+    """Write ``image`` with OpenImageIO at ``path`` (the format from its extension), then read it back.
+
+    An EXR also holds ``layers`` (AOV name -> array) as float32 channels named by ``AOV_CHANNELS``; the
+    beauty channels are half or float (``exr_pixel_type``)."""
     import OpenImageIO as oiio
 
     img = np.ascontiguousarray(image, dtype=np.float32)
     exr = path.suffix.lower() == ".exr"
     pixel_type = oiio.HALF if exr and exr_pixel_type(img) == "half" else oiio.FLOAT
+    names = list(BEAUTY_CHANNELS[: img.shape[2]])
+    formats = [pixel_type] * img.shape[2]
+    if exr and layers:
+        parts = [img]
+        for name, layer in layers.items():
+            parts.append(_layer_pixels(name, layer, img.shape[:2]))
+            names += AOV_CHANNELS[name]
+            formats += [oiio.FLOAT] * len(AOV_CHANNELS[name])
+        img = np.ascontiguousarray(np.concatenate(parts, axis=2))
     spec = oiio.ImageSpec(img.shape[1], img.shape[0], img.shape[2], pixel_type)
     if exr:
+        spec.channelnames = tuple(names)
+        if len(set(formats)) > 1:
+            spec.channelformats = tuple(formats)
         spec.attribute("compression", "zip")
     spec.attribute("oiio:ColorSpace", "lin_rec709")
     for name, value in (metadata or {}).items():
@@ -224,6 +275,19 @@ def _write_linear(path: Path, image: np.ndarray, metadata: dict | None, written_
         raise ImageWriteError(f"{shown}: the written image cannot be read back: {oiio.geterror() or 'truncated'}")
 
 
+def read_exr_layers(path: str | os.PathLike) -> dict[str, np.ndarray]:
+    """An EXR's layers as float32 arrays: ``"beauty"`` (H, W, 3) from R, G, B and each AOV of
+    ``AOV_CHANNELS`` whose channels are all there ((H, W) for one channel, (H, W, 3) for three)."""
+    img, spec = _read_pixels(path)
+    index = {name: i for i, name in enumerate(spec.channelnames)}
+    layers = {}
+    for name, channels in ((BEAUTY, BEAUTY_CHANNELS), *AOV_CHANNELS.items()):
+        if all(c in index for c in channels):
+            layer = img[..., [index[c] for c in channels]]
+            layers[name] = np.ascontiguousarray(layer[..., 0] if len(channels) == 1 else layer)
+    return layers
+
+
 def _write_8bit(path: Path, pixels: np.ndarray, written_as: Path) -> None:
     """Encode 8-bit pixels (H, W, C) in memory with Pillow (format from the extension) and write them."""
     from PIL import Image
@@ -241,36 +305,64 @@ def _write_8bit(path: Path, pixels: np.ndarray, written_as: Path) -> None:
         raise ImageWriteError(f"{display_path(written_as)}: cannot write image: {exc.strerror or exc}") from None
 
 
-def _write_one(path: Path, target: Path, image: np.ndarray, exposure: float, metadata: dict | None) -> None:
+@dataclass
+class OutputImage:
+    """One file of a set written together (``write_outputs``)."""
+
+    path: str | os.PathLike
+    image: np.ndarray  # linear (H, W, 3)
+    metadata: dict | None = None  # EXR/HDR header attributes
+    layers: Mapping[str, np.ndarray] | None = None  # AOV name -> array, written in an EXR only
+
+
+def _write_one(path: Path, output: OutputImage, target: Path, exposure: float) -> None:
     if require_extension(target) in LINEAR_FORMATS:
-        _write_linear(path, image, metadata, target)
+        _write_linear(path, output.image, output.metadata, target, output.layers or {})
     else:
-        _write_8bit(path, tonemap_8bit(image, exposure), target)
+        _write_8bit(path, tonemap_8bit(output.image, exposure), target)
 
 
-def write_images(
-    paths: Sequence[str | os.PathLike], image: np.ndarray, *, exposure: float = 0.0, metadata: dict | None = None
-) -> None:
-    """Write one linear image to every path, all or none: each is written to a temporary file first and
-    only when all are complete are they renamed over the old files (``replacing``).
-
-    The format comes from each extension (``IMAGE_EXTENSIONS``): EXR and Radiance HDR hold the linear
-    radiance (EXR as float16, or float32 when a value exceeds ``HALF_MAX``), with ``metadata`` as header
-    attributes; PNG, JPEG and TIFF are 8-bit sRGB previews (``tonemap`` at ``exposure``). A failed write
-    raises ImageWriteError; an unknown extension OutputPathError.
-    """
-    targets = [Path(p) for p in paths]
+def write_outputs(outputs: Sequence[OutputImage], *, exposure: float = 0.0) -> None:
+    """Write every output, all or none: each is written to a temporary file first and only when all are
+    complete are they renamed over the old files (``replacing``). See ``write_images`` for the formats."""
+    targets = [Path(o.path) for o in outputs]
     for target in targets:
         require_extension(target)
     with replacing(*targets) as temps:
-        for temp, target in zip(temps, targets, strict=True):
-            _write_one(temp, target, image, exposure, metadata)
+        for temp, target, output in zip(temps, targets, outputs, strict=True):
+            _write_one(temp, output, target, exposure)
 
 
-def write_exr(path: str | os.PathLike, image: np.ndarray, *, metadata: dict | None = None) -> None:
-    """Write a linear float image (scene-referred, Rec.709 primaries) as an EXR (see ``write_images``)."""
+def write_images(
+    paths: Sequence[str | os.PathLike],
+    image: np.ndarray,
+    *,
+    exposure: float = 0.0,
+    metadata: dict | None = None,
+    layers: Mapping[str, np.ndarray] | None = None,
+) -> None:
+    """Write one linear image to every path, all or none (``write_outputs``).
+
+    The format comes from each extension (``IMAGE_EXTENSIONS``): EXR and Radiance HDR hold the linear
+    radiance (EXR as float16, or float32 when a value exceeds ``HALF_MAX``), with ``metadata`` as header
+    attributes; an EXR also holds ``layers`` (AOVs, float32 channels named by ``AOV_CHANNELS``). PNG, JPEG
+    and TIFF are 8-bit sRGB previews (``tonemap`` at ``exposure``). A failed write raises ImageWriteError;
+    an unknown extension OutputPathError.
+    """
+    write_outputs([OutputImage(p, image, metadata, layers) for p in paths], exposure=exposure)
+
+
+def write_exr(
+    path: str | os.PathLike,
+    image: np.ndarray,
+    *,
+    metadata: dict | None = None,
+    layers: Mapping[str, np.ndarray] | None = None,
+) -> None:
+    """Write a linear float image (scene-referred, Rec.709 primaries) as an EXR, with optional AOV
+    ``layers`` (see ``write_images``)."""
     require_extension(path, (".exr",))
-    write_images([path], image, metadata=metadata)
+    write_images([path], image, metadata=metadata, layers=layers)
 
 
 def write_png(path: str | os.PathLike, image: np.ndarray, exposure: float = 0.0) -> None:
