@@ -51,10 +51,16 @@ def with_environment(scene: Scene, environment) -> Scene:
     return replace(scene, environment=environment)
 
 
-def render(stage_or_path=None, *, environment=None, return_result: bool = False, **settings):
+def render(
+    stage_or_path=None, *, environment=None, return_result: bool = False, aovs=(), denoise: bool = False, **settings
+):
     """Render a USD stage (path or ``Usd.Stage``), a ``Scene``, or the default scene (None).
 
-    Returns the linear float32 (H, W, 3) image, or the full ``RenderResult`` with ``return_result``.
+    Returns the linear float32 (H, W, 3) image, or the full ``RenderResult`` with ``return_result`` (its
+    ``aovs`` holds the ``aovs`` asked for: names of ``warp_ibl.renderer.passes.AOV_NAMES``). ``denoise``:
+    also denoise the image with Open Image Denoise (``pip install pyoidn``), guided by the albedo and
+    normal AOVs it adds, and return ``(image, denoised)``, or the ``RenderResult`` with ``denoised`` set;
+    without pyoidn it raises ``warp_ibl.denoise.DenoiserUnavailable`` before rendering.
     ``environment`` (an ``Environment`` or an image path) replaces the stage's dome light. The other
     keywords are those of ``warp_ibl.renderer.render_scene``: ``spp=64, time_limit=None, width=512,
     height=512, max_depth=8, seed=0, device="cpu", threads=None, progress=False, strategy="mis",
@@ -62,9 +68,26 @@ def render(stage_or_path=None, *, environment=None, return_result: bool = False,
     """
     from .renderer.passes import render_scene
 
+    if not isinstance(aovs, str):  # a string is left for RenderSettings.validate to refuse
+        aovs = tuple(aovs)
+    if denoise:
+        from .denoise import AUX_AOVS, INSTALL_MESSAGE, DenoiserUnavailable, available
+
+        if not available():
+            raise DenoiserUnavailable(INSTALL_MESSAGE)
+        if not isinstance(aovs, str):
+            aovs += tuple(name for name in AUX_AOVS if name not in aovs)
+    if aovs:
+        settings["aovs"] = aovs
     scene = with_environment(as_scene(stage_or_path), environment)
     result = render_scene(scene, **settings)
-    return result if return_result else result.image
+    if denoise:
+        from .denoise import denoise_render
+
+        result.denoised = denoise_render(result)[0]
+    if return_result:
+        return result
+    return (result.image, result.denoised) if denoise else result.image
 
 
 def preview(stage_or_path, **kwargs):

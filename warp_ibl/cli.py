@@ -4,6 +4,7 @@ Input mistakes (a bad option value, a missing file, a bad prim, an output that c
 line ``warp-ibl: error: ...`` naming what is wrong and exit with status 2, before any rendering; a write that
 fails after rendering is one line too, with status 1. There is no traceback unless ``WARP_IBL_DEBUG=1``.
 SIGINT and SIGTERM during the passes write the image rendered so far and exit with 130 and 143 (``_Signals``).
+``--aovs`` adds AOV layers to the EXR; ``--denoise`` writes a denoised pair beside the raw one (``denoised_paths``).
 """
 
 from __future__ import annotations
@@ -22,6 +23,8 @@ DEFAULT_SPP = 64
 DEFAULT_SIZE = 512
 MAX_EXPOSURE = 64.0  # stops either way: 2^64 keeps every float32 radiance finite in the tone mapping
 DEBUG_VARIABLE = "WARP_IBL_DEBUG"  # set: errors keep their traceback
+ALL_AOVS = "all"  # --aovs all: every AOV
+DENOISED_SUFFIX = ".denoised"  # X.exr -> X.denoised.exr
 
 
 class _Parser(argparse.ArgumentParser):
@@ -64,6 +67,22 @@ def float_option(accept, want: str):
     return parse
 
 
+def aov_list(text: str) -> tuple[str, ...]:
+    """An argparse type: comma-separated AOV names (or ``all``), each once, in ``AOV_NAMES`` order."""
+    from .renderer.passes import AOV_NAMES
+
+    names = {part.strip().lower() for part in text.split(",")} - {""}
+    if ALL_AOVS in names:
+        return AOV_NAMES
+    unknown = sorted(names - set(AOV_NAMES))
+    choices = f"{', '.join(AOV_NAMES)} or {ALL_AOVS}"
+    if unknown:
+        raise argparse.ArgumentTypeError(f"unknown AOV {', '.join(map(repr, unknown))}; choose from {choices}")
+    if not names:
+        raise argparse.ArgumentTypeError(f"give AOV names, comma-separated: {choices}")
+    return tuple(name for name in AOV_NAMES if name in names)
+
+
 _positive_seconds = float_option(lambda v: 0 < v < math.inf, "a positive finite number of seconds")
 _exposure = float_option(
     lambda v: abs(v) <= MAX_EXPOSURE, f"a number of stops from -{MAX_EXPOSURE:g} to {MAX_EXPOSURE:g}"
@@ -100,6 +119,12 @@ def add_render_arguments(p: argparse.ArgumentParser) -> None:
                    help="how NEE picks environment directions (default: importance, from the map's CDFs)")  # fmt: skip
     p.add_argument("--sampler", choices=["independent", "lowdiscrepancy"], default="independent",
                    help="random numbers: independent PCG, or R2 low-discrepancy (pixel and first bounce)")  # fmt: skip
+    p.add_argument("--aovs", type=aov_list, default=(), metavar="LIST",
+                   help="AOV layers of the EXR, comma-separated: albedo, normal, depth, samples, variance, "
+                   "or all")  # fmt: skip
+    p.add_argument("--denoise", action="store_true",
+                   help="also write X.denoised.exr and X.denoised.png, denoised by Open Image Denoise "
+                   "(pip install pyoidn) with the albedo and normal AOVs, which it turns on")  # fmt: skip
 
 
 class InputError(Exception):
@@ -197,6 +222,16 @@ def output_paths(output: str | None, scene_path: Path) -> list[Path]:
     return paths
 
 
+def denoised_paths(paths: list[Path]) -> list[Path]:
+    """The denoised twin of each output, ``X.denoised.exr`` beside ``X.exr``, each checked."""
+    from .images import check_output_path
+
+    twins = [path.with_name(path.stem + DENOISED_SUFFIX + path.suffix) for path in paths]
+    for path in twins:
+        check_output_path(path)
+    return twins
+
+
 def _metadata(scene_path: Path, env: Path | None, settings, result) -> dict:
     """The EXR/HDR header attributes that say how the image was made."""
     from . import __version__
@@ -216,17 +251,40 @@ def _metadata(scene_path: Path, env: Path | None, settings, result) -> dict:
         "warp_ibl:sampler": settings.sampler,
         "warp_ibl:seconds": result.seconds,
         "warp_ibl:interrupted": result.interrupted,
+        "warp_ibl:aovs": ",".join(result.aovs) or None,
     }
+
+
+def _outputs(outputs: list[Path], denoised: list[Path], result, metadata: dict, denoising: tuple | None) -> list:
+    """The files to write together: the raw pair (its EXR with the AOV layers), then the denoised pair.
+    ``denoising``: (seconds, prefiltered) of the denoise step, or None."""
+    from .images import OutputImage
+
+    files = [OutputImage(path, result.image, metadata, result.aovs) for path in outputs]
+    if denoising is not None:
+        from .denoise import description
+
+        seconds, prefiltered = denoising
+        extra = {"warp_ibl:denoiser": description(prefiltered), "warp_ibl:denoise_seconds": seconds}
+        files += [OutputImage(path, result.denoised, {**metadata, **extra, "warp_ibl:aovs": None}) for path in denoised]
+    return files
 
 
 def run_render(args: argparse.Namespace) -> int:
     """Run ``warp-ibl render``: check every input and output, load, render, write; returns the exit status."""
     from .api import default_scene_path
-    from .images import display_path, write_images
-    from .renderer.passes import RenderSettings, check_film_memory
+    from .images import display_path, write_outputs
+    from .renderer.passes import AOV_NAMES, RenderSettings, check_film_memory
 
     scene_path = input_file(args.scene, "scene") if args.scene else default_scene_path()
     env = input_file(args.env, "--env") if args.env else None
+    aovs = set(args.aovs)
+    if args.denoise:
+        from .denoise import AUX_AOVS, INSTALL_MESSAGE, available
+
+        if not available():
+            raise InputError(INSTALL_MESSAGE)
+        aovs.update(AUX_AOVS)
     progress = not args.quiet and sys.stderr.isatty()
     settings = RenderSettings(
         width=args.width or DEFAULT_SIZE,
@@ -240,6 +298,7 @@ def run_render(args: argparse.Namespace) -> int:
         strategy=args.strategy,
         env_sampling=args.env_sampling,
         sampler=args.sampler,
+        aovs=tuple(name for name in AOV_NAMES if name in aovs),
     )
     try:
         settings.validate()
@@ -247,20 +306,30 @@ def run_render(args: argparse.Namespace) -> int:
     except (ValueError, MemoryError) as exc:
         raise InputError(str(exc)) from None
     outputs = output_paths(args.output, scene_path)
+    if args.aovs and not any(p.suffix.lower() == ".exr" for p in outputs):
+        raise InputError(f"--aovs: the AOV layers are written in an EXR, and {display_path(outputs[0])} "
+                         "has none beside it (use -o X.exr or X.png)")  # fmt: skip
+    denoised = denoised_paths(outputs) if args.denoise else []
     with _Signals() as signals:
         result, warnings_before = _render(args, scene_path, env, settings, signals)
         if result.spp == 0:  # stopped before the first pass ended
             raise _Interrupted(signals.signum or signal.SIGINT, "interrupted before rendering: nothing written")
-        write_images(
-            outputs, result.image, exposure=args.exposure, metadata=_metadata(scene_path, env, settings, result)
-        )
+        denoising = None
+        if args.denoise:  # after an interrupt too: the image of the passes done is denoised
+            from .denoise import denoise_render
+
+            result.denoised, seconds, prefiltered = denoise_render(result)
+            denoising = (seconds, prefiltered)
+        metadata = _metadata(scene_path, env, settings, result)
+        write_outputs(_outputs(outputs, denoised, result, metadata, denoising), exposure=args.exposure)
     for w in result.warnings[warnings_before:]:
         print(f"warning: {w}", file=sys.stderr)
     h, w_ = result.image.shape[:2]
     where = f"{result.threads} threads" if result.device == "cpu" else result.device
+    note = "" if denoising is None else f", denoised in {denoising[0]:.2f} s"
     print(f"{display_path(scene_path.name)}: {w_}x{h}, {result.spp} spp, {result.seconds:.2f} s, "
-          f"{result.paths_per_second / 1e6:.2f} M paths/s ({where}) -> "
-          f"{', '.join(display_path(p) for p in outputs)}")  # fmt: skip
+          f"{result.paths_per_second / 1e6:.2f} M paths/s ({where}){note} -> "
+          f"{', '.join(display_path(p) for p in outputs + denoised)}")  # fmt: skip
     if signals.signum is not None:
         print(f"warp-ibl: interrupted after {result.spp} spp", file=sys.stderr)
         return 128 + signals.signum
