@@ -1,0 +1,231 @@
+"""Denoising against time: raw renders at 1 s and 20 s against the 1 s render denoised by Open Image Denoise.
+
+    python scripts/bench_denoise.py [--size 256] [--ref-spp 2048] [--scenes race teapot] [--configs]
+                                    [--timing-size 512] [--rounds 5] [--doc]
+
+For the race scene and the shared Teapot under ``studio.exr`` (skipped when ``../shared`` lacks it), at
+256x256: the raw image at 1 s and at 20 s, and the 1 s render (with its albedo and normal AOVs) denoised
+with ``warp_ibl.denoise``'s defaults, each against a converged reference (2048 spp in two independent
+halves, cached in ``.bench_cache/``): relMSE, the same without the 0.1% worst pixels, and FLIP, computed
+as ``scripts/bench_error.py`` does. Denoised rows are biased: their error does not go to 0 with time.
+The denoised row is what ``--denoise`` does (``warp_ibl.denoise.denoise_render``: quality high, the
+auxiliaries prefiltered below 16 spp); ``--configs`` adds a row per other OIDN configuration (quality x
+prefiltering) for the same 1 s render.
+
+The denoise step is timed apart at ``--timing-size`` (512x512), with and without prefiltering: the median
+of ``--rounds`` calls on a 4 spp render of the race scene, after one untimed call that creates the filters.
+``--doc`` appends the tables, with the command, to docs/benchmarking.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import statistics
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "scripts"))
+
+from bench_error import (  # noqa: E402
+    SHARED,
+    cached_reference,
+    error_metrics,
+    log,
+    reference_key,
+    usd_scene,
+    warp_half,
+    warp_settings,
+)
+
+from warp_ibl.denoise import (  # noqa: E402
+    AUX_AOVS,
+    DEFAULT_QUALITY,
+    PREFILTER_BELOW_SPP,
+    QUALITIES,
+    prefilters,
+    timed_denoise,
+)
+from warp_ibl.renderer.passes import PreparedScene, render_prepared  # noqa: E402
+
+DOC = ROOT / "docs" / "benchmarking.md"
+RAW_BUDGETS = (1.0, 20.0)  # seconds of rendering for the raw rows
+DENOISE_BUDGET = 1.0  # seconds of rendering before the denoised rows
+TIMING_SPP = 4
+STEP_GOAL_S = 0.5  # the issue's goal for the denoise step at 512x512
+SEED = 7
+RACE = ROOT / "usd_scenes" / "race.usda"
+TEAPOT = SHARED / "usd_assets" / "Teapot" / "Teapot.usd"
+SCENES = {
+    "race": (usd_scene(RACE), [RACE, SHARED / "hdri" / "forest.exr"]),
+    "teapot": (usd_scene(TEAPOT, "studio.exr"), [TEAPOT, SHARED / "hdri" / "studio.exr"]),
+}
+
+
+def settings(size: int, aovs=(), **kw):
+    return warp_settings(size, cfg={"aovs": aovs}, **kw)
+
+
+def row(label: str, res, metrics: dict, denoise_s: float | None = None) -> dict:
+    return {"label": label, "spp": res.spp, "render_s": res.seconds, "denoise_s": denoise_s, **metrics}
+
+
+def bench_scene(name: str, size: int, ref_spp: int, configs: bool, refresh: bool) -> list[dict]:
+    build, files = SCENES[name]
+    prepared = PreparedScene(build(), "cpu")
+    key = reference_key(f"denoise_{name}", files, "warp_ibl", size, ref_spp, None)
+    log(f"{name}: reference ({ref_spp} spp, cached in .bench_cache/)")
+    ref = cached_reference(key, lambda n, seed: warp_half(prepared, size, n, seed, None), ref_spp, refresh)
+    for aovs in ((), AUX_AOVS):  # compile and warm up both kernels outside the clock
+        prepared.compile(settings(size, spp=1, aovs=aovs))
+        render_prepared(prepared, settings(16, spp=1, aovs=aovs))
+    rows = []
+    for k, budget in enumerate(RAW_BUDGETS):
+        res = render_prepared(prepared, settings(size, time_limit=budget, seed=SEED + k))
+        rows.append(row(f"raw {budget:g} s", res, error_metrics(res.image, ref)))
+        log(f"{name}: {rows[-1]['label']}: {res.spp} spp, FLIP {rows[-1]['flip']:.4f}")
+    res = render_prepared(prepared, settings(size, time_limit=DENOISE_BUDGET, seed=SEED + 10, aovs=AUX_AOVS))
+    default = (DEFAULT_QUALITY, prefilters(res.spp))  # what --denoise does with this render
+    timed_denoise(res.image, res.aovs["albedo"], res.aovs["normal"])  # device and filters, outside the clock
+    for quality, prefilter in variants(configs, default):
+        image, seconds = timed_denoise(
+            res.image, res.aovs["albedo"], res.aovs["normal"], quality=quality, prefilter=prefilter
+        )
+        how = f"{quality}, {'prefiltered' if prefilter else 'noisy'} aux"
+        if (quality, prefilter) == default:
+            how += ", as --denoise"
+        label = f"raw {DENOISE_BUDGET:g} s + OIDN ({how}; biased)"
+        rows.append(row(label, res, error_metrics(image, ref), seconds))
+        rows[-1]["default"] = (quality, prefilter) == default
+        log(f"{name}: {label}: FLIP {rows[-1]['flip']:.4f}, denoise {seconds:.2f} s")
+    rows.append({"label": "reference", "spp": ref.spp, "render_s": ref.seconds, "floor": ref.floor})
+    return rows
+
+
+def variants(configs: bool, default: tuple[str, bool]) -> list[tuple[str, bool]]:
+    """(quality, prefilter) pairs: the default first, then every other with ``configs``."""
+    every = [(q, p) for q in QUALITIES for p in (True, False)]
+    return [default] + [v for v in every if v != default] if configs else [default]
+
+
+def time_denoise(size: int, rounds: int, configs: bool) -> list[dict]:
+    """Median seconds of the denoise step on a TIMING_SPP render of the race scene at size x size, with and
+    without prefiltering (what --denoise does below and from PREFILTER_BELOW_SPP samples per pixel)."""
+    build, _ = SCENES["race"]
+    prepared = PreparedScene(build(), "cpu")
+    res = render_prepared(prepared, settings(size, spp=TIMING_SPP, seed=SEED, aovs=AUX_AOVS))
+    pairs = variants(configs, (DEFAULT_QUALITY, False))
+    if not configs:
+        pairs.append((DEFAULT_QUALITY, True))
+    out = []
+    for quality, prefilter in pairs:
+        args = (res.image, res.aovs["albedo"], res.aovs["normal"])
+        first = timed_denoise(*args, quality=quality, prefilter=prefilter)[1]
+        times = [timed_denoise(*args, quality=quality, prefilter=prefilter)[1] for _ in range(rounds)]
+        out.append({"quality": quality, "prefilter": prefilter, "first_s": first, "median_s": statistics.median(times),
+                    "min_s": min(times), "max_s": max(times)})  # fmt: skip
+        log(f"denoise {size}x{size} {quality} prefilter={prefilter}: median {out[-1]['median_s']:.3f} s")
+    return out
+
+
+def fmt(x, digits=3) -> str:
+    if x is None:
+        return ""
+    return f"{x:.{digits}g}" if isinstance(x, float) else str(x)
+
+
+def markdown(command: str, size: int, results: dict, timing: list[dict], timing_size: int) -> str:
+    load = os.getloadavg()
+    lines = [
+        f"`{command}` ({time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, {platform.machine()}, "
+        f"{os.cpu_count()} cores, load average {load[0]:.1f} / {load[1]:.1f} when the report was written; "
+        f"{size}x{size}, errors against each scene's converged reference):",
+        "",
+        "| scene | image | spp | render s | denoise s | relMSE | relMSE trimmed | FLIP |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for name, rows in results.items():
+        for r in rows:
+            if r["label"] == "reference":
+                continue
+            lines.append(
+                f"| {name} | {r['label']} | {r['spp']} | {r['render_s']:.2f} | {fmt(r['denoise_s'], 2)} | "
+                f"{fmt(r['relmse'])} | {fmt(r['relmse_trimmed'])} | {fmt(r['flip'])} |"
+            )
+    refs = ", ".join(
+        f"{name} {r['spp']} spp in {r['render_s']:.0f} s (relMSE floor {r['floor']:.2g})"
+        for name, rows in results.items()
+        for r in rows
+        if r["label"] == "reference"
+    )
+    lines += ["", f"References: {refs}.", ""]
+    lines += [
+        f"The denoise step at {timing_size}x{timing_size} (race, {TIMING_SPP} spp; seconds; the first call "
+        "builds the filters for the size, the device already made):",
+        "",
+        "| quality | auxiliaries | first call | median | min | max |",
+        "| --- | --- | --- | --- | --- | --- |",
+    ]
+    for t in timing:
+        aux = "prefiltered (3 filters)" if t["prefilter"] else "noisy (1 filter)"
+        if t["quality"] == DEFAULT_QUALITY:
+            aux += f", as --denoise {'below' if t['prefilter'] else 'from'} {PREFILTER_BELOW_SPP} spp"
+        lines.append(
+            f"| {t['quality']} | {aux} | {t['first_s']:.2f} | {t['median_s']:.2f} | {t['min_s']:.2f} | "
+            f"{t['max_s']:.2f} |"
+        )
+    lines += ["", *goals(results, timing, timing_size)]
+    return "\n".join(lines) + "\n"
+
+
+def goals(results: dict, timing: list[dict], timing_size: int) -> list[str]:
+    """The issue's goals: --denoise's FLIP at 1 s below the raw FLIP at 20 s; the step under 0.5 s."""
+    out = []
+    for name, rows in results.items():
+        denoised = next(r for r in rows if r.get("default"))
+        raw = next(r for r in rows if r["label"] == f"raw {RAW_BUDGETS[-1]:g} s")
+        verdict = "met" if denoised["flip"] < raw["flip"] else "not met"
+        out.append(f"- {name}: FLIP denoised at {DENOISE_BUDGET:g} s {denoised['flip']:.4f} against raw at "
+                   f"{RAW_BUDGETS[-1]:g} s {raw['flip']:.4f}: {verdict}")  # fmt: skip
+    for t in timing:
+        if t["quality"] == DEFAULT_QUALITY:
+            verdict = "met" if t["median_s"] < STEP_GOAL_S else "not met"
+            out.append(f"- denoise step at {timing_size}x{timing_size}, {'prefiltered' if t['prefilter'] else 'noisy'} "
+                       f"aux: {t['median_s']:.2f} s against {STEP_GOAL_S} s: {verdict}")  # fmt: skip
+    return out
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--size", type=int, default=256)
+    ap.add_argument("--ref-spp", type=int, default=2048)
+    ap.add_argument("--scenes", nargs="*", default=list(SCENES), choices=list(SCENES))
+    ap.add_argument("--configs", action="store_true", help="every OIDN quality, with and without prefiltering")
+    ap.add_argument("--timing-size", type=int, default=512)
+    ap.add_argument("--rounds", type=int, default=5)
+    ap.add_argument("--refresh-refs", action="store_true")
+    ap.add_argument("--doc", action="store_true", help="append the tables to docs/benchmarking.md")
+    args = ap.parse_args()
+    command = "python scripts/bench_denoise.py " + " ".join(sys.argv[1:])
+    results = {}
+    for name in args.scenes:
+        missing = [str(p) for p in SCENES[name][1] if not Path(p).is_file()]
+        if missing:
+            log(f"{name}: skipped (missing {', '.join(missing)})")
+            continue
+        results[name] = bench_scene(name, args.size, args.ref_spp, args.configs, args.refresh_refs)
+    timing = time_denoise(args.timing_size, args.rounds, args.configs)
+    report = markdown(command.strip(), args.size, results, timing, args.timing_size)
+    print(report)
+    if args.doc:
+        with open(DOC, "a", encoding="utf-8") as f:
+            f.write("\n" + report)
+        log(f"appended to {DOC.relative_to(ROOT)}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
