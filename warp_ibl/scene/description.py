@@ -42,12 +42,29 @@ class Camera:
     name: str = "default"
 
 
+WRAP_MODES = ("repeat", "mirror", "clamp", "black")
+
+
 @dataclass
 class Texture:
-    """An image sampled by UV: (H, W, C) float32, row 0 is the top (v = 1), linear values."""
+    """An image sampled by UV: (H, W, C) float32, row 0 is the top (v = 1), linear values.
+
+    One per UsdUVTexture (or MaterialX image node), so the node's parameters live here: the lookup returns
+    ``scale * texel + bias`` per RGBA channel (after the channel expansion of warp_ibl.materials.textures);
+    ``wrap_s`` / ``wrap_t`` are one of WRAP_MODES (UsdUVTexture wrapS / wrapT; outside [0, 1] "black" gives
+    (0, 0, 0, 0) before scale and bias); ``uv_transform`` is a row-major 2x3 affine map applied to the
+    texture coordinates first (uv' = M @ (u, v, 1): UsdTransform2d); ``uv_set`` is the primvar the
+    coordinates come from.
+    """
 
     image: np.ndarray
     name: str = ""
+    scale: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0)
+    bias: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+    wrap_s: str = "repeat"
+    wrap_t: str = "repeat"
+    uv_transform: tuple[float, float, float, float, float, float] = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0)
+    uv_set: str = "st"
 
 
 @dataclass
@@ -56,6 +73,12 @@ class Material:
 
     A ``*_texture`` is an index into ``Scene.textures`` (-1 for none); ``*_channel`` picks the
     texture channel for scalar inputs (0 = r, 1 = g, 2 = b, 3 = a).
+
+    ``opacity`` is coverage: a fraction of paths passes through unchanged (stochastic transparency), or
+    with ``opacity_threshold`` > 0 an alpha-tested cut-out (opacity < threshold: no surface). Glass is
+    ``transmission`` (the weight of the dielectric lobe). ``normal_texture`` is a tangent-space normal map
+    whose lookup (after the texture's scale and bias) is in [-1, 1]. ``coat`` / ``coat_roughness`` are
+    UsdPreviewSurface clearcoat / clearcoatRoughness (MaterialX coat).
     """
 
     name: str = "default"
@@ -72,6 +95,15 @@ class Material:
     ior: float = 1.5
     opacity: float = 1.0
     emissive_color: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    transmission: float = 0.0
+    thin_walled: bool = False
+    opacity_texture: int = -1
+    opacity_channel: int = 0
+    opacity_threshold: float = 0.0
+    normal_texture: int = -1
+    emissive_texture: int = -1
+    coat: float = 0.0
+    coat_roughness: float = 0.01
 
 
 @dataclass
