@@ -18,9 +18,17 @@ import sys
 import tempfile
 from pathlib import Path
 
+import numpy as np
+
 ROOT = Path(__file__).resolve().parents[1]
 
 BASE_NAME = "warp_ibl_base"
+REF_SEED = 1_000_003  # the --error reference's seed, apart from the pairs' seeds 0, 1, ...
+
+
+def rel_mse(image: np.ndarray, reference: np.ndarray) -> float:
+    """Mean of (x - ref)^2 / (ref^2 + 0.01), as scripts/bench_error.py defines relMSE."""
+    return float(np.mean((image - reference) ** 2 / (reference**2 + 0.01)))
 
 
 def export_baseline(rev: str, dest: Path) -> None:
@@ -61,6 +69,11 @@ def main() -> int:
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--size", type=int, default=512)
     ap.add_argument("--max-depth", type=int, default=8)
+    ap.add_argument(
+        "--error", type=int, default=0, metavar="REF_SPP",
+        help="also compare error: relMSE against one reference of REF_SPP rendered by the working tree, and "
+        "relMSE x seconds (efficiency; lower is better) per pair",
+    )  # fmt: skip
     args = ap.parse_args()
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -76,14 +89,24 @@ def main() -> int:
             prepared.compile()
             sides[name] = (renderer, prepared)
 
+        def settings_for(renderer, spp, seed):
+            return make_settings(
+                renderer, width=args.size, height=args.size, spp=spp, max_depth=args.max_depth, seed=seed,
+                device="cpu", threads=args.threads,
+            )  # fmt: skip
+
+        reference = None
+        if args.error:
+            renderer, prepared = sides["new"]
+            reference = renderer.render_prepared(prepared, settings_for(renderer, args.error, REF_SEED)).image
         rates = {"base": [], "new": []}
+        errors = {"base": [], "new": []}
         for r in range(args.pairs):
             for name, (renderer, prepared) in sides.items():
-                settings = make_settings(
-                    renderer, width=args.size, height=args.size, spp=args.spp, max_depth=args.max_depth, seed=r,
-                    device="cpu", threads=args.threads,
-                )  # fmt: skip
-                rates[name].append(renderer.render_prepared(prepared, settings).paths_per_second / 1e6)
+                result = renderer.render_prepared(prepared, settings_for(renderer, args.spp, r))
+                rates[name].append(result.paths_per_second / 1e6)
+                if reference is not None:
+                    errors[name].append((rel_mse(result.image, reference), result.seconds))
         ratios = sorted(n / b for n, b in zip(rates["new"], rates["base"], strict=True))
         q1, q3 = ratios[len(ratios) // 4], ratios[(3 * len(ratios)) // 4]
         print(
@@ -92,6 +115,16 @@ def main() -> int:
             f"{statistics.median(rates['new']):.3f} M paths/s (medians); new/base ratio median "
             f"{statistics.median(ratios):.3f} [{q1:.3f}-{q3:.3f}]"
         )
+        if reference is not None:
+            mse = sorted(n[0] / b[0] for n, b in zip(errors["new"], errors["base"], strict=True))
+            eff = sorted(n[0] * n[1] / (b[0] * b[1]) for n, b in zip(errors["new"], errors["base"], strict=True))
+            print(
+                f"error against a {args.error}-spp reference: relMSE base "
+                f"{statistics.median(e for e, _ in errors['base']):.4g}, new "
+                f"{statistics.median(e for e, _ in errors['new']):.4g}; new/base relMSE ratio median "
+                f"{statistics.median(mse):.3f}, relMSE x seconds ratio median {statistics.median(eff):.3f} "
+                f"[{eff[len(eff) // 4]:.3f}-{eff[(3 * len(eff)) // 4]:.3f}]"
+            )
     return 0
 
 

@@ -100,6 +100,27 @@ def test_white_furnace_lambert_mirror_and_glass():
     assert np.abs(blocks / 0.75 - 1.0).max() < 0.06, np.abs(blocks / 0.75 - 1.0).max()
 
 
+def test_inside_a_glowing_sphere_radiance_is_the_geometric_sum():
+    """Inside a closed sphere whose wall emits E and reflects albedo a (Lambert), every path collects E at
+    each of its max_depth hits with throughput a^k: L = E (1 - a^N) / (1 - a) exactly, at every pixel.
+
+    a = 0.9 and N = 64 put most of the answer far past the roulette's start (only 27% of it is in the first
+    3 bounces), so a roulette that does not divide by its survival probability, or cuts paths too early,
+    is off by far more than the 1% allowed (measured over 5 seeds: within 0.5%)."""
+    a, e, n = 0.9, 0.5, 64
+    wall = Material(diffuse_color=(a, a, a), use_specular_workflow=True, specular_color=(0, 0, 0), roughness=1.0,
+                    emissive_color=(e, e, e))  # fmt: skip
+    scene = Scene(
+        camera=camera_from_fov((0.2, -0.1, 0.3), (1, 0.3, -2), 70.0),
+        environment=Environment(image=np.zeros((8, 16, 3), np.float32)),
+        materials=[wall],
+        shapes=[Shape(kind="sphere", radius=2.0, material=0)],
+    )
+    img = render(scene, (32, 32), spp=64, max_depth=n)
+    expected = e * (1.0 - a**n) / (1.0 - a)
+    assert abs(img.mean() / expected - 1.0) < 0.01, (img.mean(), expected)
+
+
 def plane_scene(image, dome, albedo=(0.6, 0.6, 0.6)) -> Scene:
     env = Environment(image=image, world_from_dome=dome)
     floor = Shape(kind="plane", width=1.0e4, length=1.0e4, axis="Y", material=0)

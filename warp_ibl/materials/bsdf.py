@@ -78,11 +78,15 @@ class BsdfSample:
     pdf: float  # solid-angle pdf of the mixture, or the discrete lobe probability when delta
     delta: int
     valid: int
+    # The 1/eta^2 refraction put into ``weight`` (1 unless refracted): Russian roulette divides it back out,
+    # so paths inside glass are not cut for a radiance scale they lose again on the way out (pbrt-v4 etaScale).
+    eta_scale: float
 
 
 @wp.func
 def invalid_sample() -> BsdfSample:
     r = BsdfSample()
+    r.eta_scale = 1.0
     r.wi = wp.vec3(0.0, 0.0, 1.0)
     r.weight = wp.vec3(0.0)
     r.pdf = 0.0
@@ -294,6 +298,7 @@ def dielectric_sample_local(s: SurfaceParams, wo: wp.vec3, u: wp.vec3, eta: floa
                 return invalid_sample()  # unreachable: F = 1 under total internal reflection
             r.wi = safe_normalize(wt, wp.vec3(0.0, 0.0, -1.0))
             r.weight = wp.vec3(1.0 / (eta * eta))  # radiance is compressed into the denser side
+            r.eta_scale = 1.0 / (eta * eta)
             r.pdf = 1.0 - F
         return r
     a = s.alpha
@@ -321,6 +326,7 @@ def dielectric_sample_local(s: SurfaceParams, wo: wp.vec3, u: wp.vec3, eta: floa
     g = ggx_g2(wo, wi, a) / wp.max(ggx_g1(wo, a), 1.0e-30)
     r.wi = wi
     r.weight = wp.vec3(g * scale)
+    r.eta_scale = scale
     r.pdf = pdf
     r.valid = 1
     return r
@@ -397,7 +403,7 @@ def bsdf_sample(s: SurfaceParams, n: wp.vec3, wo: wp.vec3, u: wp.vec3) -> BsdfSa
         return invalid_sample()
     frame = make_frame(side_normal(n, cos_o))
     wo_l = to_local(frame, wo)
-    r = BsdfSample()
+    r = invalid_sample()
     if s.dielectric != 0:
         r = dielectric_sample_local(s, wo_l, u, dielectric_eta(s, cos_o))
     elif is_lambertian(s) != 0:

@@ -168,6 +168,7 @@ def _path_kernels(features: Features, queries, light_funcs):
 
         radiance = wp.vec3(0.0)
         throughput = wp.vec3(1.0)
+        eta_scale = float(1.0)  # product of the refractions' 1/eta^2 in throughput (for the roulette only)
         prev_pdf = float(0.0)
         prev_delta = int(1)  # the camera ray is not MIS-weighted
         first_albedo = wp.vec3(0.0)
@@ -257,13 +258,15 @@ def _path_kernels(features: Features, queries, light_funcs):
             if bs.valid == 0:
                 break
             throughput = wp.cw_mul(throughput, bs.weight)
+            eta_scale = eta_scale * bs.eta_scale
             prev_pdf = bs.pdf
             prev_delta = bs.delta
             ro = spawn_origin(p, hit.geo_normal, bs.wi, extent)
             rd = bs.wi
 
             if depth + 1 >= RR_START:
-                survive = wp.min(max_component(throughput), RR_MAX_SURVIVAL)
+                # Judged without the 1/eta^2 of refractions: inside glass the radiance scale is not a loss.
+                survive = wp.min(max_component(throughput) / eta_scale, RR_MAX_SURVIVAL)
                 if wp.randf(rng) >= survive:
                     break
                 throughput = throughput / survive
