@@ -1,7 +1,8 @@
 """Scene -> Mitsuba 3 conversion (warp_ibl/testing/mitsuba_scene.py): dome orientation, camera, geometry, materials,
 lights.
 
-Mitsuba is the optional ``bench`` extra: every test here skips without it. The truths are the USD
+Mitsuba is in the ``test`` extra, so CI runs these (on ``scalar_rgb`` where libLLVM-19 is absent); they skip
+without it. The truths are the USD
 DomeLight spec (computed directly in NumPy) and warp_ibl's own renders of the same Scene.
 """
 
@@ -12,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-pytest.importorskip("mitsuba", reason="Mitsuba 3 is the optional bench extra (pip install mitsuba), not in CI")
+pytest.importorskip("mitsuba", reason="Mitsuba 3 is in the test extra: pip install -e \".[test]\"")
 
 ROOT = Path(__file__).resolve().parents[1]
 
