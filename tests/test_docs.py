@@ -158,7 +158,9 @@ def _every_warning_stage(tmp_path: Path) -> Usd.Stage:
     material, shader = _surface(stage, "/Looks/Textures")
     shader.CreateInput("diffuseColor", f3).ConnectToSource(_texture(stage, "/Looks/Textures/Gone", "gone.png", "r", f1))
     shader.CreateInput("roughness", f1).ConnectToSource(_texture(stage, "/Looks/Textures/Udim", "t.<UDIM>.png", "rgb"))
-    shader.CreateInput("opacity", f1).ConnectToSource(_texture(stage, "/Looks/Textures/Grey", image, "r", f1))
+    shader.CreateInput("ior", f1).ConnectToSource(_texture(stage, "/Looks/Textures/Grey", image, "r", f1))
+    grey = UsdShade.Shader(stage.GetPrimAtPath("/Looks/Textures/Grey"))
+    grey.CreateInput("wrapS", Sdf.ValueTypeNames.Token).Set("bogus")  # an unknown wrap mode
     shader.CreateInput("metallic", f1).ConnectToSource(_shader(stage, "/Looks/Textures/Mx", "ND_image_float", "out"))
     shader.CreateInput("clearcoat", f1).Set(1.0)
     _bound(stage, "/Textured", material)

@@ -593,9 +593,13 @@ def test_uv_textures_colour_space_channels_and_cache(tmp_path):
     np.testing.assert_allclose(scene.textures[ma.diffuse_texture].image, linear, atol=1e-6)
     np.testing.assert_allclose(scene.textures[ma.roughness_texture].image, srgb, atol=1e-6)
     assert ma.roughness_channel == 1 and ma.metallic_channel == 2
-    np.testing.assert_allclose(scene.textures[ma.metallic_texture].image[..., 2], 0.5 * srgb[..., 2], atol=1e-6)
-    assert mb.diffuse_texture == ma.diffuse_texture  # one texture per (file, decode, scale, bias)
-    assert len(scene.textures) == 3
+    metal = scene.textures[ma.metallic_texture]  # scale and bias travel with the texture, applied at lookup
+    np.testing.assert_allclose(metal.image[..., 2], srgb[..., 2], atol=1e-6)
+    assert metal.scale == (0.5, 0.5, 0.5, 1.0) and metal.bias == (0.0, 0.0, 0.0, 0.0)
+    # one image per (file, decode); /B reads it through another uv set, so its Texture differs in uv_set only
+    assert scene.textures[mb.diffuse_texture].image is scene.textures[ma.diffuse_texture].image
+    assert scene.textures[mb.diffuse_texture].uv_set == "uvs" and scene.textures[ma.diffuse_texture].uv_set == "st"
+    assert len(scene.textures) == 4
     assert mc.roughness_texture == -1 and mc.roughness == pytest.approx(0.1)  # missing file: fallback r
     assert any("texture file not found" in w and "gone.png" in w for w in scene.warnings)
     meshes = {m.name: m for m in scene.meshes}

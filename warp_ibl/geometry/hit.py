@@ -17,6 +17,8 @@ class Hit:
 
     Normals are world-space unit vectors in the geometry's outward orientation (not face-forwarded);
     the integrator flips them towards the incoming ray. ``material`` indexes the material table.
+    ``tangent`` is the direction of increasing u (dp/du) with the handedness of (dp/du, dp/dv) in w
+    (+1 or -1), filled only by geometry specialized for normal maps; zero where there is none.
     """
 
     t: float
@@ -24,6 +26,7 @@ class Hit:
     geo_normal: wp.vec3  # geometric normal
     uv: wp.vec2
     material: int
+    tangent: wp.vec4
 
 
 @wp.func
@@ -34,6 +37,7 @@ def miss() -> Hit:
     h.geo_normal = wp.vec3(0.0, 1.0, 0.0)
     h.uv = wp.vec2(0.0, 0.0)
     h.material = 0
+    h.tangent = wp.vec4(0.0)
     return h
 
 

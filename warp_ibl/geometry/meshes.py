@@ -66,6 +66,7 @@ class MeshesData:
     world_normal: wp.array(dtype=wp.vec3)  # (3T,) unit or zero (zero -> geometric normal)
     world_uv: wp.array(dtype=wp.vec2)  # (3T,)
     world_material: wp.array(dtype=wp.int32)  # (T,)
+    world_tangent: wp.array(dtype=wp.vec4)  # (T,) dp/du and handedness (Hit.tangent), where a normal map needs it
 
     # Baked triangles too large for Warp's float32 test (faces big_first.. of the world arrays), in float64:
     # 4 rows each (a corner, the two edges from it, their cross product), and a BVH over their boxes. (One
@@ -84,6 +85,8 @@ class MeshesData:
     obj_normal: wp.array(dtype=wp.vec3)
     obj_uv: wp.array(dtype=wp.vec2)
     obj_material: wp.array(dtype=wp.int32)
+    obj_tangent: wp.array(dtype=wp.vec4)  # object space, where a normal map needs it
+    inst_tangent_to_world: wp.array(dtype=wp.mat33)  # (I,) world_from_object's 3x3 over its largest entry
 
 
 @dataclass
@@ -97,6 +100,7 @@ class MeshGeometry:
     has_world_mesh: bool
     has_instances: bool
     has_big_triangles: bool = False
+    has_tangents: bool = False  # hits carry tangents (the scene has a normal map)
     num_world_triangles: int = 0  # in the baked wp.Mesh
     num_big_triangles: int = 0  # baked, traced in float64
     num_instances: int = 0
@@ -105,13 +109,13 @@ class MeshGeometry:
     warnings: list[str] = field(default_factory=list)  # placements and triangles left out, one line each
 
     @property
-    def flags(self) -> tuple[bool, bool, bool]:
-        """``make_mesh_funcs``' specialization: (has_world_mesh, has_instances, has_big_triangles)."""
-        return self.has_world_mesh, self.has_instances, self.has_big_triangles
+    def flags(self) -> tuple[bool, bool, bool, bool]:
+        """``make_mesh_funcs``' specialization: (has_world_mesh, has_instances, has_big_triangles, has_tangents)."""
+        return self.has_world_mesh, self.has_instances, self.has_big_triangles, self.has_tangents
 
     @property
     def drawn(self) -> bool:
-        return any(self.flags)
+        return any(self.flags[:3])
 
 
 # ----------------------------------------------------------------------------------------------- host side
@@ -184,6 +188,25 @@ def _geo_normals(pts: np.ndarray, tri: np.ndarray, cn: np.ndarray) -> np.ndarray
         still = ~np.any(g != 0.0, axis=1)
         g[still] = (0.0, 1.0, 0.0)
     return g
+
+
+def _tangents(v: np.ndarray, uv: np.ndarray, gn: np.ndarray) -> np.ndarray:
+    """Per triangle (T, 4): unit dp/du from the uv layout (corners (T, 3, 3) points, (T, 3, 2) uvs, in Warp's
+    corner order) and in w the handedness sign(dot(cross(gn, dp/du), dp/dv)); zero rows where the uvs are
+    degenerate (the normal map is then not applied)."""
+    v = np.asarray(v, dtype=np.float64).reshape(-1, 3, 3)
+    uv = np.asarray(uv, dtype=np.float64).reshape(-1, 3, 2)
+    e1, e2 = v[:, 1] - v[:, 0], v[:, 2] - v[:, 0]
+    d1, d2 = uv[:, 1] - uv[:, 0], uv[:, 2] - uv[:, 0]
+    det = d1[:, 0] * d2[:, 1] - d2[:, 0] * d1[:, 1]
+    ok = np.abs(det) > 1.0e-20
+    inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)[:, None]
+    dpdu = (e1 * d2[:, 1:2] - e2 * d1[:, 1:2]) * inv
+    dpdv = (e2 * d1[:, 0:1] - e1 * d2[:, 0:1]) * inv
+    t = _unit_rows(dpdu)
+    w = np.sign(np.einsum("ij,ij->i", np.cross(gn, t), dpdv))
+    keep = ok & np.any(t != 0.0, axis=1) & (w != 0.0)
+    return np.where(keep[:, None], np.concatenate([t, w[:, None]], axis=1), 0.0)
 
 
 def _normal_matrix(a: np.ndarray) -> np.ndarray:
@@ -319,6 +342,8 @@ def build_meshes(scene: Scene, device=None, instance_threshold: int = 2) -> Mesh
     base = 0
     # --- instanced level
     obj_gn, obj_cn, obj_uv, obj_mat, obj_ids, obj_offset = [], [], [], [], {}, {}
+    tangents = any(m.normal_texture >= 0 for m in scene.materials)
+    obj_tan, i_ttw = [], []
     i_mesh, i_lfw, i_ntw, i_mat, i_off, i_lo, i_hi = [], [], [], [], [], [], []
     tri_base = 0
 
@@ -349,9 +374,12 @@ def build_meshes(scene: Scene, device=None, instance_threshold: int = 2) -> Mesh
                     obj_cn.append(c["cn"])
                     obj_uv.append(c["uv"])
                     obj_mat.append(c["mat"])
+                    if tangents:
+                        obj_tan.append(_tangents(c["points"][c["tri"]], c["uv"], c["gn"]))
                 i_mesh.append(obj_ids[mi])
                 i_lfw.append(np.linalg.inv(m))
                 i_ntw.append(_normal_matrix(m[:3, :3]))
+                i_ttw.append(m[:3, :3] / np.max(np.abs(m[:3, :3])))
                 i_mat.append(mat)
                 i_off.append(obj_offset[mi])
                 i_lo.append(blo)
@@ -401,6 +429,7 @@ def build_meshes(scene: Scene, device=None, instance_threshold: int = 2) -> Mesh
         n_big = int(big.sum())
         n_world_tri = len(tri) - n_big
         tri, v, gn, cn, uv, mat = tri[order], v[order], gn[order], cn[order], uv[order], mat[order]
+        v_all = v
         world_arrays = (gn, cn.reshape(-1, 3), uv.reshape(-1, 2), mat)
         if n_world_tri:
             world = wp.Mesh(
@@ -414,6 +443,8 @@ def build_meshes(scene: Scene, device=None, instance_threshold: int = 2) -> Mesh
     data.world_normal = _vec_array(world_arrays[1], wp.vec3, device, 3)
     data.world_uv = _vec_array(world_arrays[2], wp.vec2, device, 2)
     data.world_material = _int_array(world_arrays[3], device)
+    world_tan = _tangents(v_all, world_arrays[2], world_arrays[0]) if tangents and len(world_arrays[0]) else []
+    data.world_tangent = _vec_array(world_tan, wp.vec4, device, 4)
 
     # --- float64 triangles: faces n_world_tri.. of the world arrays, found through their own BVH
     data.big_first = n_world_tri
@@ -455,9 +486,13 @@ def build_meshes(scene: Scene, device=None, instance_threshold: int = 2) -> Mesh
     data.obj_normal = _vec_array(cat(obj_cn) if obj_cn else [], wp.vec3, device, 3)
     data.obj_uv = _vec_array(cat(obj_uv) if obj_uv else [], wp.vec2, device, 2)
     data.obj_material = _int_array(cat(obj_mat) if obj_mat else [], device)
+    data.obj_tangent = _vec_array(cat(obj_tan) if obj_tan else [], wp.vec4, device, 4)
+    data.inst_tangent_to_world = wp.array(
+        np.array(i_ttw if i_ttw and tangents else [np.eye(3)], dtype=np.float32), dtype=wp.mat33, device=device
+    )
 
     has_world, has_big = n_world_tri > 0, n_big > 0
-    intersect, occluded = make_mesh_funcs(has_world, has_inst, has_big)
+    intersect, occluded = make_mesh_funcs(has_world, has_inst, has_big, tangents)
     return MeshGeometry(
         data=data,
         intersect=intersect,
@@ -466,6 +501,7 @@ def build_meshes(scene: Scene, device=None, instance_threshold: int = 2) -> Mesh
         has_world_mesh=has_world,
         has_instances=has_inst,
         has_big_triangles=has_big,
+        has_tangents=tangents,
         num_world_triangles=n_world_tri,
         num_big_triangles=n_big,
         num_instances=len(i_mesh),
@@ -508,6 +544,18 @@ def corner_lerp3(a: wp.array(dtype=wp.vec3), c0: int, u: float, v: float) -> wp.
 @wp.func
 def corner_lerp2(a: wp.array(dtype=wp.vec2), c0: int, u: float, v: float) -> wp.vec2:
     return u * a[c0] + v * a[c0 + 1] + (1.0 - u - v) * a[c0 + 2]
+
+
+@wp.func
+def instance_tangent(data: MeshesData, inst: int, f: int) -> wp.vec4:
+    """An instanced triangle's Hit.tangent in world space (a mirroring placement flips the handedness)."""
+    a = data.inst_tangent_to_world[inst]
+    t = data.obj_tangent[f]
+    w = a * wp.vec3(t[0], t[1], t[2])
+    hand = t[3]
+    if wp.determinant(a) < 0.0:
+        hand = -hand
+    return wp.vec4(w[0], w[1], w[2], hand)
 
 
 @wp.func
@@ -597,8 +645,9 @@ def big_triangles_nearest(data: MeshesData, ro: wp.vec3, rd: wp.vec3, t_max: flo
 
 
 @functools.cache
-def make_mesh_funcs(has_world_mesh: bool, has_instances: bool, has_big: bool = False):
-    """(intersect, occluded) wp.funcs specialized at compile time: absent levels generate no code."""
+def make_mesh_funcs(has_world_mesh: bool, has_instances: bool, has_big: bool = False, has_tangents: bool = False):
+    """(intersect, occluded) wp.funcs specialized at compile time: absent levels generate no code; hits carry
+    tangents only ``has_tangents``."""
 
     @wp.func
     def intersect(data: MeshesData, ro: wp.vec3, rd: wp.vec3, t_max: float) -> Hit:
@@ -641,10 +690,16 @@ def make_mesh_funcs(has_world_mesh: bool, has_instances: bool, has_big: bool = F
                     inst = i
         if wp.static(has_world_mesh or has_big):
             if found == 1:
-                return world_mesh_hit(data, best_t, face, bu, bv)
+                h = world_mesh_hit(data, best_t, face, bu, bv)
+                if wp.static(has_tangents):
+                    h.tangent = data.world_tangent[face]
+                return h
         if wp.static(has_instances):
             if found == 2:
-                return instance_hit(data, inst, best_t, face, bu, bv)
+                h = instance_hit(data, inst, best_t, face, bu, bv)
+                if wp.static(has_tangents):
+                    h.tangent = instance_tangent(data, inst, data.inst_tri_offset[inst] + face)
+                return h
         return miss()
 
     @wp.func
@@ -671,9 +726,9 @@ def make_mesh_funcs(has_world_mesh: bool, has_instances: bool, has_big: bool = F
 
 
 @functools.cache
-def mesh_queries(has_world_mesh: bool, has_instances: bool, has_big: bool = False):
+def mesh_queries(has_world_mesh: bool, has_instances: bool, has_big: bool = False, has_tangents: bool = False):
     """``make_mesh_funcs`` in the geometry interface's signature ``(data, ro, rd, t_max, cone)``."""
-    intersect, occluded = make_mesh_funcs(has_world_mesh, has_instances, has_big)
+    intersect, occluded = make_mesh_funcs(has_world_mesh, has_instances, has_big, has_tangents)
 
     @wp.func
     def meshes_intersect(data: MeshesData, ro: wp.vec3, rd: wp.vec3, t_max: float, cone: float) -> Hit:

@@ -3,14 +3,20 @@
 Mapping (docs/usd_support.md lists which USD inputs are read):
 - GGX alpha = roughness^2. Below ALPHA_DELTA (roughness < ~0.032) the lobe is a perfect mirror /
   smooth refraction (delta); that threshold is also the smallest alpha a rough lobe ever gets.
-- opacity < 1 turns the material into clear glass (a dielectric with the material's ior and
-  roughness; transmission is not tinted by diffuseColor, and opacity's value is not a blend weight).
+- opacity is coverage: with opacityThreshold > 0 an alpha-tested cut-out (opacity < threshold: no surface,
+  else fully opaque, as the spec says), else a surface a fraction ``opacity`` of paths meets and the rest
+  pass unchanged (stochastic transparency). A constant opacity < 1 without a threshold or a texture still
+  makes clear glass (the scenes of warp_ibl < 0.x authored glass that way) until glass is ``transmission``.
+- transmission is the weight of the glass lobe (a dielectric with the material's ior and roughness;
+  untinted): 1 is glass, 0 opaque; in between each hit picks the glass lobe with that probability.
 - useSpecularWorkflow: the coat's F0 is specularColor and metallic is ignored; otherwise the coat's
   F0 is ((ior - 1) / (ior + 1))^2 and metallic blends in a conductor with F0 = diffuseColor.
 - emissiveColor is emitted radiance.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import warp as wp
 
@@ -40,6 +46,66 @@ class MaterialRecord:
     roughness_channel: int
     metallic_texture: int
     metallic_channel: int
+    emissive_texture: int
+    alpha_mode: int  # ALPHA_OPAQUE, ALPHA_CUTOUT or ALPHA_STOCHASTIC
+    opacity: float
+    opacity_threshold: float
+    opacity_texture: int
+    opacity_channel: int
+    normal_texture: int
+    transmission: float  # probability of the glass lobe where 0 < transmission < 1 (else ``dielectric`` says)
+
+
+# How a material covers its surface (MaterialRecord.alpha_mode).
+ALPHA_OPAQUE = wp.constant(0)
+ALPHA_CUTOUT = wp.constant(1)  # present where opacity >= opacity_threshold
+ALPHA_STOCHASTIC = wp.constant(2)  # present with probability opacity
+
+
+@dataclass(frozen=True)
+class MaterialFeatures:
+    """What the material code of a scene's kernel is specialized to (a value: part of the kernel cache key).
+
+    ``texture_inputs``: the surface_at inputs some material reads from a texture (textures.TEXTURE_INPUTS);
+    ``alpha``: some material is cut out or partly transparent (every ray query runs the alpha test);
+    ``normal_maps``: some material has a normal map; ``mixed_transmission``: some 0 < transmission < 1.
+    """
+
+    texture_inputs: tuple[str, ...] = ()
+    alpha: bool = False
+    normal_maps: bool = False
+    mixed_transmission: bool = False
+
+
+def _textured(index: int, textures=None) -> bool:
+    """Whether a texture index names one of ``textures`` (None: any index >= 0, the kernel checks the range)."""
+    return int(index) >= 0 and (textures is None or int(index) < len(textures))
+
+
+def legacy_glass(mat: Material) -> bool:
+    """A constant opacity < 1 without threshold or texture: today's way of authoring glass (see the docstring)."""
+    return float(mat.opacity) < 1.0 and float(mat.opacity_threshold) <= 0.0 and int(mat.opacity_texture) < 0
+
+
+def alpha_mode(mat: Material, textures=None) -> int:
+    """ALPHA_OPAQUE, ALPHA_CUTOUT or ALPHA_STOCHASTIC for a material (``textures``: as for ``_textured``)."""
+    has_texture = _textured(mat.opacity_texture, textures)
+    if not has_texture and (float(mat.opacity) >= 1.0 or legacy_glass(mat)):
+        return int(ALPHA_OPAQUE)
+    return int(ALPHA_CUTOUT) if float(mat.opacity_threshold) > 0.0 else int(ALPHA_STOCHASTIC)
+
+
+def material_features(materials: list[Material], textures) -> MaterialFeatures:
+    """The MaterialFeatures of a scene's materials and textures."""
+    fields = {"diffuse": "diffuse_texture", "roughness": "roughness_texture", "metallic": "metallic_texture"}
+    fields["emissive"] = "emissive_texture"
+    inputs = tuple(k for k, f in fields.items() if any(_textured(getattr(m, f), textures) for m in materials))
+    return MaterialFeatures(
+        texture_inputs=inputs,
+        alpha=any(alpha_mode(m, textures) != int(ALPHA_OPAQUE) for m in materials),
+        normal_maps=any(_textured(m.normal_texture, textures) for m in materials),
+        mixed_transmission=any(0.0 < float(m.transmission) < 1.0 for m in materials),
+    )
 
 
 @wp.func
@@ -93,13 +159,22 @@ def material_to_record(mat: Material) -> MaterialRecord:
     r.ior = min(max(float(mat.ior), IOR_MIN), IOR_MAX)
     r.specular_color = _vec3_clamped(mat.specular_color, 0.0, 1.0)
     r.use_specular_workflow = int(bool(mat.use_specular_workflow))
-    r.dielectric = int(float(mat.opacity) < 1.0)
+    transmission = _clamp01(mat.transmission)
+    r.dielectric = int(transmission >= 1.0 or legacy_glass(mat))
+    r.transmission = transmission
     r.emission = _vec3_clamped(mat.emissive_color)
     r.diffuse_texture = int(mat.diffuse_texture)
     r.roughness_texture = int(mat.roughness_texture)
     r.roughness_channel = min(max(int(mat.roughness_channel), 0), 3)
     r.metallic_texture = int(mat.metallic_texture)
     r.metallic_channel = min(max(int(mat.metallic_channel), 0), 3)
+    r.emissive_texture = int(mat.emissive_texture)
+    r.alpha_mode = alpha_mode(mat)
+    r.opacity = _clamp01(mat.opacity)
+    r.opacity_threshold = _clamp01(mat.opacity_threshold)
+    r.opacity_texture = int(mat.opacity_texture)
+    r.opacity_channel = min(max(int(mat.opacity_channel), 0), 3)
+    r.normal_texture = int(mat.normal_texture)
     return r
 
 

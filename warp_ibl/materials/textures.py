@@ -1,8 +1,12 @@
 """Image textures packed in one flat array, bilinear lookups by USD st, and textured surface parameters.
 
 Convention (UsdUVTexture): st = (0, 0) is the bottom-left of the image, so v = 1 is image row 0;
-texel (x, y) has its centre at u = (x + 0.5) / W, v = 1 - (y + 0.5) / H. Wrap mode is repeat.
+texel (x, y) has its centre at u = (x + 0.5) / W, v = 1 - (y + 0.5) / H.
 Channels expand like UsdUVTexture: 1 channel -> (r, r, r, 1), 2 -> (r, r, r, g), 3 -> (r, g, b, 1).
+
+Each texture carries its node's parameters (``Texture``): a 2x3 affine map applied to st first (UsdTransform2d),
+the wrap mode per axis (repeat, mirror, clamp, black: black is (0, 0, 0, 0) outside [0, 1], with clamped
+addressing inside), then ``scale * texel + bias`` per channel (UsdUVTexture scale and bias).
 """
 
 from __future__ import annotations
@@ -12,9 +16,17 @@ import functools
 import numpy as np
 import warp as wp
 
-from ..scene.description import Texture
+from ..scene.description import WRAP_MODES, Texture
 from .bsdf import SurfaceParams
 from .preview_surface import MaterialRecord, record_to_params, roughness_to_alpha
+
+WRAP_REPEAT = wp.constant(WRAP_MODES.index("repeat"))
+WRAP_MIRROR = wp.constant(WRAP_MODES.index("mirror"))
+WRAP_CLAMP = wp.constant(WRAP_MODES.index("clamp"))
+WRAP_BLACK = wp.constant(WRAP_MODES.index("black"))
+
+# The texture inputs of a material that surface_at can read (make_surface_at compiles only those a scene uses).
+TEXTURE_INPUTS = ("diffuse", "roughness", "metallic", "emissive")
 
 
 @wp.struct
@@ -26,6 +38,11 @@ class TextureData:
     width: wp.array(dtype=int)
     height: wp.array(dtype=int)
     channels: wp.array(dtype=int)
+    scale: wp.array(dtype=wp.vec4)
+    bias: wp.array(dtype=wp.vec4)
+    transform_u: wp.array(dtype=wp.vec3)  # u' = dot(row, (u, v, 1))
+    transform_v: wp.array(dtype=wp.vec3)
+    wrap: wp.array(dtype=wp.vec2i)  # (wrap_s, wrap_t) as indices into WRAP_MODES
     count: int
 
 
@@ -33,11 +50,18 @@ def upload_textures(textures: list[Texture], device=None) -> TextureData:
     """Pack textures ((H, W) or (H, W, C) float images, C <= 4) into one TextureData.
 
     An empty list gives a valid TextureData with count = 0 (one dummy texel so no array is empty).
-    NaN/Inf texels become 0 so they cannot poison a render.
+    NaN/Inf texels become 0 so they cannot poison a render. An unknown wrap mode raises ValueError.
+    Textures that share one image array (one file read for several nodes) share its texels.
     """
     chunks, offsets, widths, heights, channels = [], [], [], [], []
+    params = [_texture_params(t) for t in textures] or [_texture_params(Texture(np.zeros((1, 1, 1))))]
     pos = 0
+    placed: dict[int, tuple] = {}  # id(image) -> (offset, w, h, c)
     for t in textures:
+        if id(t.image) in placed:
+            for column, value in zip((offsets, widths, heights, channels), placed[id(t.image)], strict=True):
+                column.append(value)
+            continue
         img = np.asarray(t.image, dtype=np.float32)
         if img.ndim == 2:
             img = img[:, :, None]
@@ -51,6 +75,7 @@ def upload_textures(textures: list[Texture], device=None) -> TextureData:
         widths.append(w)
         heights.append(h)
         channels.append(c)
+        placed[id(t.image)] = (pos, w, h, c)
         pos += img.size
     if pos >= 2**31:
         raise ValueError("textures exceed 2^31 floats")
@@ -63,8 +88,38 @@ def upload_textures(textures: list[Texture], device=None) -> TextureData:
     td.width = wp.array(np.array(widths, np.int32), dtype=int, device=device)
     td.height = wp.array(np.array(heights, np.int32), dtype=int, device=device)
     td.channels = wp.array(np.array(channels, np.int32), dtype=int, device=device)
+    cols = list(zip(*params, strict=True))
+    td.scale = wp.array(np.array(cols[0], np.float32), dtype=wp.vec4, device=device)
+    td.bias = wp.array(np.array(cols[1], np.float32), dtype=wp.vec4, device=device)
+    td.transform_u = wp.array(np.array(cols[2], np.float32), dtype=wp.vec3, device=device)
+    td.transform_v = wp.array(np.array(cols[3], np.float32), dtype=wp.vec3, device=device)
+    td.wrap = wp.array(np.array(cols[4], np.int32), dtype=wp.vec2i, device=device)
     td.count = count
     return td
+
+
+def _finite(values, n: int, name: str, what: str) -> list[float]:
+    vals = [float(v) for v in values]
+    if len(vals) != n or not all(np.isfinite(vals)):
+        raise ValueError(f"texture {name!r}: {what} must be {n} finite numbers, got {values!r}")
+    return vals
+
+
+def _texture_params(t: Texture) -> tuple:
+    """(scale, bias, transform row u, transform row v, (wrap_s, wrap_t)) of one texture, validated."""
+    wraps = []
+    for mode in (t.wrap_s, t.wrap_t):
+        if mode not in WRAP_MODES:
+            raise ValueError(f"texture {t.name!r}: wrap mode {mode!r} is not one of {WRAP_MODES}")
+        wraps.append(WRAP_MODES.index(mode))
+    m = _finite(t.uv_transform, 6, t.name, "uv_transform")
+    return (
+        _finite(t.scale, 4, t.name, "scale"),
+        _finite(t.bias, 4, t.name, "bias"),
+        m[:3],
+        m[3:],
+        wraps,
+    )
 
 
 @wp.func
@@ -95,38 +150,85 @@ def wrap_coord(f: float, size: int) -> float:
 
 
 @wp.func
+def texel_span(c: float, size: int, mode: int) -> wp.vec3:
+    """Along one axis, for the coordinate c (0..1 across the image, from texel column/row 0): (first texel,
+    second texel, weight of the second) of the bilinear lookup under wrap mode ``mode``."""
+    x = c
+    if mode == WRAP_MIRROR:
+        x = x - 2.0 * wp.floor(x * 0.5)  # [0, 2): a period of the mirrored image
+        if x > 1.0:
+            x = 2.0 - x
+    f = x * float(size) - 0.5
+    i0 = int(0)
+    i1 = int(0)
+    if mode == WRAP_REPEAT:
+        f = wrap_coord(f, size)
+        i0 = wp.clamp(int(f), 0, size - 1)
+        i1 = i0 + 1
+        if i1 >= size:
+            i1 = 0
+    else:
+        if not (f >= 0.0):  # below the first texel centre, or NaN
+            f = 0.0
+        f = wp.min(f, float(size - 1))
+        i0 = wp.clamp(int(f), 0, size - 1)
+        i1 = wp.min(i0 + 1, size - 1)
+    return wp.vec3(float(i0), float(i1), wp.clamp(f - float(i0), 0.0, 1.0))
+
+
+@wp.func
+def outside_unit(c: float) -> bool:
+    return not (c >= 0.0 and c <= 1.0)
+
+
+@wp.func
 def texture_sample(tex: TextureData, index: int, uv: wp.vec2) -> wp.vec4:
-    """Bilinear RGBA lookup with repeat wrap; v = 1 at image row 0. (0, 0, 0, 1) for a bad index."""
+    """Bilinear RGBA lookup (v = 1 at image row 0) with the texture's uv transform, wrap modes, scale and bias.
+    (0, 0, 0, 1) for a bad index."""
     if index < 0 or index >= tex.count:
         return wp.vec4(0.0, 0.0, 0.0, 1.0)
     w = tex.width[index]
     h = tex.height[index]
-    # Continuous texel coordinates with texel centres on integers + 0.5.
-    fx = wrap_coord(uv[0] * float(w) - 0.5, w)
-    fy = wrap_coord((1.0 - uv[1]) * float(h) - 0.5, h)
-    x0 = wp.clamp(int(fx), 0, w - 1)
-    y0 = wp.clamp(int(fy), 0, h - 1)
-    tx = wp.clamp(fx - float(x0), 0.0, 1.0)
-    ty = wp.clamp(fy - float(y0), 0.0, 1.0)
-    x1 = x0 + 1
-    if x1 >= w:
-        x1 = 0
-    y1 = y0 + 1
-    if y1 >= h:
-        y1 = 0
+    st = wp.vec3(uv[0], uv[1], 1.0)
+    u = wp.dot(tex.transform_u[index], st)
+    v = wp.dot(tex.transform_v[index], st)
+    wrap = tex.wrap[index]
+    if (wrap[0] == WRAP_BLACK and outside_unit(u)) or (wrap[1] == WRAP_BLACK and outside_unit(v)):
+        return tex.bias[index]
+    sx = texel_span(u, w, wrap[0])
+    sy = texel_span(1.0 - v, h, wrap[1])
+    x0 = int(sx[0])
+    x1 = int(sx[1])
+    y0 = int(sy[0])
+    y1 = int(sy[1])
+    tx = sx[2]
+    ty = sy[2]
     top = (1.0 - tx) * texel(tex, index, x0, y0) + tx * texel(tex, index, x1, y0)
     bottom = (1.0 - tx) * texel(tex, index, x0, y1) + tx * texel(tex, index, x1, y1)
-    return (1.0 - ty) * top + ty * bottom
+    c = (1.0 - ty) * top + ty * bottom
+    return wp.cw_mul(c, tex.scale[index]) + tex.bias[index]
+
+
+@wp.func
+def textured(tex: TextureData, index: int, uv: wp.vec2) -> bool:
+    return index >= 0 and index < tex.count
 
 
 @functools.cache
-def make_surface_at(has_textures: bool):
-    """surface_at(materials, tex, material, uv) -> SurfaceParams; without textures no texture code compiles.
+def make_surface_at(inputs: tuple[str, ...] | bool):
+    """surface_at(materials, tex, material, uv) -> SurfaceParams, reading textures only for ``inputs`` (names in
+    TEXTURE_INPUTS; True: all, False or (): none, and then no texture code compiles).
 
-    A connected texture replaces the authored value (UsdPreviewSurface connection semantics): diffuse
-    takes the texture's rgb, roughness and metallic the chosen channel (roughness then maps to alpha).
+    A connected texture replaces the authored value (UsdPreviewSurface connection semantics): diffuse and
+    emissive take the texture's rgb, roughness and metallic the chosen channel (roughness then maps to alpha).
     A texture index outside the table is ignored (the authored value stays).
     """
+    if isinstance(inputs, bool):
+        inputs = TEXTURE_INPUTS if inputs else ()
+    unknown = set(inputs) - set(TEXTURE_INPUTS)
+    if unknown:
+        raise ValueError(f"unknown texture inputs {sorted(unknown)}; expected names in {TEXTURE_INPUTS}")
+    diffuse, roughness, metallic, emissive = (name in inputs for name in TEXTURE_INPUTS)
 
     @wp.func
     def surface_at_impl(
@@ -135,17 +237,32 @@ def make_surface_at(has_textures: bool):
         mi = wp.clamp(material, 0, materials.shape[0] - 1)
         m = materials[mi]
         s = record_to_params(m)
-        if wp.static(has_textures):
-            if m.diffuse_texture >= 0 and m.diffuse_texture < tex.count:
+        if wp.static(diffuse):
+            if textured(tex, m.diffuse_texture, uv):
                 c = texture_sample(tex, m.diffuse_texture, uv)
                 s.base_color = wp.vec3(wp.clamp(c[0], 0.0, 1.0), wp.clamp(c[1], 0.0, 1.0), wp.clamp(c[2], 0.0, 1.0))
-            if m.roughness_texture >= 0 and m.roughness_texture < tex.count:
+        if wp.static(roughness):
+            if textured(tex, m.roughness_texture, uv):
                 s.alpha = roughness_to_alpha(texture_sample(tex, m.roughness_texture, uv)[m.roughness_channel])
-            if m.metallic_texture >= 0 and m.metallic_texture < tex.count:
+        if wp.static(metallic):
+            if textured(tex, m.metallic_texture, uv):
                 s.metallic = wp.clamp(texture_sample(tex, m.metallic_texture, uv)[m.metallic_channel], 0.0, 1.0)
+        if wp.static(emissive):
+            if textured(tex, m.emissive_texture, uv):
+                e = texture_sample(tex, m.emissive_texture, uv)
+                s.emission = wp.vec3(wp.max(e[0], 0.0), wp.max(e[1], 0.0), wp.max(e[2], 0.0))
         return s
 
     return surface_at_impl
+
+
+@wp.func
+def opacity_at(materials: wp.array(dtype=MaterialRecord), tex: TextureData, material: int, uv: wp.vec2) -> float:
+    """A material's opacity (coverage) at uv: its texture's channel where it has one, else the constant."""
+    m = materials[wp.clamp(material, 0, materials.shape[0] - 1)]
+    if textured(tex, m.opacity_texture, uv):
+        return wp.clamp(texture_sample(tex, m.opacity_texture, uv)[m.opacity_channel], 0.0, 1.0)
+    return m.opacity
 
 
 surface_at = make_surface_at(True)

@@ -22,10 +22,13 @@ from dataclasses import dataclass
 
 import warp as wp
 
-from ..geometry.hit import T_MISS, spawn_origin
+from ..geometry.hit import T_MISS, Hit, spawn_origin
 from ..lights.light_set import SHADOW_T_SCALE
 from ..lights.records import AREA_KINDS, KIND_DISTANT
+from ..materials.alpha import make_alpha_queries
 from ..materials.bsdf import bsdf_eval_pdf, bsdf_has_smooth_lobe, bsdf_sample
+from ..materials.normal_map import consistent_sides, mapped_normal, pick_transmission
+from ..materials.preview_surface import MaterialFeatures
 from ..materials.textures import make_surface_at
 from .camera_rays import camera_ray
 from .launch import PassInputs, SceneInputs
@@ -46,6 +49,7 @@ class Features:
     strategy: str = "mis"  # "mis": NEE + BSDF sampling, power heuristic; "nee": NEE only; "bsdf": BSDF only
     sampler: str = "independent"  # or "lowdiscrepancy": R2 sequence, per-pixel random shift, first bounce
     aovs: tuple[str, ...] = ()  # the AOV films the kernel fills (renderer.passes.AOV_NAMES), () for none
+    materials: MaterialFeatures = MaterialFeatures()  # texture inputs, alpha test, normal maps (preview_surface)
 
 
 STRATEGIES = ("mis", "nee", "bsdf")
@@ -123,7 +127,25 @@ def _path_kernels(features: Features, queries, light_funcs):
     has_area_lights = bool(set(features.light_key.kinds) & set(AREA_KINDS))
     has_cones = KIND_DISTANT in features.light_key.kinds  # distant lights with an extent: escaping rays see them
     has_environment = features.light_key.environment is not None
-    surface_at = make_surface_at(features.has_textures)
+    mf = features.materials
+    surface_at = make_surface_at(mf.texture_inputs)
+    has_alpha = mf.alpha
+    has_normal_maps = mf.normal_maps
+    mixed_transmission = mf.mixed_transmission
+    alpha_intersect, alpha_occluded = make_alpha_queries(scene_intersect)
+
+    @wp.func
+    def intersect(scene: SceneInputs, ro: wp.vec3, rd: wp.vec3, t_max: float, cone: float, seed: int) -> Hit:
+        """The scene's nearest hit; with cut-outs or partial opacity, the nearest one the alpha test keeps."""
+        if wp.static(has_alpha):
+            return alpha_intersect(scene.geometry, scene.materials, scene.textures, ro, rd, t_max, cone, seed)
+        return scene_intersect(scene.geometry, ro, rd, t_max, cone)
+
+    @wp.func
+    def occluded(scene: SceneInputs, ro: wp.vec3, rd: wp.vec3, t_max: float, cone: float, seed: int) -> bool:
+        if wp.static(has_alpha):
+            return alpha_occluded(scene.geometry, scene.materials, scene.textures, ro, rd, t_max, cone, seed)
+        return scene_occluded(scene.geometry, ro, rd, t_max, cone)
 
     @wp.func
     def escaped_weight(prev_delta: int, prev_pdf: float, light_pdf: float) -> float:
@@ -177,7 +199,10 @@ def _path_kernels(features: Features, queries, light_funcs):
 
         for depth in range(frame.max_depth):
             # `depth` surface interactions precede this ray, so it is segment depth + 1 of the path.
-            hit = scene_intersect(scene.geometry, ro, rd, t_max, cone)
+            seed = int(0)
+            if wp.static(has_alpha):
+                seed = wp.randi(rng)
+            hit = intersect(scene, ro, rd, t_max, cone, seed)
             t_max = T_MISS
             if wp.static(has_area_lights):
                 # Area lights are opaque emitters: a ray that reaches one ends there, weighted by MIS with
@@ -203,6 +228,11 @@ def _path_kernels(features: Features, queries, light_funcs):
             extent = wp.max(wp.max(wp.abs(ro[0]), wp.abs(ro[1])), wp.abs(ro[2])) + hit.t
             wo = -rd
             surface = surface_at(scene.materials, scene.textures, hit.material, hit.uv)
+            if wp.static(mixed_transmission):
+                surface = pick_transmission(scene.materials, hit.material, surface, wp.randf(rng))
+            n = hit.normal
+            if wp.static(has_normal_maps):
+                n = mapped_normal(scene.materials, scene.textures, hit, wo)
             radiance += wp.cw_mul(throughput, surface.emission)
             if wp.static(want_first_hit):
                 if depth == 0:  # the AOVs of the first visible surface
@@ -232,7 +262,10 @@ def _path_kernels(features: Features, queries, light_funcs):
             if wp.static(use_nee) and bsdf_has_smooth_lobe(surface) != 0:
                 light = light_sample(scene.lights, scene.textures, p, u_select, u_light, exact_u)
                 if light.pdf > 0.0:
-                    f, light_bsdf_pdf = bsdf_eval_pdf(surface, hit.normal, wo, light.direction)
+                    f, light_bsdf_pdf = bsdf_eval_pdf(surface, n, wo, light.direction)
+                    if wp.static(has_normal_maps):
+                        if not consistent_sides(n, hit.geo_normal, wo, light.direction):
+                            f = wp.vec3(0.0)
                     # The light must leave on the side the BSDF scatters to, judged by the true
                     # surface (shading normals must not let light leak through).
                     if max_component(f) > 0.0:
@@ -241,7 +274,10 @@ def _path_kernels(features: Features, queries, light_funcs):
                         t_shadow = light.distance
                         if t_shadow < T_MISS:
                             t_shadow = t_shadow * SHADOW_T_SCALE
-                        blocked = scene_occluded(scene.geometry, shadow_origin, light.direction, t_shadow, cone)
+                        shadow_seed = int(0)
+                        if wp.static(has_alpha):
+                            shadow_seed = wp.randi(rng)
+                        blocked = occluded(scene, shadow_origin, light.direction, t_shadow, cone, shadow_seed)
                         if wp.static(has_area_lights):
                             if not blocked:
                                 blocked = light_occluded(scene.lights, shadow_origin, light.direction, t_shadow,
@@ -254,9 +290,12 @@ def _path_kernels(features: Features, queries, light_funcs):
                             radiance += wp.cw_mul(wp.cw_mul(throughput, f), light.radiance) * (weight / light.pdf)
 
             # Continue the path by sampling the BSDF.
-            bs = bsdf_sample(surface, hit.normal, wo, u_bsdf)
+            bs = bsdf_sample(surface, n, wo, u_bsdf)
             if bs.valid == 0:
                 break
+            if wp.static(has_normal_maps):
+                if not consistent_sides(n, hit.geo_normal, wo, bs.wi):
+                    break  # the mapped normal would send the path through the surface: absorbed
             throughput = wp.cw_mul(throughput, bs.weight)
             eta_scale = eta_scale * bs.eta_scale
             prev_pdf = bs.pdf
@@ -289,7 +328,7 @@ def _path_kernels(features: Features, queries, light_funcs):
         y, x = wp.tid()
         cam = scene.camera
         ray = camera_ray(cam, (float(x) + 0.5) / float(width), (float(y) + 0.5) / float(height))
-        hit = scene_intersect(scene.geometry, ray.origin, ray.direction, ray.t_max, cam.pixel_cone)
+        hit = intersect(scene, ray.origin, ray.direction, ray.t_max, cam.pixel_cone, 0)
         if hit.t < T_MISS:
             mask[y, x] = 1
 

@@ -21,7 +21,7 @@ from ..geometry.scene_geometry import make_scene_queries, upload_geometry
 from ..lights.environment import SAMPLINGS, EnvironmentData, EnvironmentOptions
 from ..lights.envmap import LIGHT_POOL_SIZE, fill_light_pool
 from ..lights.light_set import LightsData, LightSetUpload, light_set_funcs, upload_lights, with_environment_options
-from ..materials.preview_surface import build_material_array
+from ..materials.preview_surface import build_material_array, material_features
 from ..materials.textures import upload_textures
 from ..runtime import init_warp, quiet_warp
 from ..scene.description import Camera, Scene
@@ -187,6 +187,7 @@ class PreparedScene:
             geometry_key=self.geometry.key,
             light_key=self.lights(env_sampling).key,
             has_textures=bool(self.scene.textures),
+            materials=material_features(self.scene.materials, self.scene.textures),
             strategy=strategy,
             sampler=sampler,
             aovs=tuple(sorted(set(aovs) & KERNEL_AOVS)),

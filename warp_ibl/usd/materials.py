@@ -9,16 +9,18 @@ UsdUVTexture, so they follow the spec (openusd.org/release/spec_usdpreviewsurfac
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Callable
 from dataclasses import astuple
 from functools import cache
 
 import numpy as np
-from pxr import Sdf, Sdr, Usd, UsdGeom, UsdShade
+from pxr import Ar, Sdf, Sdr, Usd, UsdGeom, UsdShade
 
-from ..images import expand_channels, read_image
+from ..images import expand_channels
 from ..lights.default_env import image_problem
-from ..scene.description import Material, Scene, Texture
+from ..materials import texture_files
+from ..scene.description import WRAP_MODES, Material, Scene, Texture
 from ..scene.errors import SceneError
 from .support import IGNORED_SURFACE_INPUTS, warning
 from .values import attribute_file, prim_file, vector, where
@@ -46,6 +48,7 @@ _SPEC_DEFAULTS = {
 }
 
 _CHANNELS = {"r": 0, "g": 1, "b": 2, "a": 3}
+IDENTITY_UV = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0)
 _PRIMVAR_READERS = (
     "UsdPrimvarReader_float",
     "UsdPrimvarReader_float2",
@@ -108,8 +111,9 @@ class MaterialReader:
         self._varying: set[str] = set()  # material paths whose values depend on the gprim
         self._by_value: dict[tuple, int] = {}  # (path, astuple(material)) -> index
         self._display: dict[tuple, int] = {}  # displayColor -> index (gprims without material)
-        self._textures: dict[tuple, int] = {}  # (file, linearize, scale, bias) -> texture index
-        self._images: dict[tuple, np.ndarray] = {}  # (file, linearize) -> decoded image (read once)
+        self._textures: dict[tuple, int] = {}  # (file, colour space, scale, bias, wrap, uv) -> texture index
+        self._images: dict[tuple, np.ndarray] = {}  # (file, colour space) -> image in the rendering space
+        self._decoded: dict[str, tuple] = {}  # file -> (pixels as stored, pixel type): read once
         self._unreadable: dict[str, str] = {}  # image file -> why it cannot be read (tried once)
         self._uv_names: dict[str, str | None] = {}
         self._unusable: set[str] = set()  # materials without a UsdPreviewSurface
@@ -153,10 +157,10 @@ class MaterialReader:
             self._uv_names[path] = None
             shader = self._surface(material, warn=False)
             if shader is not None:
-                for name in ("diffuseColor", "roughness", "metallic"):
-                    src = self._source(shader, name)
+                for inp in shader.GetInputs():
+                    src = self._source(shader, inp.GetBaseName())
                     if src[0] == "output" and src[1].GetShaderId() == "UsdUVTexture":
-                        self._uv_names[path] = self._st_varname(src[1])
+                        self._uv_names[path] = self._st_source(src[1])[0]
                         break
         return self._uv_names[path]
 
@@ -224,45 +228,80 @@ class MaterialReader:
             return src[1]
         return _sdr_default(node_id, name)
 
-    def _st_varname(self, texture: UsdShade.Shader) -> str:
+    def _st_source(self, texture: UsdShade.Shader) -> tuple[str, tuple[float, ...]]:
+        """(primvar name, row-major 2x3 uv transform) of a UsdUVTexture's ``st``: a UsdPrimvarReader (any
+        ``varname``), optionally through one UsdTransform2d; unconnected: "st" untransformed."""
+        transform = IDENTITY_UV
         src = self._source(texture, "st")
-        if src[0] == "output":
+        if src[0] != "output":
+            return "st", transform
+        node = src[1]
+        if node.GetShaderId() == "UsdTransform2d":
+            transform = self._transform2d(node)
+            src = self._source(node, "in")
+            if src[0] != "output":
+                return "st", transform
             node = src[1]
-            if node.GetShaderId() == "UsdTransform2d":
-                self.warn(warning("transform2d"), str(node.GetPath()))
-                src = self._source(node, "in")
-                if src[0] != "output":
-                    return "st"
-                node = src[1]
-            if node.GetShaderId() in _PRIMVAR_READERS:
-                name = self._value(node, node.GetShaderId(), "varname")
-                if name:
-                    return str(name)
-        return "st"
+        if node.GetShaderId() in _PRIMVAR_READERS:
+            name = self._value(node, node.GetShaderId(), "varname")
+            if name:
+                return str(name), transform
+        return "st", transform
+
+    def _transform2d(self, node: UsdShade.Shader) -> tuple[float, ...]:
+        """UsdTransform2d as a 2x3 affine map: st' = translation + R(rotation) (scale * st), rotation in degrees
+        counter-clockwise (the UsdPreviewSurface spec's order: scale, then rotate, then translate)."""
+        at = {name: where(node.GetPrim(), f"inputs:{name}", self.time) for name in ("rotation", "scale", "translation")}
+        rotation = _finite_tuple(self._value(node, "UsdTransform2d", "rotation") or 0.0, 1, at["rotation"])[0]
+        sx, sy = _finite_tuple(self._value(node, "UsdTransform2d", "scale") or (1.0, 1.0), 2, at["scale"])
+        tx, ty = _finite_tuple(self._value(node, "UsdTransform2d", "translation") or (0.0, 0.0), 2, at["translation"])
+        c, s = math.cos(math.radians(rotation)), math.sin(math.radians(rotation))
+        return (c * sx, -s * sy, tx, s * sx, c * sy, ty)
 
     # ---- textures -------------------------------------------------------------------------------------------
-    def _image(self, path: str, color_space: str) -> tuple[np.ndarray, bool]:
-        """Decoded image (at least 3 channels) for a file and a sourceColorSpace; read once per decode."""
-        if color_space == "sRGB":
-            linearize = True
-        elif color_space == "raw":
-            linearize = False
-        else:  # auto
-            linearize = _is_integer_color_file(path)
-        key = (path, linearize)
+    def _colour_space(self, tex: UsdShade.Shader, file_attr: Usd.Attribute) -> str:
+        """The colour space a texture's file is decoded from: ``sourceColorSpace`` sRGB or raw, else (auto) the
+        file attribute's ``colorSpace`` metadata, else "auto" (8-bit RGB(A) files sRGB, the others raw)."""
+        token = str(self._value(tex, "UsdUVTexture", "sourceColorSpace") or "auto")
+        if token in ("sRGB", "raw"):
+            return token
+        if file_attr.HasColorSpace():
+            return str(file_attr.GetColorSpace())
+        return "auto"
+
+    def _image(self, path: str, color_space: str) -> tuple[np.ndarray, str]:
+        """Decoded image (RGB, or RGBA where the file has alpha) in linear Rec.709 and the colour space it was
+        decoded from, for a resolved path (a file, or a packaged asset such as ``pkg.usdz[tex.png]``, read through
+        Ar) and a colour space ("sRGB", "raw", "auto" or a name OpenImageIO knows). Read once per decoding;
+        SceneError (file=path) when it cannot be read or the colour space is unknown."""
         if path in self._unreadable:
             raise SceneError(self._unreadable[path], file=path)
+        try:
+            if path not in self._decoded:
+                self._decoded[path] = texture_files.decode(path, _asset_bytes(path))
+            pixels, pixel_type = self._decoded[path]
+        except texture_files.TextureReadError as exc:
+            self._unreadable[path] = str(exc)
+            raise SceneError(str(exc), file=path) from None
+        space = {"sRGB": texture_files.SRGB_SPACE, "raw": texture_files.RAW_SPACE}.get(color_space, color_space)
+        if space == "auto":
+            srgb = pixel_type == "uint8" and pixels.shape[2] >= 3
+            space = texture_files.SRGB_SPACE if srgb else texture_files.RAW_SPACE
+        if texture_files.known_colour_space(space) is None:
+            raise SceneError(f"unknown colour space {color_space!r}", file=path)
+        key = (path, space)
         if key not in self._images:
-            img = read_image(path, linearize=linearize)
+            img = texture_files.to_render_space(pixels, space)
             # RGB, or RGBA where the file has alpha (an RGB file's alpha reads as 1 without a channel).
             self._images[key] = expand_channels(img, alpha=img.shape[2] == 2 or img.shape[2] >= 4)
-        return self._images[key], linearize
+        return self._images[key], space
 
     def _texture(self, tex: UsdShade.Shader, output: str, n: int, input_where: str):
-        """A UsdUVTexture feeding an n-channel input.
+        """A UsdUVTexture feeding an n-channel input (``input_where``: "<shader path>.inputs:<name>").
 
         Returns (texture index or -1, channel, constant): the constant is the texture mean (the value used
-        where a mesh has no UVs) or, when the file is missing, the texture's fallback.
+        where a mesh has no UVs) or, when the file is missing or unreadable, the texture's fallback (one warning
+        naming the texture prim, the input it feeds and the file).
         """
         tex_path = str(tex.GetPath())
         scale, bias, fallback = (
@@ -270,51 +309,68 @@ class MaterialReader:
             for name in ("scale", "bias", "fallback")
         )
         channel = _CHANNELS.get(output, 0)
+        input_name = input_where.rsplit(".", 1)[-1]
         if n == 3 and output != "rgb":
-            self.warn(warning("colour-from-channel", input=input_where), tex_path)
+            self.warn(warning("colour-from-channel", input=input_name), tex_path)
             channel = 0
         if n == 1 and output == "rgb":
-            self.warn(warning("scalar-from-rgb", input=input_where), tex_path)
-        file_attr = tex.GetInput("file")
-        value = file_attr.Get(self.time) if file_attr else None
+            self.warn(warning("scalar-from-rgb", input=input_name), tex_path)
+        file_input = tex.GetInput("file")
+        value = file_input.Get(self.time) if file_input else None
         resolved, authored = ("", "no file")
         if isinstance(value, Sdf.AssetPath) and value.path:
-            resolved, authored = asset_file(file_attr.GetAttr(), value, self.time)
+            resolved, authored = asset_file(file_input.GetAttr(), value, self.time)
         const = fallback[:3] if n == 3 else (fallback[channel],)
         udim = resolved == "" and isinstance(value, Sdf.AssetPath) and "<UDIM>" in value.path
         if not resolved or udim:
             # (the UDIM text has no {problem} field: str.format ignores it)
-            self.warn(warning("udim" if udim else "texture-missing", problem="not found"), f"{tex_path} ({authored})")
+            self.warn(
+                warning("udim" if udim else "texture-missing", problem="not found"),
+                f"{tex_path} (feeding {input_where}; file {authored})",
+            )
             return -1, channel, const
-        color_space = str(self._value(tex, "UsdUVTexture", "sourceColorSpace") or "auto")
+        color_space = self._colour_space(tex, file_input.GetAttr())
         try:
-            img, linearize = self._image(resolved, color_space)
-        except SceneError as exc:  # a corrupt or truncated file: like a missing one, the fallback is used
-            problem = self._unreadable.setdefault(resolved, image_problem(exc))
-            layer = attribute_file(file_attr.GetAttr(), self.time)
+            img, space = self._image(resolved, color_space)
+        except SceneError as exc:  # missing, empty, corrupt or unsupported: the fallback is used
+            problem = image_problem(exc)
+            layer = attribute_file(file_input.GetAttr(), self.time)
             self.warn(
                 warning("texture-missing", problem=f"unreadable ({problem})"),
-                f"{tex_path} ({resolved}, attribute inputs:file, authored in {layer})",
+                f"{tex_path} (feeding {input_where}; file {resolved}, inputs:file authored in {layer})",
             )
             return -1, channel, const
         if channel >= img.shape[2]:  # alpha of an RGB file: 1
             alpha = scale[3] * 1.0 + bias[3]
             return -1, 0, (alpha,)
-        key = (resolved, linearize, scale, bias)
+        wrap = tuple(self._wrap(tex, name) for name in ("wrapS", "wrapT"))
+        uv_set, transform = self._st_source(tex)
+        key = (resolved, space, scale, bias, wrap, uv_set, transform)
         if key not in self._textures:
-            c = img.shape[2]
-            s = np.asarray(scale[:c], np.float32)
-            b = np.asarray(bias[:c], np.float32)
-            baked = img if (np.all(s == 1) and np.all(b == 0)) else np.ascontiguousarray(img * s + b, np.float32)
-            self.scene.textures.append(Texture(image=baked, name=resolved))
+            texture = Texture(
+                image=img, name=resolved, scale=scale, bias=bias, wrap_s=wrap[0], wrap_t=wrap[1],
+                uv_transform=transform, uv_set=uv_set,
+            )  # fmt: skip
+            self.scene.textures.append(texture)
             self._textures[key] = len(self.scene.textures) - 1
         index = self._textures[key]
         if index not in self._means:
-            baked = self.scene.textures[index].image
-            self._means[index] = baked.reshape(-1, baked.shape[2]).mean(axis=0, dtype=np.float64)
+            image = self.scene.textures[index].image
+            mean = image.reshape(-1, image.shape[2]).mean(axis=0, dtype=np.float64)
+            c = len(mean)
+            self._means[index] = mean * np.asarray(scale[:c]) + np.asarray(bias[:c])
         mean = self._means[index]
         const = tuple(float(x) for x in mean[:3]) if n == 3 else (float(mean[channel]),)
-        return self._textures[key], channel, const
+        return index, channel, const
+
+    def _wrap(self, tex: UsdShade.Shader, name: str) -> str:
+        """A UsdUVTexture wrap mode: repeat, mirror, clamp or black; useMetadata (the fallback) reads as repeat."""
+        mode = str(self._value(tex, "UsdUVTexture", name) or "useMetadata")
+        if mode in WRAP_MODES:
+            return mode
+        if mode != "useMetadata":
+            self.warn(warning("texture-wrap", mode=mode), str(tex.GetPath()))
+        return "repeat"
 
     # ---- one material ---------------------------------------------------------------------------------------
     def _build(self, material: UsdShade.Material, gprim: Usd.Prim) -> tuple[Material, bool]:
@@ -337,7 +393,7 @@ class MaterialReader:
                 node = src[1]
                 node_id = node.GetShaderId()
                 if node_id == "UsdUVTexture":
-                    index, channel, const = self._texture(node, src[2], n, attr_name)
+                    index, channel, const = self._texture(node, src[2], n, f"{shader_path}.{attr_name}")
                     if texture_field is None:
                         if index >= 0:
                             self.warn(warning("texture-on-input", input=attr_name), shader_path)
@@ -381,8 +437,15 @@ class MaterialReader:
                 attribute="inputs:ior",
             )
         out["ior"] = ior
-        out["opacity"] = clamp("opacity", read("opacity", 1)[0], 0.0, 1.0)
-        out["emissive_color"] = tuple(clamp("emissiveColor", c, 0.0, math.inf) for c in read("emissiveColor", 3))
+        out["opacity"] = clamp("opacity", read("opacity", 1, "opacity_texture", "opacity_channel")[0], 0.0, 1.0)
+        out["opacity_threshold"] = clamp("opacityThreshold", read("opacityThreshold", 1)[0], 0.0, 1.0)
+        emissive = read("emissiveColor", 3, "emissive_texture")
+        out["emissive_color"] = tuple(clamp("emissiveColor", c, 0.0, math.inf) for c in emissive)
+        normal = read("normal", 3, "normal_texture")
+        if self._source(shader, "normal")[0] == "value" and tuple(normal) != (0.0, 0.0, 1.0):
+            self.warn(warning("surface-input-ignored", name="normal"), shader_path)  # a constant tilted normal
+        out["coat"] = clamp("clearcoat", read("clearcoat", 1)[0], 0.0, 1.0)
+        out["coat_roughness"] = clamp("clearcoatRoughness", read("clearcoatRoughness", 1)[0], 0.0, 1.0)
         for name in IGNORED_SURFACE_INPUTS:
             inp = shader.GetInput(name)
             if inp and (inp.HasConnectedSource() or inp.GetAttr().HasAuthoredValue()):
@@ -392,16 +455,13 @@ class MaterialReader:
         return Material(**out), reads_primvars
 
 
-def _is_integer_color_file(path: str) -> bool:
-    """True when an image file stores 8-bit RGB(A) pixels: what sourceColorSpace 'auto' decodes as sRGB
-    (as Hydra's Hio does; float, 16-bit and single-channel files are taken as raw)."""
-    import OpenImageIO as oiio
-
-    inp = oiio.ImageInput.open(path)
-    if inp is None:
-        return True  # read_image will report the problem
-    try:
-        spec = inp.spec()
-        return spec.format.basetype == oiio.UINT8 and spec.nchannels >= 3
-    finally:
-        inp.close()
+def _asset_bytes(path: str) -> bytes | None:
+    """The bytes of a resolved asset that is not a plain file (inside a ``.usdz``: ``pkg.usdz[tex.png]``), read
+    through USD's asset resolver; None for a plain file (OpenImageIO reads it itself)."""
+    if os.path.isfile(path):
+        return None
+    asset = Ar.GetResolver().OpenAsset(Ar.ResolvedPath(path))
+    if asset is None:
+        raise texture_files.TextureReadError("the asset resolver cannot open it")
+    data = asset.GetBuffer()
+    return bytes(data) if data is not None else b""

@@ -32,7 +32,7 @@ FAMILIES = ("UsdGeom", "UsdLux", "UsdShade", "custom")
 
 # UsdPreviewSurface inputs the Material cannot express: reported (once per kind) when authored away from their
 # defaults or connected, and ignored.
-IGNORED_SURFACE_INPUTS = ("normal", "displacement", "clearcoat", "clearcoatRoughness", "opacityThreshold")
+IGNORED_SURFACE_INPUTS = ("displacement", "clearcoat", "clearcoatRoughness")
 
 # Link targets the notes use (Markdown reference links, defined in docs/usd_support.md).
 PREVIEW_SPEC = "[UsdPreviewSurface spec][preview-spec]"
@@ -190,9 +190,18 @@ FEATURES: tuple[Feature, ...] = (
        f"one `Material` per USD material; unauthored inputs take the Sdr node definition's defaults, as the "
        f"{PREVIEW_SPEC} gives them; `diffuseColor`, `roughness` and `metallic` may be textured; an `ior` <= 0 "
        f"raises `SceneError` (see [design.md](design.md#materials) for the BSDFs)"),
-    _f("opacity", S, "`UsdPreviewSurface` `opacity` < 1, `opacityMode`", APPROXIMATED,
-       "the surface becomes clear glass with the material's `ior` and `roughness` (no partial coverage, no tint; "
-       "`opacityMode` is not read), no warning"),
+    _f("opacity", S, "`UsdPreviewSurface` `opacity`, `opacityThreshold`", SUPPORTED,
+       "coverage, in every ray query (shadow rays too): with `opacityThreshold` > 0 an alpha-tested cut-out "
+       "(opacity < threshold: no surface, else opaque, as the spec says), else stochastic transparency (a surface "
+       "30% opaque lets 70% of paths through unchanged, without refraction); `opacity` may be textured (see "
+       "[materials.md](materials.md))"),
+    _f("opacity-glass", S, "a constant `opacity` < 1 without `opacityThreshold` or texture", APPROXIMATED,
+       "clear glass with the material's `ior` and `roughness`, as warp_ibl's own scenes author glass (no "
+       "warning); `opacityMode` is not read"),
+    _f("normal-map", S, "`UsdPreviewSurface` `normal` from a `UsdUVTexture`", SUPPORTED,
+       "a tangent-space normal map after the texture's `scale` and `bias`; tangents from the uv layout (one per "
+       "triangle), on meshes only (implicit shapes and SDF solids keep their normals); directions the mapped "
+       "normal would send through the surface are absorbed (no light leaks)"),
     _f("occlusion", S, "`UsdPreviewSurface` `occlusion`", SUPPORTED,
        f"not read: the path tracer computes occlusion itself (\"pathtracers will likely choose to ignore it\", "
        f"{PREVIEW_SPEC})"),
@@ -204,19 +213,23 @@ FEATURES: tuple[Feature, ...] = (
        "clamped (`ior` is clamped to [1.0001, 4] silently)",
        "inputs:{name} outside [{lo}, {hi}] clamped"),
     _f("texture", S, "`UsdUVTexture`", SUPPORTED,
-       "`file` (read once per decoding), `st`, `sourceColorSpace` `sRGB`/`raw`/`auto` (auto: 8-bit RGB(A) files are "
-       "sRGB, float, 16-bit and single-channel files raw, as in Hydra), `scale` and `bias` baked into the texels, "
-       "`fallback`, outputs `r`/`g`/`b`/`a`/`rgb`; bilinear lookups, st = (0, 0) at the image's bottom-left; where a "
-       "texture is used the material's constant is the texture's mean (what a mesh without st shows)"),
-    _f("texture-wrap", S, "`UsdUVTexture` `wrapS`, `wrapT`", APPROXIMATED,
-       "not read (no warning): always `repeat`"),
+       "`file` (read once per decoding, through USD's asset resolver: textures inside `.usdz` packages too; "
+       "8/16/32-bit, grey, grey + alpha, RGB(A) and CMYK images, decoded by OpenImageIO), `st`, `sourceColorSpace` "
+       "`sRGB`/`raw`/`auto` (auto: the `file` attribute's `colorSpace` metadata, e.g. `ACEScg`, converted to linear "
+       "Rec.709 by OpenImageIO's colour management; without it 8-bit RGB(A) files are sRGB, float, 16-bit and "
+       "single-channel files raw, as in Hydra), `scale`, `bias`, `fallback`, `wrapS`/`wrapT` (`repeat`, `mirror`, "
+       "`clamp`, `black`), outputs `r`/`g`/`b`/`a`/`rgb` on `diffuseColor`, `emissiveColor`, `roughness`, "
+       "`metallic`, `opacity`, `normal`; bilinear lookups, st = (0, 0) at the image's bottom-left"),
+    _f("texture-wrap", S, "`UsdUVTexture` `wrapS`, `wrapT` `useMetadata` (the fallback) or an unknown token",
+       APPROXIMATED, "`repeat` (the file's wrap metadata is not read); an unknown token is reported",
+       "texture wrap mode {mode!r} unknown (repeat used)"),
     _f("texture-missing", S, "`UsdUVTexture` `file` that does not resolve or cannot be read (a corrupt or truncated "
        "image)", SKIPPED, "the `fallback` value is used; the warning names the texture prim, the file, the reason and "
        "the layer that authored `inputs:file`", "texture file {problem} (UsdUVTexture fallback used)"),
     _f("udim", S, "UDIM textures (`<UDIM>` in `file`)", SKIPPED, "the `fallback` value is used",
        "UDIM textures unsupported (UsdUVTexture fallback used)"),
-    _f("texture-on-input", S, "a texture on `opacity`, `emissiveColor`, `specularColor`, `ior`, "
-       "`useSpecularWorkflow`", APPROXIMATED, "the texture's mean value is used",
+    _f("texture-on-input", S, "a texture on `specularColor`, `ior`, `useSpecularWorkflow`, `opacityThreshold`, "
+       "`clearcoat`, `clearcoatRoughness`", APPROXIMATED, "the texture's mean value is used",
        "texture on {input} unsupported (its mean value used)"),
     _f("colour-from-channel", S, "a colour input connected to a texture's `r`, `g`, `b` or `a`", APPROXIMATED,
        "the texture's `rgb` is used", "colour input {input} connected to a single texture channel: rgb used"),
@@ -228,8 +241,9 @@ FEATURES: tuple[Feature, ...] = (
     _f("varying-primvar", S, "`UsdPrimvarReader_*` reading a non-constant primvar", APPROXIMATED,
        "its first value is used for the whole gprim",
        "varying primvars:{name} read as a constant (first value) by the material"),
-    _f("transform2d", S, "`UsdTransform2d`", SKIPPED, "texture coordinates are used untransformed",
-       "UsdTransform2d ignored (texture coordinates used untransformed)"),
+    _f("transform2d", S, "`UsdTransform2d` between a `UsdPrimvarReader_float2` (any `varname`) and a texture's `st`",
+       SUPPORTED, "`rotation` (degrees, counter-clockwise), `scale`, `translation` applied as the spec orders them: "
+       "scale, rotate, translate; the mesh's uvs come from the reader's `varname`"),
     _f("shader-feeding", S, "other shaders connected to a `UsdPreviewSurface` input", SKIPPED,
        "the input's default is used", "shader {shader} feeding UsdPreviewSurface unsupported (default used)"),
     _f("surface-shader", S, "surface shaders other than `UsdPreviewSurface` (MaterialX, MDL)", SKIPPED,
