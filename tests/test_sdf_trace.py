@@ -215,14 +215,16 @@ def test_grazing_rays_on_box_face_do_not_leak(theta):
 
 
 def test_rays_along_a_face_plane():
-    """Rays exactly in the plane of a face, and just inside it, never pass through the box."""
+    """Rays just inside the plane of a face never pass through the box; rays exactly in it only touch the
+    solid's boundary (regularized CSG: a miss is as right as a hit at the edge, nothing else is)."""
     solid = _box_with_far_operand((1.0, 1.0, 1.0))
     n = 100
     y = np.concatenate([np.full(n, 1.0), np.full(n, 1.0 - 1e-5), np.full(n, 1.0 - 1e-3)])
     ro = np.stack([np.full(3 * n, -3.0), y, RNG.uniform(-0.9, 0.9, 3 * n)], axis=1)
     rd = np.tile([1.0, 0.0, 0.0], (3 * n, 1))
     t, _, _ = trace([solid], ro, rd)
-    assert np.all(t < 2.0 + 1e-3)
+    assert np.all(t[n:] < 2.0 + 1e-3)
+    assert np.all((t[:n] < 2.0 + 1e-3) | (t[:n] >= 1e29))
 
 
 def test_thin_features_are_hit():

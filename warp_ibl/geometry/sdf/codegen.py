@@ -490,23 +490,46 @@ class _Gen:
 
         elif kind in OPERATIONS:
             op = {"union": op_union, "subtraction": op_subtraction, "intersection": op_intersection}[kind]
-            ko = o  # smoothness
-            child_o = o + 1
-            fold = None
+            child_o = o + 1  # params[o] is the smoothness
+            funcs = []
             for kid in kids:
-                g = self.node(kid, child_o)
+                funcs.append(self.node(kid, child_o))
                 child_o += node_size(kid)
-                fold = g if fold is None else self._binary(op, fold, g, ko)
-            return fold
+            if len(funcs) == 1:
+                return funcs[0]
+            return self._fold(op, funcs, o)
         else:
             raise ValueError(f"unknown SDF node kind {kind!r}")
         return self.func(f, kind)
 
-    def _binary(self, op, fa, fb, ko: int):
+    def _fold(self, op, funcs: list, ko: int):
+        """The left fold op(...op(op(f0, f1), f2)..., fn) (smooth operations are not associative), generated as
+        a balanced tree of functions that apply a range of operands to an accumulator: nesting depth log2(n),
+        so a union of hundreds of children stays within Python's and Warp's recursion limits."""
+        first = funcs[0]
+        rest = self._apply(op, funcs, 1, len(funcs), ko)
+
         def f(data: SdfData, p: wp.vec3) -> float:
-            return op(fa(data, p), fb(data, p), data.params[ko])
+            return rest(data, p, first(data, p))
 
         return self.func(f, "op")
+
+    def _apply(self, op, funcs: list, lo: int, hi: int, ko: int):
+        if hi - lo == 1:
+            g = funcs[lo]
+
+            def one(data: SdfData, p: wp.vec3, acc: float) -> float:
+                return op(acc, g(data, p), data.params[ko])
+
+            return self.func(one, "fold")
+        mid = (lo + hi) // 2
+        left = self._apply(op, funcs, lo, mid, ko)
+        right = self._apply(op, funcs, mid, hi, ko)
+
+        def both(data: SdfData, p: wp.vec3, acc: float) -> float:
+            return right(data, p, left(data, p, acc))
+
+        return self.func(both, "fold")
 
 
 def _root_wrapper(inner):

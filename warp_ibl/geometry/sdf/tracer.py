@@ -8,13 +8,16 @@ precision near their surface):
 2. the sign of the field at the start picks the side: a ray starting inside traces the negated field
    (refraction inside glass CSG);
 3. over-relaxed sphere tracing (omega = 1.6, falling back to plain steps when consecutive unbounding
-   spheres do not overlap, after Keinert et al. 2014) with a hit epsilon
-   ``max(EPS_REL * coordinate scale, cone * t)`` that grows with distance and pixel footprint;
-4. a step cap with fallbacks for rays creeping along a surface (grazing): doubling probes ahead look
-   for a sign change (a certain crossing); failing that, the closest approach is reported when it came
-   within GRAZE_FACTOR epsilons (the best candidate), so grazing rays do not silently miss;
-5. hits are refined onto the surface by regula falsi when the ray crosses it within two epsilons, and
-   normals come from the tetrahedron technique with a step tied to the epsilon.
+   spheres do not overlap, after Keinert et al. 2014). A hit is a crossing: the field must go below
+   ``-SKIN_REL * scale`` (beyond float32 rounding) after a point where it was positive. A ray that comes
+   within the noise band ``EPS_REL * scale`` of the surface without crossing it (a tangent ray, or a
+   zero-thickness skin such as a cutter's face lying in the solid's face: regularized CSG, docs/sdf.md)
+   steps through the band with doubling strides and marches on. No tolerance grows with distance or pixel
+   footprint, so silhouettes are not dilated;
+4. a step cap (rays creeping along a surface at grazing angles) followed by doubling probes that look
+   ahead for a sign change; without one the ray misses (never a hit where nothing is crossed);
+5. the bracket around the crossing is refined onto the surface by regula falsi, and normals come from the
+   tetrahedron technique with a step tied to the pixel footprint (``cone``) and float precision.
 """
 
 from __future__ import annotations
@@ -54,10 +57,11 @@ from .params import (
     affine_vector,
 )
 
-MAX_STEPS = 256
-EPS_REL = 2.0e-6  # hit epsilon floor relative to the coordinate magnitude (~16 float32 ulps)
+MAX_STEPS = 1024
+EPS_REL = 2.0e-6  # float32 noise band of the field relative to the coordinate magnitude (~16 float32 ulps)
+SKIN_REL = 1.0e-6  # a crossing needs the field below -SKIN_REL * scale (beyond rounding noise)
+BAND_STEP = 2.0  # first stride through the noise band, in noise-band widths (doubling while in the band)
 NORMAL_REL = 1.0e-4  # tetrahedron step floor relative to the coordinate magnitude (float32 noise: ~0.03 deg)
-GRAZE_FACTOR = 16.0
 PROBES = 24  # doubling probes after the step cap (strides up to 2^24 times the last distance)
 REFINE_STEPS = 12
 OMEGA = 1.6
@@ -129,6 +133,7 @@ def make_solid_tracer(field, so: int):
         scale = wp.max(_max_abs(base), 1.0)
         eps_floor = EPS_REL * scale
         sgn = float(1.0)
+        f0 = float(0.0)
         if span[0] <= 0.0:  # the ray starts in the box: inside the solid -> trace the negated field
             f0 = field(data, base)
             res.evals += 1
@@ -136,16 +141,18 @@ def make_solid_tracer(field, so: int):
                 sgn = -1.0
         s = float(0.0)  # distance marched from base
         s_end = t_end - t_start
+        skin = SKIN_REL * scale  # |field| below this is float noise: a crossing needs field < -skin
         omega = float(OMEGA)
         prev_r = float(0.0)
         step = float(0.0)
-        best_s = float(0.0)
-        best_ratio = float(1.0e30)
-        found = int(0)
+        band_step = float(BAND_STEP) * eps_floor
+        bracketed = int(0)
         capped = int(1)
         r = float(0.0)
-        s_safe = float(0.0)  # last evaluated point outside the surface, and its field value
+        s_safe = float(0.0)  # last evaluated point strictly outside the surface, and its field value
         r_safe = float(0.0)
+        if span[0] <= 0.0:
+            r_safe = sgn * f0
         for _i in range(MAX_STEPS):
             if s > s_end:
                 if omega > 1.0 and step > prev_r:
@@ -159,37 +166,42 @@ def make_solid_tracer(field, so: int):
             r = sgn * field(data, base + rd * s)
             res.evals += 1
             res.steps += 1
-            eps = wp.max(EPS_REL * wp.max(scale, s), cone * (t_start + s))
             if omega > 1.0 and r + prev_r < step:
                 # The relaxed step left the previous unbounding sphere: go back to its plain step.
                 s = s - step + prev_r
                 step = prev_r
                 omega = 1.0
                 continue
-            if r < eps:
-                found = 1
+            if r < -skin:
+                # A sign change between the last outside point and here: the ray crosses the surface.
+                bracketed = 1
                 capped = 0
                 break
-            ratio = r / eps
-            if ratio < best_ratio:
-                best_ratio = ratio
-                best_s = s
+            if r < eps_floor:
+                # Within float noise of the surface, not through it: a tangent ray, or a zero-thickness skin
+                # (regularized CSG: not a surface). Step through the noise band with doubling strides.
+                if r > 0.0:
+                    s_safe = s
+                    r_safe = r
+                prev_r = 0.0
+                step = 0.0
+                omega = 1.0
+                s = s + band_step
+                band_step = 2.0 * band_step
+                continue
+            band_step = float(BAND_STEP) * eps_floor
             s_safe = s
             r_safe = r
             prev_r = r
             step = r * omega
             s = s + step
-        # Bracket [sa, sb] with fa > 0 > fb, refined below; ``bracketed`` says whether one exists.
-        sa = s
-        fa = r
+        sa = s_safe
+        fa = r_safe
         sb = s
         fb = r
-        bracketed = int(0)
-        if found == 0:
-            if capped == 0:
-                return res
-            # Out of steps while creeping along a surface (grazing): probe ahead with doubling strides
-            # for a sign change (a crossing is certain between a positive and a negative sample).
+        if capped == 1:
+            # Out of steps while creeping along a surface (grazing): probe ahead with doubling strides for a
+            # sign change (a crossing is certain between a positive and a negative sample); none is a miss.
             sa = s_safe
             fa = r_safe
             stride = 2.0 * r_safe
@@ -198,55 +210,41 @@ def make_solid_tracer(field, so: int):
                 fb = sgn * field(data, base + rd * sb)
                 res.evals += 1
                 res.steps += 1
-                if fb < 0.0:
+                if fb < -skin:
                     bracketed = 1
                     break
                 if sb >= s_end:
                     break
-                sa = sb
-                fa = fb
+                if fb > 0.0:
+                    sa = sb
+                    fa = fb
                 stride = 2.0 * stride
-            if bracketed == 0:
-                if best_ratio > GRAZE_FACTOR:
-                    return res
-                s = best_s  # closest approach: within GRAZE_FACTOR epsilons of the surface
-                r = sgn * field(data, base + rd * s)
-                res.evals += 1
-        eps = wp.max(EPS_REL * wp.max(scale, s), cone * (t_start + s))
         if bracketed == 0:
-            # A hit within eps: bracket the crossing just ahead, if the ray does cross there.
-            sa = s
-            fa = r
-            sb = s + 2.0 * eps + wp.max(r, 0.0)
-            fb = sgn * field(data, base + rd * sb)
+            return res
+        # Regula falsi, Illinois variant, on [sa, sb] with fa > 0 > fb: lands on the surface to float precision.
+        side = int(0)
+        for _j in range(REFINE_STEPS):
+            sm = (sa * fb - sb * fa) / (fb - fa)
+            fm = sgn * field(data, base + rd * sm)
             res.evals += 1
-            if fa > 0.0 and fb < 0.0:
-                bracketed = 1
-        if bracketed == 1:
-            # Regula falsi, Illinois variant: lands on the surface to float precision in a few steps.
-            side = int(0)
-            for _j in range(REFINE_STEPS):
-                sm = (sa * fb - sb * fa) / (fb - fa)
-                fm = sgn * field(data, base + rd * sm)
-                res.evals += 1
-                if fm > 0.0:
-                    sa = sm
-                    fa = fm
-                    if side == 1:
-                        fb = 0.5 * fb
-                    side = 1
-                else:
-                    sb = sm
-                    fb = fm
-                    if side == -1:
-                        fa = 0.5 * fa
-                    side = -1
-                if wp.abs(fm) < 0.1 * eps_floor:  # far below any origin offset (1e-4 * scale)
-                    break
-            s = sa  # the last point on the ray's own side: the next segment starts outside the surface
-            if wp.abs(fb) < 0.5 * wp.abs(fa):
-                s = sb
-            eps = wp.max(EPS_REL * wp.max(scale, s), cone * (t_start + s))
+            if fm > 0.0:
+                sa = sm
+                fa = fm
+                if side == 1:
+                    fb = 0.5 * fb
+                side = 1
+            else:
+                sb = sm
+                fb = fm
+                if side == -1:
+                    fa = 0.5 * fa
+                side = -1
+            if wp.abs(fm) < 0.1 * eps_floor:  # far below any origin offset (1e-4 * scale)
+                break
+        s = sa  # the last point on the ray's own side: the next segment starts outside the surface
+        if wp.abs(fb) < 0.5 * wp.abs(fa):
+            s = sb
+        eps = wp.max(EPS_REL * wp.max(scale, s), cone * (t_start + s))
         t_obj = t_start + s
         res.hit.t = t_obj / rd_len
         res.hit.material = int(P[so + BLOCK_MATERIAL])
