@@ -22,7 +22,8 @@ import pytest
 from warp_ibl.scene import SceneError
 from warp_ibl.usd import load_scene, support  # registers the schema before pxr.Usd is used
 
-from pxr import Sdf, Usd, UsdGeom, UsdLux, UsdShade  # isort: skip
+from pxr import Sdf, Usd, UsdGeom, UsdLux, UsdRender, UsdShade  # isort: skip
+from skel_scenes import skinned_strip  # isort: skip
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = ROOT / "warp_ibl"
@@ -139,7 +140,10 @@ def _every_warning_stage(tmp_path: Path) -> Usd.Stage:
     cyl.CreateRadiusBottomAttr(0.5)
     UsdGeom.Points.Define(stage, "/Pts")
     stage.DefinePrim("/Weird", "NoSuchSchemaType")
-    stage.DefinePrim("/Skel", "SkelRoot")
+    skinned_strip(stage, "/Skinned", blend_shapes=True)  # skinned, but its blend shapes are not applied
+    stage.DefinePrim("/Instancer/Protos/P/Skel", "SkelRoot")  # skinning inside a prototype is not applied
+    UsdRender.Settings.Define(stage, "/Render/A")  # two settings prims and none chosen
+    UsdRender.Settings.Define(stage, "/Render/B")
     mesh = _triangle(stage, "/Degenerate")  # the fallback subdivisionScheme is catmullClark
     mesh.GetFaceVertexCountsAttr().Set([3, 2])
     mesh.GetFaceVertexIndicesAttr().Set([0, 1, 2, 0, 1])

@@ -107,6 +107,7 @@ class MeshGeometry:
     # Warp objects the ids in ``data`` point to: they must outlive every launch.
     keep_alive: list = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)  # placements and triangles left out, one line each
+    structures: _Structures | None = None  # the BVHs by role, which the next frame's build refits
 
     @property
     def flags(self) -> tuple[bool, bool, bool, bool]:
@@ -312,7 +313,68 @@ def _placements(scene: Scene, cleaned: list[dict], left: _LeftOut) -> dict[int, 
     return placements
 
 
-def build_meshes(scene: Scene, device=None, instance_threshold: int = 2) -> MeshGeometry:
+class _Structures:
+    """The ``wp.Mesh`` / ``wp.Bvh`` objects of one build by role, with the float32 host arrays they hold. A build
+    given the previous frame's (``build_meshes(..., previous=)``) reuses an object whose topology (triangle
+    indices, box count) is unchanged: as it is when its points or boxes are too, else refitted
+    (``wp.Mesh.refit``, ``wp.Bvh.refit``); only a new topology builds a new one. ``builds``/``refits`` count."""
+
+    def __init__(self, previous: _Structures | None, device):
+        self.previous = previous.items if previous is not None else {}
+        self.items: dict = {}
+        self.device = device
+        self.builds = self.refits = 0
+
+    def _reused(self, role, kind, a: np.ndarray, b: np.ndarray, same_topology):
+        old = self.previous.get(role)
+        if old is None or not isinstance(old[0], kind) or old[1].shape != a.shape or not same_topology(old):
+            return None
+        obj = old[0]
+        if not (np.array_equal(old[1], a) and np.array_equal(old[2], b)):
+            return obj, True
+        return obj, False
+
+    def mesh(self, role, points: np.ndarray, indices: np.ndarray):
+        points = np.ascontiguousarray(points, dtype=np.float32)
+        indices = np.ascontiguousarray(indices, dtype=np.int32).reshape(-1)
+        found = self._reused(role, wp.Mesh, points, indices, lambda old: np.array_equal(old[2], indices))
+        if found is None:
+            obj = wp.Mesh(
+                points=wp.array(points, dtype=wp.vec3, device=self.device),
+                indices=wp.array(indices, dtype=wp.int32, device=self.device),
+            )
+            self.builds += 1
+        else:
+            obj, moved = found
+            if moved:
+                obj.points.assign(points)
+                obj.refit()
+                self.refits += 1
+        self.items[role] = (obj, points, indices)
+        return obj
+
+    def bvh(self, role, lo: np.ndarray, hi: np.ndarray):
+        lo = np.ascontiguousarray(lo, dtype=np.float32)
+        hi = np.ascontiguousarray(hi, dtype=np.float32)
+        found = self._reused(role, wp.Bvh, lo, hi, lambda old: True)
+        if found is None:
+            device = self.device
+            obj = wp.Bvh(wp.array(lo, dtype=wp.vec3, device=device), wp.array(hi, dtype=wp.vec3, device=device))
+            self.builds += 1
+        else:
+            obj, moved = found
+            if moved:
+                obj.lowers.assign(lo)
+                obj.uppers.assign(hi)
+                obj.refit()
+                self.refits += 1
+        self.items[role] = (obj, lo, hi)
+        return obj
+
+
+def build_meshes(
+    scene: Scene, device=None, instance_threshold: int = 2, previous: MeshGeometry | None = None
+) -> MeshGeometry:
     """Upload ``scene.meshes`` as placed by ``scene.instances``; call on the main thread.
 
     A mesh with ``instance_threshold`` or more placements goes to the instanced level, the rest are baked
@@ -320,8 +382,11 @@ def build_meshes(scene: Scene, device=None, instance_threshold: int = 2) -> Mesh
     A placement whose triangles may be too large for float32 tests is baked, and those triangles are traced
     in float64 (``_needs_float64``). Meshes without triangles or without placements contribute nothing;
     placements that float32 cannot trace are left out with a warning (``MeshGeometry.warnings``).
+    ``previous``: the build of an earlier frame of the same scene, whose BVHs are refit where the topology is the
+    same (``_Structures``).
     """
     device = wp.get_device(device)
+    structures = _Structures(previous.structures if previous is not None else None, device)
     cleaned = [_clean(m) for m in scene.meshes]
     for c in cleaned:
         c["obj_box"] = _box_corners(c["points"].min(axis=0), c["points"].max(axis=0)) if len(c["tri"]) else None
@@ -362,10 +427,7 @@ def build_meshes(scene: Scene, device=None, instance_threshold: int = 2) -> Mesh
                     continue
                 if mi not in obj_ids:
                     pts, tri = c["points"], c["tri"]
-                    wm = wp.Mesh(
-                        points=wp.array(pts.astype(np.float32), dtype=wp.vec3, device=device),
-                        indices=wp.array(tri.astype(np.int32).reshape(-1), dtype=wp.int32, device=device),
-                    )
+                    wm = structures.mesh(("object", mi), pts, tri)
                     keep_alive.append(wm)
                     obj_ids[mi] = wm.id
                     obj_offset[mi] = tri_base
@@ -432,10 +494,7 @@ def build_meshes(scene: Scene, device=None, instance_threshold: int = 2) -> Mesh
         v_all = v
         world_arrays = (gn, cn.reshape(-1, 3), uv.reshape(-1, 2), mat)
         if n_world_tri:
-            world = wp.Mesh(
-                points=wp.array(pts32, dtype=wp.vec3, device=device),
-                indices=wp.array(tri[:n_world_tri].astype(np.int32).reshape(-1), dtype=wp.int32, device=device),
-            )
+            world = structures.mesh("world", pts32, tri[:n_world_tri])
             keep_alive.append(world)
             data.world_mesh = world.id
         v = v[n_world_tri:]
@@ -450,10 +509,7 @@ def build_meshes(scene: Scene, device=None, instance_threshold: int = 2) -> Mesh
     data.big_first = n_world_tri
     if n_big:
         b_lo, b_hi = _pad(v.min(axis=1), v.max(axis=1))
-        bvh = wp.Bvh(
-            wp.array(b_lo.astype(np.float32), dtype=wp.vec3, device=device),
-            wp.array(b_hi.astype(np.float32), dtype=wp.vec3, device=device),
-        )
+        bvh = structures.bvh("big", b_lo, b_hi)
         keep_alive.append(bvh)
         data.big_bvh = bvh.id
         e1, e2 = v[:, 1] - v[:, 0], v[:, 2] - v[:, 0]
@@ -465,10 +521,7 @@ def build_meshes(scene: Scene, device=None, instance_threshold: int = 2) -> Mesh
 
     has_inst = bool(i_mesh)
     if has_inst:
-        bvh = wp.Bvh(
-            wp.array(np.array(i_lo, dtype=np.float32), dtype=wp.vec3, device=device),
-            wp.array(np.array(i_hi, dtype=np.float32), dtype=wp.vec3, device=device),
-        )
+        bvh = structures.bvh("instances", np.array(i_lo), np.array(i_hi))
         keep_alive.append(bvh)
         data.inst_bvh = bvh.id
     else:
@@ -507,14 +560,17 @@ def build_meshes(scene: Scene, device=None, instance_threshold: int = 2) -> Mesh
         num_instances=len(i_mesh),
         keep_alive=keep_alive,
         warnings=warnings + left.warnings(),
+        structures=structures,
     )
 
 
-def upload_mesh_geometry(scene: Scene, device) -> GeometryUpload | None:
-    """The scene's meshes as a geometry kind (``geometry.interface``), None when no triangle is placed."""
+def upload_mesh_geometry(scene: Scene, device, previous: GeometryUpload | None = None) -> GeometryUpload | None:
+    """The scene's meshes as a geometry kind (``geometry.interface``), None when no triangle is placed.
+    ``previous``: this kind's upload for an earlier frame of the scene, whose BVHs are refit where they can be."""
     if not scene.instances:
         return None
-    geo = build_meshes(scene, device)
+    before = previous.keep_alive[0] if previous is not None and previous.keep_alive else None
+    geo = build_meshes(scene, device, previous=before if isinstance(before, MeshGeometry) else None)
     if not geo.drawn:
         return left_out("meshes", geo.warnings)
     intersect, occluded = mesh_queries(*geo.flags)

@@ -67,6 +67,7 @@ class SceneGeometry:
     uploads: tuple[GeometryUpload, ...]  # the kinds that draw something
     bounds: tuple[np.ndarray, np.ndarray]  # world (lo, hi); lo = +inf when nothing is drawn
     warnings: list[str] = field(default_factory=list)  # every kind's, drawn or not
+    by_kind: dict = field(default_factory=dict)  # slot name -> that kind's upload (None, left out or drawn)
 
     @property
     def key(self) -> tuple:
@@ -77,19 +78,28 @@ class SceneGeometry:
         return next((u for u in self.uploads if u.kind == kind), None)
 
 
-def upload_geometry(scene: Scene, device) -> SceneGeometry:
-    """Every geometry kind of ``scene`` uploaded once (main thread)."""
+def upload_geometry(scene: Scene, device, previous: SceneGeometry | None = None, kinds=None) -> SceneGeometry:
+    """Every geometry kind of ``scene`` uploaded once (main thread).
+
+    ``previous`` and ``kinds`` (an animation frame's update): only the kinds named in ``kinds`` are uploaded
+    again, the meshes refitting ``previous``'s BVHs where their topology is unchanged; the others are kept."""
     data = GeometryData()
-    uploads, warnings = [], []
+    uploads, warnings, by_kind = [], [], {}
     for name, upload, placeholder, _ in _KINDS:
-        up = upload(scene, device)
+        if previous is not None and name not in kinds:
+            up = previous.by_kind.get(name)
+        elif previous is not None and name == "meshes":
+            up = upload(scene, device, previous.by_kind.get(name))
+        else:
+            up = upload(scene, device)
+        by_kind[name] = up
         drawn = up is not None and up.drawn
         setattr(data, name, up.data if drawn else placeholder())
         if drawn:
             uploads.append(up)
         if up is not None:
             warnings.extend(up.warnings)
-    return SceneGeometry(data, tuple(uploads), union_bounds(u.bounds for u in uploads), warnings)
+    return SceneGeometry(data, tuple(uploads), union_bounds(u.bounds for u in uploads), warnings, by_kind)
 
 
 def _slot_queries(slot, intersect, occluded):

@@ -182,6 +182,10 @@ class PreparedScene:
             )  # fmt: skip
         return self._lights[options]
 
+    def forget_lights(self) -> None:
+        """Drop the uploaded light sets (an animation frame changed the lights): ``lights()`` uploads them again."""
+        self._lights.clear()
+
     def features(self, strategy: str = "mis", env_sampling: str = "importance", sampler: str = "independent", aovs=()):
         return Features(
             geometry_key=self.geometry.key,

@@ -24,14 +24,16 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
-from pxr import Pcp, Sdf, Tf, Usd, UsdGeom, UsdLux, UsdShade
+from pxr import Pcp, Sdf, Tf, Usd, UsdGeom, UsdLux, UsdShade, UsdSkel
 
 from ..lights.default_env import image_problem, read_environment_image
 from ..scene.description import Camera, Environment, MeshInstance, Scene, Shape, TriangleMesh
 from ..scene.errors import SceneError
 from .lights import light_kind, read_light, unmodelled_features
 from .materials import MaterialReader, asset_file
+from .render_settings import all_render_settings, read_render_settings, select_variants, settings_prim
 from .sdf_prims import is_sdf_prim, read_sdf_solid
+from .skel import SkelPoser
 from .support import warning
 from .values import array, attribute_file, finite, number, tf_message, token, usd_errors, vector, where
 
@@ -72,12 +74,17 @@ _REFUSED_COMPOSITION = frozenset(
 )
 
 
-def load_scene(stage_or_path, *, time=None, camera: str | None = None) -> Scene:
+def load_scene(
+    stage_or_path, *, time=None, camera: str | None = None, variants=(), render_settings: str | None = None
+) -> Scene:
     """Read a USD stage (a file path or an open ``Usd.Stage``) into a ``Scene``.
 
     ``time``: a ``Usd.TimeCode`` or a finite number (default: the stage's start time code, 0 when unauthored).
-    ``camera``: the prim path of the camera to use (default: the first camera in traversal order; none ->
-    ``scene.camera`` is None). A path is opened with all payloads loaded; a given stage is read as it is
+    ``camera``: the prim path of the camera to use (default: the render settings' camera, else the first camera
+    in traversal order; none -> ``scene.camera`` is None). ``variants``: selections ``set=selection`` or
+    ``/Prim{set=selection}`` authored in the stage's session layer first (``render_settings.select_variants``).
+    ``render_settings``: the ``UsdRender.Settings`` prim whose camera to use (default: the stage's own, see
+    ``render_settings.settings_prim``). A path is opened with all payloads loaded; a given stage is read as it is
     composed (its load set). Raises ``SceneError`` (one line naming file, prim and attribute) for bad input,
     a stage that does not parse, and composition arcs (references, payloads, sublayers) that do not resolve.
     """
@@ -87,14 +94,47 @@ def load_scene(stage_or_path, *, time=None, camera: str | None = None) -> Scene:
         error = _composition_error(stage, source)
         if error is not None:
             raise error
-        return _Loader(stage, _time_code(stage, time, source), source).load(camera)
+        return _read(stage, source, time, camera, variants, render_settings)
     source = str(stage_or_path)
     try:
         stage = _open(Path(stage_or_path), source)
-        return _Loader(stage, _time_code(stage, time, source), source).load(camera)
+        return _read(stage, source, time, camera, variants, render_settings)
     except SceneError as exc:
         stage = None
         raise _forget_stage(exc) from exc.__cause__
+
+
+def open_stage(path, variants=()) -> Usd.Stage:
+    """A stage file opened as ``load_scene`` opens it (every payload loaded), with ``variants`` selected."""
+    source = str(path)
+    try:
+        stage = _open(Path(path), source)
+        apply_variants(stage, source, variants)
+        return stage
+    except SceneError as exc:
+        stage = None
+        raise _forget_stage(exc) from exc.__cause__
+
+
+def apply_variants(stage: Usd.Stage, source: str, variants) -> None:
+    """``render_settings.select_variants``, then the composition check of the recomposed stage."""
+    if variants:
+        select_variants(stage, variants, source)
+        error = _composition_error(stage, source)
+        if error is not None:
+            raise error
+
+
+def _read(stage: Usd.Stage, source: str, time, camera, variants, render_settings) -> Scene:
+    apply_variants(stage, source, variants)
+    settings = settings_prim(stage, source, render_settings)
+    if camera is None and settings is not None:
+        camera = read_render_settings(stage, source, str(settings.GetPath())).camera
+    loader = _Loader(stage, _time_code(stage, time, source), source)
+    several = all_render_settings(stage) if settings is None else []
+    for prim in several if len(several) > 1 else ():
+        loader.warnings.add(warning("render-settings-choice"), str(prim.GetPath()))
+    return loader.load(camera)
 
 
 def _forget_stage(error: SceneError) -> SceneError:
@@ -265,6 +305,8 @@ class _Loader:
         self.cameras: list[Usd.Prim] = []
         self.domes: list[Usd.Prim] = []
         self.lights: list[Usd.Prim] = []  # UsdLux lights other than domes (``usd.lights``)
+        self.skel = SkelPoser(time)  # UsdSkel skinning (``usd.skel``)
+        self.posed_frames: dict[str, np.ndarray] = {}  # skinned mesh path -> its posed frame's world matrix
 
     # ---- driver ---------------------------------------------------------------------------------------------
     def load(self, camera_path: str | None) -> Scene:
@@ -407,8 +449,11 @@ class _Loader:
             return
         if prim.GetTypeName() and not prim.IsA(Usd.Typed):
             self.warnings.add(warning("unknown-type", type=prim.GetTypeName()), str(prim.GetPath()))
-        elif prim.GetTypeName() == "SkelRoot":
-            self.warnings.add(warning("skel"), str(prim.GetPath()))
+        elif prim.IsA(UsdSkel.Root):
+            if top:
+                self.skel.add_root(prim)
+            else:
+                self.warnings.add(warning("skel"), str(prim.GetPath()))
 
     # ---- meshes ---------------------------------------------------------------------------------------------
     def _mesh_item(self, prim: Usd.Prim, relative_to):
@@ -425,7 +470,9 @@ class _Loader:
         index = self.mesh_cache[key]
         if index is None:
             return None
-        return ("mesh", (index, material, str(prim.GetPath())), self._matrix(prim, relative_to))
+        posed = self.posed_frames.get(key)  # a skinned mesh lies in its skeleton's frame
+        m = self._matrix(prim, relative_to) if posed is None else posed
+        return ("mesh", (index, material, str(prim.GetPath())), m)
 
     def _primvar(self, prim: Usd.Prim, name: str, widths: tuple[int, ...]):
         """(flattened values as numpy, interpolation, attribute) of an authored primvar, else None."""
@@ -519,6 +566,8 @@ class _Loader:
             values = array(attr.Get(self.time), self._where(prim, "normals"), width=3)
             if len(values):
                 authored = (values, str(mesh.GetNormalsInterpolation()), attr)
+        if self.skel.queries:
+            points, authored = self._posed(prim, name, points, authored)
         if authored is not None:
             normals, ok = _normalize_rows(expand(authored[0].reshape(-1, 3), authored[1], authored[2]))
         else:
@@ -556,6 +605,22 @@ class _Loader:
             corner_uvs=None if uvs is None else uvs.astype(np.float32),
             triangle_materials=triangle_materials,
         )
+
+    def _posed(self, prim: Usd.Prim, key: str, points: np.ndarray, authored):
+        """(points, authored normals) of a mesh, posed by its skeleton when UsdSkel skins it (``usd.skel``):
+        vertex normals are skinned with it, others dropped (smooth normals of the posed points replace them)."""
+        vertex = authored is not None and authored[1] in ("vertex", "varying") and len(authored[0]) == len(points)
+        posed = self.skel.pose(prim, points, authored[0].reshape(-1, 3) if vertex else None)
+        if posed is None:
+            return points, authored
+        if posed.has_blend_shapes:
+            self.warnings.add(warning("skel-blendshapes"), str(prim.GetPath()))
+        self.posed_frames[key] = _col(posed.world)
+        if posed.points is None:  # rigidly deformed: the authored points in the skinned frame
+            return points, authored
+        _check_finite(posed.points, UsdGeom.Mesh(prim).GetPointsAttr(), self.time)
+        normals = None if posed.normals is None else (posed.normals, "vertex", authored[2])
+        return posed.points, normals
 
     def _ints(self, prim: Usd.Prim, attr: Usd.Attribute) -> np.ndarray:
         """An int array attribute at the time code (empty when unauthored)."""

@@ -28,7 +28,7 @@ SUPPORTED = "supported"
 APPROXIMATED = "approximated"
 SKIPPED = "warned-and-skipped"
 STATUSES = (SUPPORTED, APPROXIMATED, SKIPPED)
-FAMILIES = ("UsdGeom", "UsdLux", "UsdShade", "custom")
+FAMILIES = ("UsdGeom", "UsdLux", "UsdShade", "UsdRender", "custom")
 
 # UsdPreviewSurface inputs the Material cannot express: reported (once per kind) when authored away from their
 # defaults or connected, and ignored.
@@ -54,7 +54,7 @@ def _f(key, family, feature, status, note, warning=""):
     return Feature(key, family, feature, status, note, warning)
 
 
-G, L, S, C = FAMILIES
+G, L, S, R, C = FAMILIES
 # fmt: off
 FEATURES: tuple[Feature, ...] = (
     # ---- UsdGeom ------------------------------------------------------------------------------------------------
@@ -122,7 +122,15 @@ FEATURES: tuple[Feature, ...] = (
        "no warning: such widths become their mean, and curves are always round tubes (`normals` are not read)"),
     _f("unsupported-gprim", G, "other gprims: `Points`, `NurbsPatch`, `NurbsCurves`, `HermiteCurves`, `TetMesh`, "
        "`UsdVol` volumes", SKIPPED, "", "unsupported {type} ignored"),
-    _f("skel", G, "UsdSkel skinning (`SkelRoot`)", APPROXIMATED,
+    _f("skel-skinning", G, "UsdSkel skinning (`SkelRoot`, `Skeleton`, `SkelAnimation`, `SkelBindingAPI`)",
+       SUPPORTED,
+       "through usd-core's UsdSkel API (`UsdSkel.Cache`, `SkinningQuery.ComputeSkinnedPoints`, linear or "
+       "dual-quaternion as authored, `UsdSkel.SkinNormals` for vertex normals, `ComputeSkinnedTransform` for rigid "
+       "deformation) at the time code read; posed points lie in the skeleton's frame (the mesh's own xformOps do "
+       "not apply, as the UsdSkel spec says); other normals are replaced by smooth normals of the posed points"),
+    _f("skel-blendshapes", G, "UsdSkel blend shapes (`skel:blendShapes`)", SKIPPED,
+       "the mesh is skinned without its blend shapes", "UsdSkel blend shapes not applied"),
+    _f("skel", G, "UsdSkel skinning inside a `PointInstancer` prototype", APPROXIMATED,
        "meshes at their rest pose", "UsdSkel skinning not applied (meshes at their rest pose)"),
     # ---- UsdLux -------------------------------------------------------------------------------------------------
     _f("dome", L, "`DomeLight`", SUPPORTED,
@@ -253,6 +261,25 @@ FEATURES: tuple[Feature, ...] = (
        "...)", SKIPPED,
        "the gprim falls back to `displayColor` or the default grey",
        "material without a UsdPreviewSurface surface (outputs: {outputs}; default material used)"),
+    # ---- UsdRender ----------------------------------------------------------------------------------------------
+    _f("render-settings", R, "`RenderSettings` `resolution`, `pixelAspectRatio`, `camera`; its first `RenderProduct`'s "
+       "`productName`", SUPPORTED,
+       "the prim `--render-settings` / `render_settings=` names, else the stage's `renderSettingsPrimPath`, else "
+       "the stage's only one; the product's own authored `resolution`, `pixelAspectRatio` and `camera` override the "
+       "settings'; the command line and the Python keywords override both; `productName` is the default output"),
+    _f("render-settings-unread", R, "`aspectRatioConformPolicy`, `dataWindowNDC`, `RenderVar`s, "
+       "`includedPurposes`, `materialBindingPurposes`, `disable*`, `instantaneousShutter`", APPROXIMATED,
+       "not read (no warning): the aperture is always expanded (the policy's fallback), the whole window is "
+       "rendered, the outputs are the beauty and `--aovs`"),
+    _f("render-settings-choice", R, "several `RenderSettings` prims and no `renderSettingsPrimPath`", SKIPPED,
+       "none is used; `--render-settings PATH` picks one", "several RenderSettings prims and none chosen: none used"),
+    _f("variants", R, "variant selections (`--variant set=selection`, `/Prim{set=selection}`)", SUPPORTED,
+       "authored in the session layer before the stage is read: on the named prim, else on every prim with that "
+       "set; a set no prim has or a selection it does not offer raises `SceneError`"),
+    _f("frames", R, "animation: `--frames START:END[:STEP]`, `--frame N`, `frames=`", SUPPORTED,
+       "each frame is the stage read at that time code; between frames only what changed is uploaded again "
+       "(meshes refit their BVHs, `wp.Mesh.refit`), no kernel recompiles while the scene's structure stays the same "
+       "(docs/animation.md)"),
     # ---- custom: warp_ibl's SDF schema and unknown types --------------------------------------------------------
     _f("sdf-primitives", C, "`WarpIblSphere`, `WarpIblBox`, `WarpIblTorus`, `WarpIblPlane`, `WarpIblCone`, "
        "`WarpIblCapsule`, `WarpIblCylinder`", SUPPORTED,
