@@ -37,6 +37,22 @@ def preview_material(stage, path, *, diffuse=(0.18, 0.18, 0.18), metallic=0.0, r
     return material
 
 
+def glass_material(stage, path, *, ior=1.5, roughness=0.0):
+    """Clear glass as a MaterialX Standard Surface network authored as UsdShade prims: transmission 1 (the glass
+    lobe), white base, the given IOR and specular roughness."""
+    material = UsdShade.Material.Define(stage, path)
+    shader = UsdShade.Shader.Define(stage, f"{path}/StandardSurface")
+    shader.CreateIdAttr("ND_standard_surface_surfaceshader")
+    shader.CreateInput("base", Sdf.ValueTypeNames.Float).Set(1.0)
+    shader.CreateInput("base_color", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(1.0, 1.0, 1.0))
+    shader.CreateInput("specular_roughness", Sdf.ValueTypeNames.Float).Set(roughness)
+    shader.CreateInput("specular_IOR", Sdf.ValueTypeNames.Float).Set(ior)
+    shader.CreateInput("transmission", Sdf.ValueTypeNames.Float).Set(1.0)
+    out = shader.CreateOutput("out", Sdf.ValueTypeNames.Token)
+    material.CreateSurfaceOutput("mtlx").ConnectToSource(out)
+    return material
+
+
 def bind(prim, material):
     UsdShade.MaterialBindingAPI.Apply(prim.GetPrim()).Bind(material)
 
@@ -97,7 +113,7 @@ def make_race():
     dome.CreateTextureFormatAttr("latlong")
     gold = preview_material(stage, "/World/Looks/RoughGold", diffuse=(1.0, 0.71, 0.29), metallic=1.0,
                             roughness=math.sqrt(0.2))  # GGX alpha = roughness^2 = 0.2  # fmt: skip
-    glass = preview_material(stage, "/World/Looks/Glass", diffuse=(1, 1, 1), roughness=0.0, opacity=0.0, ior=1.5)
+    glass = glass_material(stage, "/World/Looks/Glass", ior=1.5, roughness=0.0)
     red = preview_material(stage, "/World/Looks/RedDiffuse", diffuse=(0.8, 0.2, 0.2), specular_color=(0, 0, 0))
     grey = preview_material(stage, "/World/Looks/GreyDiffuse", diffuse=(0.5, 0.5, 0.5), specular_color=(0, 0, 0))
     for name, x, mat in (("Gold", -1.2, gold), ("Glass", 0.0, glass), ("Red", 1.2, red)):
@@ -114,7 +130,7 @@ def make_default():
     grey = preview_material(stage, "/World/Looks/Floor", diffuse=(0.45, 0.45, 0.42), roughness=0.8)
     copper = preview_material(stage, "/World/Looks/Copper", diffuse=(0.95, 0.64, 0.54), metallic=1.0, roughness=0.3)
     chrome = preview_material(stage, "/World/Looks/Chrome", diffuse=(0.9, 0.9, 0.9), metallic=1.0, roughness=0.0)
-    glass = preview_material(stage, "/World/Looks/Glass", diffuse=(1, 1, 1), roughness=0.0, opacity=0.0, ior=1.5)
+    glass = glass_material(stage, "/World/Looks/Glass", ior=1.5, roughness=0.0)
     blue = preview_material(stage, "/World/Looks/BluePlastic", diffuse=(0.1, 0.25, 0.7), roughness=0.35)
     bind(floor(stage, "/World/Floor", 30.0), grey)
 

@@ -126,8 +126,8 @@ def _every_warning_stage(tmp_path: Path) -> Usd.Stage:
     linked.GetLightLinkCollectionAPI().CreateExcludesRel().AddTarget("/Flat")
     linked.CreateFiltersRel().AddTarget("/Spot")
     UsdLux.PortalLight.Define(stage, "/Portal")
-    # A MaterialX document usd-core cannot compose
-    (tmp_path / "look.mtlx").write_text('<?xml version="1.0"?>\n<materialx version="1.38"/>\n')
+    # A MaterialX document that does not parse
+    (tmp_path / "look.mtlx").write_text('<?xml version="1.0"?>\n<materialx version="1.38"><oops></materialx>\n')
     stage.DefinePrim("/MxLook").GetReferences().AddReference(str(tmp_path / "look.mtlx"))
     # UsdGeom
     cam = UsdGeom.Camera.Define(stage, "/Cam")
@@ -183,15 +183,40 @@ def _every_warning_stage(tmp_path: Path) -> Usd.Stage:
     shader.CreateInput("diffuseColor", f3).ConnectToSource(reader)
     ball = _bound(stage, "/Painted", material)
     ball.CreateDisplayColorPrimvar(UsdGeom.Tokens.vertex).Set([(1, 0, 0), (0, 1, 0)])
-    material = UsdShade.Material.Define(stage, "/Looks/MaterialX")
-    mx = _shader(stage, "/Looks/MaterialX/Surface", "ND_standard_surface_surfaceshader", "out", token)
+    material = UsdShade.Material.Define(stage, "/Looks/Gltf")
+    mx = _shader(stage, "/Looks/Gltf/Surface", "ND_gltf_pbr_surfaceshader", "out", token)
     material.CreateSurfaceOutput().ConnectToSource(mx)
     _bound(stage, "/Mx", material)
+    _materialx_warnings(stage, f3)
     material = UsdShade.Material.Define(stage, "/Looks/Mdl")
     mdl = _shader(stage, "/Looks/Mdl/Surface", "OmniPBR", "out", token)
     material.CreateSurfaceOutput("mdl").ConnectToSource(mdl)
     _bound(stage, "/MdlBall", material)
     return stage
+
+
+def _materialx_warnings(stage, f3) -> None:
+    """A standard_surface fed by a noise node, a texture on its IOR, a swizzled colour and an unmodelled sheen."""
+    material = UsdShade.Material.Define(stage, "/Looks/MaterialX")
+    mx = UsdShade.Shader.Define(stage, "/Looks/MaterialX/Surface")
+    mx.CreateIdAttr("ND_standard_surface_surfaceshader")
+    mx.CreateInput("sheen", Sdf.ValueTypeNames.Float).Set(0.5)
+    material.CreateSurfaceOutput("mtlx").ConnectToSource(mx.CreateOutput("out", Sdf.ValueTypeNames.Token))
+    noise = _shader(stage, "/Looks/MaterialX/Noise", "ND_noise2d_color3", "out", f3)
+    mx.CreateInput("emission_color", f3).ConnectToSource(noise)
+    image = _shader(stage, "/Looks/MaterialX/Image", "ND_image_color3", "out", f3)
+    UsdShade.Shader(image.GetPrim()).CreateInput("file", Sdf.ValueTypeNames.Asset).Set(str(ROOT / "docs" / "race.png"))
+    ior = _shader(stage, "/Looks/MaterialX/Ior", "ND_extract_color3", "out", Sdf.ValueTypeNames.Float)
+    UsdShade.Shader(ior.GetPrim()).CreateInput("in", f3).ConnectToSource(image)
+    mx.CreateInput("specular_IOR", Sdf.ValueTypeNames.Float).ConnectToSource(ior)
+    swizzle = _shader(stage, "/Looks/MaterialX/Swizzle", "ND_combine3_color3", "out", f3)
+    for k, channel in enumerate((2, 1, 0)):
+        pick = _shader(stage, f"/Looks/MaterialX/Pick{k}", "ND_extract_color3", "out", Sdf.ValueTypeNames.Float)
+        UsdShade.Shader(pick.GetPrim()).CreateInput("in", f3).ConnectToSource(image)
+        UsdShade.Shader(pick.GetPrim()).CreateInput("index", Sdf.ValueTypeNames.Int).Set(channel)
+        UsdShade.Shader(swizzle.GetPrim()).CreateInput(f"in{k + 1}", Sdf.ValueTypeNames.Float).ConnectToSource(pick)
+    mx.CreateInput("base_color", f3).ConnectToSource(swizzle)
+    _bound(stage, "/MxBall", material)
 
 
 def test_every_warning_kind_is_emitted_and_classified(tmp_path):
@@ -217,7 +242,7 @@ def test_an_unknown_curve_basis_is_an_error_as_the_table_says(tmp_path):
 
 def _warning_calls():
     """(file, line, first argument) of every ``*.warnings.add(...)`` and ``self.warn(...)`` in warp_ibl/usd."""
-    for path in sorted((PACKAGE / "usd").glob("*.py")):
+    for path in sorted((PACKAGE / "usd").rglob("*.py")):
         for node in ast.walk(ast.parse(path.read_text())):
             if not (isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute)):
                 continue

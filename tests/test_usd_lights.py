@@ -162,12 +162,13 @@ def test_standard_shader_ball_renders_lit(shared_dir):
 
 
 def test_materialx_references_are_one_warning_of_ours(tmp_path):
-    """usd-core cannot compose .mtlx arcs (no MaterialX file-format plugin): the stage still loads, with one
-    warning line of warp_ibl's and none of USD's multi-line composition warnings."""
+    """usd-core cannot compose .mtlx arcs (no MaterialX file-format plugin; warp_ibl composes them itself): a
+    document that does not parse is one warning line of warp_ibl's, and none of USD's multi-line composition
+    warnings reach stderr."""
     import subprocess
     import sys
 
-    (tmp_path / "look.mtlx").write_text('<?xml version="1.0"?>\n<materialx version="1.38"/>\n')
+    (tmp_path / "look.mtlx").write_text('<?xml version="1.0"?>\n<materialx version="1.38"><oops></materialx>\n')
 
     def build(stage):
         stage.DefinePrim("/Look").GetReferences().AddReference(str(tmp_path / "look.mtlx"))
@@ -178,4 +179,4 @@ def test_materialx_references_are_one_warning_of_ours(tmp_path):
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert "_ReportErrors" not in out.stderr and "Cannot determine file format" not in out.stderr, out.stderr
-    assert out.stdout.startswith("1 ") and "MaterialX documents cannot be composed" in out.stdout
+    assert out.stdout.startswith("1 ") and "MaterialX document unreadable" in out.stdout

@@ -611,7 +611,7 @@ def test_unsupported_shader_and_bad_values_reported():
     stage = new_stage()
     mat = UsdShade.Material.Define(stage, "/X")
     shader = UsdShade.Shader.Define(stage, "/X/std")
-    shader.CreateIdAttr("ND_standard_surface_surfaceshader")
+    shader.CreateIdAttr("ND_gltf_pbr_surfaceshader")  # a MaterialX surface warp_ibl does not read
     mat.CreateSurfaceOutput("mtlx").ConnectToSource(shader.ConnectableAPI(), "out")
     bind(UsdGeom.Sphere.Define(stage, "/S"), mat)
     rough = preview_material(stage, "/R", roughness=(Sdf.ValueTypeNames.Float, 1.5),

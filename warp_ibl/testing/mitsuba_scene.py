@@ -40,8 +40,9 @@ The conversion starts from the ``Scene`` (not from USD again). What maps exactly
   A scene with lights and no dome gets no envmap (a black sky); with neither, the built-in sky.
 - Materials: pure Lambert (specular workflow with a black specular colour) -> ``diffuse``; metallic 1 ->
   ``roughconductor`` (GGX, alpha = roughness^2, ``specular_reflectance`` = base colour, no complex
-  Fresnel), or ``conductor`` when smooth; glass (opacity < 1) -> ``dielectric`` / ``roughdielectric``
-  (``int_ior`` = ior); anything else (a dielectric-coated diffuse) -> ``roughplastic`` / ``plastic``,
+  Fresnel), or ``conductor`` when smooth; glass (transmission 1) -> ``dielectric`` / ``roughdielectric``
+  (``int_ior`` = ior), a transmission between 0 and 1 -> ``blendbsdf`` of the opaque BSDF and the dielectric;
+  anything else (a dielectric-coated diffuse) -> ``roughplastic`` / ``plastic``,
   blended with the conductor by metallic. Exact only for glass, a white (F = 1) mirror and, up to
   Smith G (Mitsuba: separable, warp_ibl: height-correlated), the white rough conductor; coloured metals
   differ by Schlick's grazing brightening, and warp_ibl's diffuse lobe is not Lambert (see the notes
@@ -69,6 +70,7 @@ from ..lights.records import (
     KIND_SPHERE,
     pack_light,
 )
+from ..materials.preview_surface import material_to_record
 from ..renderer.camera import film_window
 from ..scene.description import Camera, Environment, Light, Material, Scene
 from ..scene.errors import SceneError
@@ -252,8 +254,11 @@ def _texture_dict(scene: Scene, index: int, fallback) -> dict | list:
 
 
 def material_kind(mat: Material) -> str:
-    """How a material maps: 'lambert', 'conductor', 'dielectric', or 'coated' (approximated by roughplastic)."""
-    if float(mat.opacity) < 1.0:
+    """How a material maps: 'lambert', 'conductor', 'dielectric', or 'coated' (approximated by roughplastic).
+
+    'dielectric' is what the kernels make glass (``transmission`` 1; ``material_to_record(mat).dielectric``); a
+    transmission between 0 and 1 blends the opaque kind with the dielectric (``bsdf_dict``)."""
+    if material_to_record(mat).dielectric:
         return "dielectric"
     if mat.use_specular_workflow:
         return "lambert" if max(_rgb(mat.specular_color)) <= 0.0 else "coated"
@@ -270,11 +275,21 @@ def bsdf_dict(mat: Material, scene: Scene | None = None) -> dict:
     smooth = alpha < ALPHA_DELTA
     base = _texture_dict(scene, mat.diffuse_texture, mat.diffuse_color)
     ior = min(max(float(mat.ior), 1.0001), 4.0)
+    glass = {"type": "dielectric" if smooth else "roughdielectric", "int_ior": ior, "ext_ior": 1.0}
+    if not smooth:
+        glass.update(distribution="ggx", alpha=alpha)
     if kind == "dielectric":
-        d = {"type": "dielectric" if smooth else "roughdielectric", "int_ior": ior, "ext_ior": 1.0}
-        if not smooth:
-            d.update(distribution="ggx", alpha=alpha)
-        return d
+        return glass
+    opaque = _opaque_bsdf(mat, kind, base, alpha, smooth, ior)
+    transmission = min(max(float(mat.transmission), 0.0), 1.0)
+    if transmission <= 0.0:
+        return opaque
+    # The glass lobe picked with probability ``transmission`` (warp_ibl) is Mitsuba's blend of the two BSDFs.
+    return {"type": "blendbsdf", "weight": transmission, "bsdf_0": opaque, "bsdf_1": glass}
+
+
+def _opaque_bsdf(mat: Material, kind: str, base, alpha: float, smooth: bool, ior: float) -> dict:
+    """The opaque part of a material: Lambert, conductor, or a coated diffuse blended with the conductor."""
     if kind == "lambert":
         return {"type": "twosided", "bsdf": {"type": "diffuse", "reflectance": base}}
     conductor = {"type": "conductor" if smooth else "roughconductor", "material": "none", "specular_reflectance": base}

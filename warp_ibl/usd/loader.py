@@ -31,6 +31,7 @@ from ..scene.description import Camera, Environment, MeshInstance, Scene, Shape,
 from ..scene.errors import SceneError
 from .lights import light_kind, read_light, unmodelled_features
 from .materials import MaterialReader, asset_file
+from .materialx import attach_documents
 from .render_settings import all_render_settings, read_render_settings, select_variants, settings_prim
 from .sdf_prims import is_sdf_prim, read_sdf_solid
 from .skel import SkelPoser
@@ -181,16 +182,6 @@ def _is_mtlx_arc(text: str) -> bool:
     return match is not None and "Cannot determine file format" in text
 
 
-def mtlx_references(stage: Usd.Stage) -> list[str]:
-    """The MaterialX documents the stage references that usd-core could not compose."""
-    docs = []
-    for e in stage.GetCompositionErrors():
-        text = " ".join(str(e).split())
-        if _is_mtlx_arc(text):
-            docs.append(_MTLX_ASSET.search(text).group(1))
-    return list(dict.fromkeys(docs))
-
-
 def _composition_error(stage: Usd.Stage, source: str) -> SceneError | None:
     """One ``SceneError`` for the stage's refused composition errors (the first, and how many more), or None."""
     found = [e for e in stage.GetCompositionErrors() if e.errorType in _REFUSED_COMPOSITION]
@@ -310,6 +301,8 @@ class _Loader:
 
     # ---- driver ---------------------------------------------------------------------------------------------
     def load(self, camera_path: str | None) -> Scene:
+        for doc, problem in attach_documents(self.stage):  # MaterialX references, composed by usd/materialx
+            self.warnings.add(warning("mtlx-unreadable", problem=problem), doc)
         for kind, obj, m in self._collect(self.stage.GetPseudoRoot(), None):
             self._emit(kind, obj, self._world(m))
         cam_prim = self._camera_prim(camera_path)
@@ -327,8 +320,6 @@ class _Loader:
                 self.scene.lights.append(read_light(prim, m, self.scene, self.time))
                 for key in unmodelled_features(prim, self.time):
                     self.warnings.add(warning(key), str(prim.GetPath()))
-        for doc in mtlx_references(self.stage):
-            self.warnings.add(warning("mtlx-references"), doc)
         self.scene.warnings.extend(self.warnings.lines())
         return self.scene
 

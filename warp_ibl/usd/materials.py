@@ -22,6 +22,7 @@ from ..lights.default_env import image_problem
 from ..materials import texture_files
 from ..scene.description import WRAP_MODES, Material, Scene, Texture
 from ..scene.errors import SceneError
+from . import materialx
 from .support import IGNORED_SURFACE_INPUTS, warning
 from .values import attribute_file, prim_file, vector, where
 
@@ -189,6 +190,9 @@ class MaterialReader:
 
     # ---- network traversal ----------------------------------------------------------------------------------
     def _surface(self, material: UsdShade.Material, warn: bool = True) -> UsdShade.Shader | None:
+        mtlx = materialx.surface_shader(material)  # standard_surface, open_pbr_surface, ... (usd/materialx)
+        if mtlx is not None:
+            return mtlx
         shader, _name, _type = material.ComputeSurfaceSource()
         if shader and shader.GetPrim().IsValid():
             shader_id = shader.GetShaderId()
@@ -379,6 +383,8 @@ class MaterialReader:
         shader = self._surface(material)
         if shader is None:
             return Material(name=mat_path), False
+        if shader.GetShaderId() in materialx.SURFACE_MODELS:
+            return materialx.read_material(self, material, shader, gprim)
         reads_primvars = False
         shader_path = str(shader.GetPath())
         out = {"name": mat_path}

@@ -184,10 +184,37 @@ FEATURES: tuple[Feature, ...] = (
        "the light is ignored; a mesh light's geometry is still rendered, without emission (emissive surfaces come "
        "from `emissiveColor`)", "unsupported light {type} ignored"),
     # ---- UsdShade -----------------------------------------------------------------------------------------------
-    _f("mtlx-references", S, "references to MaterialX documents (`.mtlx`)", SKIPPED,
-       "usd-core has no MaterialX file-format plugin, so these arcs do not compose; the stage renders without "
-       "them and their materials fall back to the default surface",
-       "MaterialX documents cannot be composed by usd-core (their materials use the default surface)"),
+    _f("mtlx-references", S, "references and payloads to MaterialX documents (`.mtlx`)", SUPPORTED,
+       "usd-core has no MaterialX file-format plugin, so warp_ibl composes them itself: each document is read with "
+       "the `materialx` package and translated into UsdShade prims laid out as usdMtlx does "
+       "(`/MaterialX/Materials/<material>`, the arc's target mapped onto the referencing prim), in an anonymous "
+       "sublayer of the session layer (see [materials.md](materials.md#materialx))"),
+    _f("mtlx-unreadable", S, "a referenced `.mtlx` document that is missing or does not parse", SKIPPED,
+       "its materials are absent: the gprims bound to them fall back to `displayColor` or the default grey",
+       "MaterialX document unreadable ({problem}; its materials use the default surface)"),
+    _f("mtlx-surface", S, "MaterialX surfaces `ND_standard_surface_surfaceshader`, "
+       "`ND_open_pbr_surface_surfaceshader`, `ND_UsdPreviewSurface_surfaceshader` (through `outputs:mtlx:surface` "
+       "or the universal output)", SUPPORTED,
+       "mapped onto the UsdPreviewSurface BSDF, exact or approximated input by input as "
+       "[materials.md](materials.md#materialx) lists; unauthored inputs take the MaterialX node definitions' defaults"),
+    _f("mtlx-graph", S, "MaterialX node graphs: `image`, `tiledimage`, `UsdUVTexture`, `texcoord`, `geompropvalue`, "
+       "`UsdPrimvarReader`, `place2d`, `UsdTransform2d`, `constant`, `dot`, `convert`, `extract`, `combine2/3/4`, "
+       "`multiply`, `add`, `subtract`, `divide`, `mix`, `invert`, `normalmap`", SUPPORTED,
+       "reduced to one texture lookup (with per-channel scale and bias, wrap modes, an affine uv map) or a constant "
+       "per input"),
+    _f("mtlx-node", S, "other MaterialX nodes, and networks that do not reduce to one texture lookup (two textures "
+       "multiplied, mixed or combined)", SKIPPED,
+       "the surface input they feed takes its node-definition default",
+       "MaterialX node {node} unsupported (the input's default used)"),
+    _f("mtlx-input-ignored", S, "MaterialX surface inputs the BSDF does not model (sheen, subsurface, thin film, "
+       "anisotropy, transmission colour and depth, coat IOR and normal, diffuse roughness, ...)", APPROXIMATED,
+       "reported when connected or authored away from their defaults, and ignored",
+       "MaterialX input {input} not modelled (ignored)"),
+    _f("mtlx-texture-mean", S, "a texture on a MaterialX input that takes a constant (`specular_IOR`, `transmission`, "
+       "`coat`, `coat_roughness`, `thin_walled`, `specular_color`, ...)", APPROXIMATED,
+       "the texture's mean value is used", "texture on MaterialX input {input} read as its mean"),
+    _f("mtlx-channels", S, "a MaterialX colour input fed by a swizzle of texture channels other than rgb",
+       APPROXIMATED, "the texture's rgb is used", "MaterialX colour input {input} from reordered channels: rgb used"),
     _f("binding", S, "material binding", SUPPORTED,
        "`ComputeBoundMaterial` with the `full` purpose, falling back to all-purpose; inherited and collection "
        "bindings"),
@@ -254,7 +281,8 @@ FEATURES: tuple[Feature, ...] = (
        "scale, rotate, translate; the mesh's uvs come from the reader's `varname`"),
     _f("shader-feeding", S, "other shaders connected to a `UsdPreviewSurface` input", SKIPPED,
        "the input's default is used", "shader {shader} feeding UsdPreviewSurface unsupported (default used)"),
-    _f("surface-shader", S, "surface shaders other than `UsdPreviewSurface` (MaterialX, MDL)", SKIPPED,
+    _f("surface-shader", S, "surface shaders other than `UsdPreviewSurface` and the MaterialX surfaces above (MDL, "
+       "`ND_gltf_pbr_surfaceshader`, ...)", SKIPPED,
        "the gprim falls back to `displayColor` or the default grey", "unsupported surface shader {shader} (default "
        "material used)"),
     _f("no-surface", S, "materials whose universal `outputs:surface` is not connected (only `outputs:mdl:surface`, "

@@ -1,0 +1,387 @@
+"""MaterialX: .mtlx documents referenced by a stage, MaterialX networks authored as UsdShade prims, and the mapping
+of standard_surface / open_pbr_surface onto warp_ibl's BSDF.
+
+Truth: the inputs as authored and the MaterialX node definitions (standard library of the ``materialx`` package:
+``stdlib_defs.mtlx``, ``bxdf/standard_surface.mtlx``, ``bxdf/open_pbr_surface.mtlx``); the MaterialX spec's
+node semantics (``mix`` = fg * mix + bg * (1 - mix), ``normalmap`` = 2 in - 1 with x, y times ``scale``,
+``tiledimage`` uv = uv * uvtiling - uvoffset); the equivalent UsdPreviewSurface rendered by warp_ibl itself.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from dataclasses import astuple, replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import warp_ibl
+from warp_ibl.scene.description import Material
+from warp_ibl.usd import load_scene, support
+
+from pxr import Gf, Sdf, Usd, UsdGeom, UsdShade  # isort: skip
+
+ROOT = Path(__file__).resolve().parents[1]
+ASSETS = ROOT.parent / "shared" / "usd_assets"
+needs_assets = pytest.mark.skipif(not ASSETS.is_dir(), reason="../shared/usd_assets is absent (shared test assets)")
+_T = Sdf.ValueTypeNames
+F, C3, F2, V3, TOKEN = _T.Float, _T.Color3f, _T.Float2, _T.Float3, _T.Token
+STD = "ND_standard_surface_surfaceshader"
+
+
+def _shader(stage, path, identifier, **inputs):
+    shader = UsdShade.Shader.Define(stage, path)
+    shader.CreateIdAttr(identifier)
+    for name, (kind, value) in inputs.items():
+        shader.CreateInput(name, kind).Set(value)
+    return shader
+
+
+def _material(stage, path, identifier, context="mtlx", **inputs):
+    material = UsdShade.Material.Define(stage, path)
+    shader = _shader(stage, f"{path}/Surface", identifier, **inputs)
+    material.CreateSurfaceOutput(context).ConnectToSource(shader.CreateOutput("out", TOKEN))
+    return material, shader
+
+
+def _ball(stage, path, material):
+    sphere = UsdGeom.Sphere.Define(stage, path)
+    UsdShade.MaterialBindingAPI.Apply(sphere.GetPrim()).Bind(material)
+    return sphere
+
+
+def _camera(stage):
+    cam = UsdGeom.Camera.Define(stage, "/Cam")
+    cam.AddTranslateOp().Set(Gf.Vec3d(0, 0, 4))
+    cam.CreateFocalLengthAttr(35.0)
+
+
+def _mat(scene, name):
+    return next(m for m in scene.materials if m.name == name)
+
+
+def _write_png(path: Path, pixels: np.ndarray) -> None:
+    import OpenImageIO as oiio
+
+    out = oiio.ImageOutput.create(str(path))
+    spec = oiio.ImageSpec(pixels.shape[1], pixels.shape[0], pixels.shape[2], oiio.UINT8)
+    out.open(str(path), spec)
+    out.write_image(np.ascontiguousarray(pixels))
+    out.close()
+
+
+# ---- standard_surface with constant inputs renders like the equivalent UsdPreviewSurface ---------------------------
+def test_constant_standard_surface_renders_like_the_equivalent_preview_surface():
+    """base 0.9 x base_color, metalness, specular_roughness and IOR are UsdPreviewSurface's diffuseColor, metallic,
+    roughness and ior (both GGX with alpha = roughness^2): the two stages render the same image, and renders with
+    other seeds agree within their noise."""
+    renders = {}
+    for kind in ("mtlx", "preview"):
+        stage = Usd.Stage.CreateInMemory()
+        _camera(stage)
+        if kind == "mtlx":
+            base = (0.7 / 0.9, 0.35 / 0.9, 0.2 / 0.9)
+            material, _ = _material(stage, "/Look", STD, base=(F, 0.9), base_color=(C3, base), metalness=(F, 0.25),
+                                    specular_roughness=(F, 0.45), specular_IOR=(F, 1.7))  # fmt: skip
+        else:
+            material, _ = _material(stage, "/Look", "UsdPreviewSurface", context="",
+                                    diffuseColor=(C3, (0.7, 0.35, 0.2)), metallic=(F, 0.25), roughness=(F, 0.45),
+                                    ior=(F, 1.7))  # fmt: skip
+            UsdShade.Shader(stage.GetPrimAtPath("/Look/Surface")).CreateOutput("surface", TOKEN)
+            material.CreateSurfaceOutput().ConnectToSource(
+                UsdShade.Shader(stage.GetPrimAtPath("/Look/Surface")).GetOutput("surface")
+            )
+        _ball(stage, "/Ball", material)
+        scene = load_scene(stage)
+        assert scene.warnings == []
+        renders[kind] = [warp_ibl.render(scene, spp=8, width=24, height=24, seed=s) for s in (0, 1)]
+    np.testing.assert_allclose(renders["mtlx"][0], renders["preview"][0], rtol=1e-5, atol=1e-6)
+    a, b = renders["mtlx"][1], renders["preview"][0]
+    assert abs(a.mean() / b.mean() - 1.0) < 0.05, (a.mean(), b.mean())  # independent seeds: within noise
+    assert a.mean() > 0.02
+
+
+def test_open_pbr_and_standard_surface_map_alike():
+    """The same look in OpenPBR and Standard Surface names gives the same Material (names aside)."""
+    stage = Usd.Stage.CreateInMemory()
+    common = {"specular_roughness": (F, 0.3), "base_color": (C3, (0.2, 0.4, 0.6))}
+    std, _ = _material(stage, "/Std", STD, metalness=(F, 0.5), specular_IOR=(F, 1.4), coat=(F, 0.5),
+                       coat_roughness=(F, 0.2), emission=(F, 2.0), emission_color=(C3, (1, 0.5, 0)),
+                       transmission=(F, 0.25), thin_walled=(Sdf.ValueTypeNames.Bool, True), **common)  # fmt: skip
+    pbr, _ = _material(stage, "/Pbr", "ND_open_pbr_surface_surfaceshader", base_metalness=(F, 0.5),
+                       specular_ior=(F, 1.4), coat_weight=(F, 0.5), coat_roughness=(F, 0.2),
+                       emission_luminance=(F, 2.0), emission_color=(C3, (1, 0.5, 0)), transmission_weight=(F, 0.25),
+                       geometry_thin_walled=(Sdf.ValueTypeNames.Bool, True), **common)  # fmt: skip
+    _ball(stage, "/A", std)
+    _ball(stage, "/B", pbr)
+    scene = load_scene(stage)
+    assert scene.warnings == []
+    a, b = _mat(scene, "/Std"), _mat(scene, "/Pbr")
+    assert astuple(replace(a, name="")) == astuple(replace(b, name=""))
+    assert a.metallic == 0.5 and a.transmission == 0.25 and a.thin_walled and a.coat == 0.5
+    np.testing.assert_allclose(a.emissive_color, (2.0, 1.0, 0.0))
+    np.testing.assert_allclose(a.ior, 1.4, rtol=1e-6)
+    np.testing.assert_allclose(a.coat_roughness, 0.2, rtol=1e-6)
+    # The base is tinted by the coat colour where the coat covers it: mix(1, coat_color, coat) (both models' graphs).
+    np.testing.assert_allclose(a.diffuse_color, (0.2, 0.4, 0.6), rtol=1e-6)
+
+
+def test_unauthored_inputs_take_the_node_definition_defaults():
+    """standard_surface defaults (stdlib): base 1, base_color 0.8, specular_roughness 0.2, specular_IOR 1.5."""
+    stage = Usd.Stage.CreateInMemory()
+    material, _ = _material(stage, "/Plain", STD)
+    _ball(stage, "/A", material)
+    mat = _mat(load_scene(stage), "/Plain")
+    np.testing.assert_allclose(mat.diffuse_color, (0.8, 0.8, 0.8), rtol=1e-6)
+    np.testing.assert_allclose((mat.roughness, mat.ior, mat.metallic, mat.transmission), (0.2, 1.5, 0, 0), rtol=1e-6)
+
+
+def test_specular_weight_and_colour_of_a_dielectric_become_its_f0():
+    """specular 0.5 x specular_color on a non-metal: F0 = 0.5 c ((ior - 1) / (ior + 1))^2 (specular workflow)."""
+    stage = Usd.Stage.CreateInMemory()
+    material, _ = _material(stage, "/Tinted", STD, specular=(F, 0.5), specular_color=(C3, (1.0, 0.5, 0.25)))
+    _ball(stage, "/A", material)
+    mat = _mat(load_scene(stage), "/Tinted")
+    assert mat.use_specular_workflow
+    np.testing.assert_allclose(mat.specular_color, np.array([1.0, 0.5, 0.25]) * 0.5 * 0.04, rtol=1e-5)
+
+
+# ---- node graphs --------------------------------------------------------------------------------------------------
+def _image_node(stage, path, file, identifier="ND_image_color3"):
+    node = UsdShade.Shader.Define(stage, path)
+    node.CreateIdAttr(identifier)
+    node.CreateInput("file", Sdf.ValueTypeNames.Asset).Set(Sdf.AssetPath(str(file)))
+    return node
+
+
+def test_mix_multiply_normalmap_and_place2d_reduce_to_one_texture_lookup(tmp_path):
+    """base_color = mix(fg = image * 0.5, bg = (0.2, 0.4, 0.6), mix = 0.25): scale 0.125, bias 0.75 bg; the image's
+    coordinates through place2d (scale 2, offset (0.1, 0); NG_place2d_vector2): uv' = uv / scale - offset;
+    normal = normalmap of an image with scale 0.5: 2 in - 1 with x and y halved, i.e. scale (1, 1, 2), bias
+    (-0.5, -0.5, -1)."""
+    png = tmp_path / "albedo.png"
+    _write_png(png, np.full((4, 4, 3), 128, np.uint8))
+    stage = Usd.Stage.CreateInMemory()
+    material, surface = _material(stage, "/Look", STD)
+    uv = _shader(stage, "/Look/UV", "ND_texcoord_vector2")
+    place = _shader(stage, "/Look/Place", "ND_place2d_vector2", scale=(F2, (2.0, 2.0)), offset=(F2, (0.1, 0.0)))
+    place.CreateInput("texcoord", F2).ConnectToSource(uv.CreateOutput("out", F2))
+    image = _image_node(stage, "/Look/Image", png)
+    image.CreateInput("texcoord", F2).ConnectToSource(place.CreateOutput("out", F2))
+    half = _shader(stage, "/Look/Half", "ND_multiply_color3FA", in2=(F, 0.5))
+    half.CreateInput("in1", C3).ConnectToSource(image.CreateOutput("out", C3))
+    mix = _shader(stage, "/Look/Mix", "ND_mix_color3", bg=(C3, (0.2, 0.4, 0.6)), mix=(F, 0.25))
+    mix.CreateInput("fg", C3).ConnectToSource(half.CreateOutput("out", C3))
+    surface.CreateInput("base_color", C3).ConnectToSource(mix.CreateOutput("out", C3))
+    bump = _image_node(stage, "/Look/Bump", png, "ND_image_vector3")
+    normal = _shader(stage, "/Look/Normal", "ND_normalmap_float", scale=(F, 0.5))
+    normal.CreateInput("in", V3).ConnectToSource(bump.CreateOutput("out", V3))
+    surface.CreateInput("normal", V3).ConnectToSource(normal.CreateOutput("out", V3))
+    _ball(stage, "/Ball", material)
+    scene = load_scene(stage)
+    assert scene.warnings == []
+    mat = _mat(scene, "/Look")
+    tex = scene.textures[mat.diffuse_texture]
+    np.testing.assert_allclose(tex.scale[:3], [0.125] * 3)
+    np.testing.assert_allclose(tex.bias[:3], [0.15, 0.3, 0.45], rtol=1e-6)
+    np.testing.assert_allclose(tex.uv_transform, (0.5, 0, -0.1, 0, 0.5, 0), atol=1e-7)
+    assert tex.uv_set == "st" and (tex.wrap_s, tex.wrap_t) == ("repeat", "repeat")
+    texel = 128 / 255  # an untagged image is in the document's working space: linear (raw)
+    np.testing.assert_allclose(mat.diffuse_color, 0.125 * texel + np.array([0.15, 0.3, 0.45]), rtol=1e-5)
+    ntex = scene.textures[mat.normal_texture]
+    np.testing.assert_allclose(ntex.scale[:3], (1, 1, 2))
+    np.testing.assert_allclose(ntex.bias[:3], (-0.5, -0.5, -1))
+    assert ntex.uv_transform == (1, 0, 0, 0, 1, 0)
+
+
+def test_tiledimage_and_address_modes(tmp_path):
+    """tiledimage uvtiling (3, 2) and uvoffset (0.5, 0): uv' = uv * tiling - offset; clamp / mirror address modes
+    and a float image read on roughness (channel 0) with an sRGB-tagged colour image beside it."""
+    png = tmp_path / "t.png"
+    _write_png(png, np.full((2, 2, 3), 255, np.uint8))
+    stage = Usd.Stage.CreateInMemory()
+    material, surface = _material(stage, "/Look", STD)
+    tiled = _image_node(stage, "/Look/Tiled", png, "ND_tiledimage_float")
+    tiled.CreateInput("uvtiling", F2).Set((3.0, 2.0))
+    tiled.CreateInput("uvoffset", F2).Set((0.5, 0.0))
+    surface.CreateInput("specular_roughness", F).ConnectToSource(tiled.CreateOutput("out", F))
+    color = _image_node(stage, "/Look/Color", png)
+    color.GetInput("file").GetAttr().SetColorSpace("srgb_texture")
+    color.CreateInput("uaddressmode", Sdf.ValueTypeNames.String).Set("clamp")
+    color.CreateInput("vaddressmode", Sdf.ValueTypeNames.String).Set("mirror")
+    surface.CreateInput("base_color", C3).ConnectToSource(color.CreateOutput("out", C3))
+    _ball(stage, "/Ball", material)
+    scene = load_scene(stage)
+    assert scene.warnings == []
+    mat = _mat(scene, "/Look")
+    rough = scene.textures[mat.roughness_texture]
+    assert mat.roughness_channel == 0
+    np.testing.assert_allclose(rough.uv_transform, (3, 0, -0.5, 0, 2, 0))
+    base = scene.textures[mat.diffuse_texture]
+    assert (base.wrap_s, base.wrap_t) == ("clamp", "mirror")
+    np.testing.assert_allclose(mat.diffuse_color, [1.0] * 3, rtol=1e-4)  # white in sRGB is 1 in linear
+
+
+def test_an_unsupported_node_kind_is_one_warning_naming_material_and_node():
+    """Two materials feed base_color from a noise node: one warning line (one kind), naming the first material and
+    its node; the input takes its node-definition default (0.8 grey)."""
+    stage = Usd.Stage.CreateInMemory()
+    for name in ("A", "B"):
+        material, surface = _material(stage, f"/{name}", STD)
+        noise = _shader(stage, f"/{name}/Noise", "ND_noise2d_color3")
+        surface.CreateInput("base_color", C3).ConnectToSource(noise.CreateOutput("out", C3))
+        _ball(stage, f"/Ball{name}", material)
+    scene = load_scene(stage)
+    lines = [w for w in scene.warnings if support.kind_of(w) is support.WARNING_KINDS["mtlx-node"]]
+    assert len(lines) == 1 and len(scene.warnings) == 1, scene.warnings
+    assert "noise2d" in lines[0] and "/A (/A/Noise)" in lines[0] and "/B (/B/Noise)" in lines[0], lines
+    np.testing.assert_allclose(_mat(scene, "/A").diffuse_color, (0.8, 0.8, 0.8), rtol=1e-6)
+
+
+def test_unmodelled_inputs_are_one_warning_when_authored_away_from_their_defaults():
+    stage = Usd.Stage.CreateInMemory()
+    quiet, _ = _material(stage, "/Quiet", STD, sheen=(F, 0.0))  # authored at its default: no warning
+    loud, _ = _material(stage, "/Loud", STD, sheen=(F, 0.7), subsurface=(F, 0.2))
+    _ball(stage, "/A", quiet)
+    _ball(stage, "/B", loud)
+    scene = load_scene(stage)
+    assert len(scene.warnings) == 2, scene.warnings
+    assert all(support.kind_of(w).key == "mtlx-input-ignored" and "/Loud" in w for w in scene.warnings)
+
+
+# ---- .mtlx documents ----------------------------------------------------------------------------------------------
+_DOC = """<?xml version="1.0"?>
+<materialx version="1.38" colorspace="lin_rec709">
+  <nodegraph name="NG_look">
+    <tiledimage name="albedo" type="color3">
+      <input name="file" type="filename" value="maps/albedo.png" colorspace="srgb_texture" />
+      <input name="uvtiling" type="vector2" value="4.0, 4.0" />
+    </tiledimage>
+    <multiply name="darker" type="color3">
+      <input name="in1" type="color3" nodename="albedo" />
+      <input name="in2" type="color3" value="0.5, 0.5, 0.5" />
+    </multiply>
+    <output name="out_color" type="color3" nodename="darker" />
+  </nodegraph>
+  <standard_surface name="SR_look" type="surfaceshader">
+    <input name="base_color" type="color3" nodegraph="NG_look" output="out_color" />
+    <input name="specular_roughness" type="float" value="0.35" />
+    <input name="metalness" type="float" value="1" />
+  </standard_surface>
+  <surfacematerial name="Look" type="material">
+    <input name="surfaceshader" type="surfaceshader" nodename="SR_look" />
+  </surfacematerial>
+  <standard_surface name="SR_glass" type="surfaceshader">
+    <input name="transmission" type="float" value="1" />
+    <input name="specular_IOR" type="float" value="1.45" />
+  </standard_surface>
+  <surfacematerial name="Glass" type="material">
+    <input name="surfaceshader" type="surfaceshader" nodename="SR_glass" />
+  </surfacematerial>
+</materialx>
+"""
+
+
+def _doc_stage(tmp_path) -> Path:
+    (tmp_path / "maps").mkdir()
+    _write_png(tmp_path / "maps" / "albedo.png", np.full((2, 2, 3), 255, np.uint8))
+    (tmp_path / "looks.mtlx").write_text(_DOC)
+    stage = Usd.Stage.CreateNew(str(tmp_path / "scene.usda"))
+    stage.DefinePrim("/World/Looks").GetReferences().AddReference("./looks.mtlx", "/MaterialX/Materials")
+    looks = "/World/Looks"
+    for name, look in (("Ball", "Look"), ("Lens", "Glass")):
+        sphere = UsdGeom.Sphere.Define(stage, f"/World/{name}")
+        UsdShade.MaterialBindingAPI.Apply(sphere.GetPrim()).GetDirectBindingRel().SetTargets([f"{looks}/{look}"])
+    stage.GetRootLayer().Save()
+    return tmp_path / "scene.usda"
+
+
+def test_a_referenced_mtlx_document_loads(tmp_path):
+    """The document's materials appear at the referencing prim (the arc's target /MaterialX/Materials mapped onto
+    /World/Looks), their graphs reduced: albedo (sRGB) x 0.5 tiled 4 times; the glass is transmission 1."""
+    path = _doc_stage(tmp_path)
+    for source in (str(path), Usd.Stage.Open(str(path))):
+        scene = load_scene(source)
+        assert scene.warnings == [], scene.warnings
+        look, glass = _mat(scene, "/World/Looks/Look"), _mat(scene, "/World/Looks/Glass")
+        tex = scene.textures[look.diffuse_texture]
+        assert Path(tex.name) == tmp_path / "maps" / "albedo.png"
+        np.testing.assert_allclose(tex.scale[:3], [0.5] * 3)
+        np.testing.assert_allclose(tex.uv_transform, (4, 0, 0, 0, 4, 0))
+        np.testing.assert_allclose(look.diffuse_color, [0.5] * 3, rtol=1e-4)
+        assert look.metallic == 1.0 and abs(look.roughness - 0.35) < 1e-6
+        assert glass.transmission == 1.0 and abs(glass.ior - 1.45) < 1e-6
+    # Loading a stage object again replaces the translation: one session sublayer, not one per load.
+    stage = Usd.Stage.Open(str(path))
+    load_scene(stage)
+    load_scene(stage)
+    assert len(stage.GetSessionLayer().subLayerPaths) == 1
+
+
+def test_a_mtlx_document_that_does_not_parse_is_one_warning_and_no_usd_noise(tmp_path):
+    path = _doc_stage(tmp_path)
+    (tmp_path / "looks.mtlx").write_text("<materialx version='1.38'><oops></materialx>")
+    code = f"import warp_ibl; s = warp_ibl.load_scene({str(path)!r}); print(s.warnings)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert "Cannot determine file format" not in out.stderr and "_ReportErrors" not in out.stderr, out.stderr
+    warnings = eval(out.stdout)  # noqa: S307 - our own repr of a list of str
+    assert len(warnings) == 1 and support.kind_of(warnings[0]).key == "mtlx-unreadable", warnings
+    assert "looks.mtlx" in warnings[0]
+
+
+# ---- the shared assets --------------------------------------------------------------------------------------------
+@needs_assets
+@pytest.mark.parametrize(
+    "asset",
+    [
+        "MaterialXTest/basic_flatten.usda",
+        "MaterialXTest/basic.usda",
+        "TextureCoordinateTest/TextureCoordinateTestMaterialX.usda",
+    ],
+)
+def test_shared_materialx_assets_load_without_material_warnings(asset):
+    scene = load_scene(str(ASSETS / asset))
+    assert scene.warnings == [], scene.warnings
+    named = [m for m in scene.materials if "MaterialX" in m.name]
+    assert named and all(m != Material(name=m.name) for m in named)
+
+
+@needs_assets
+def test_textured_materialx_asset_warns_only_for_its_absent_texture():
+    """basicTextured: brass_color.jpg is absent from the shared copy (../shared/usd_assets/README.md), so its
+    colour falls back (one texture warning); coat_roughness's texture is read as its mean (no coat texture in the
+    BSDF). The roughness map loads, read raw (untagged: the document's linear working space)."""
+    for asset in ("basicTextured_flatten.usda", "basicTextured.usda"):
+        scene = load_scene(str(ASSETS / "MaterialXTest" / asset))
+        kinds = sorted(support.kind_of(w).key for w in scene.warnings)
+        assert kinds == ["mtlx-texture-mean", "texture-missing"], scene.warnings
+        assert "brass_color.jpg" in next(w for w in scene.warnings if "texture file" in w)
+        brass = _mat(scene, "/MaterialX/Materials/Tiled_Brass")
+        assert brass.metallic == 1.0 and brass.coat == 1.0
+        assert scene.textures[brass.roughness_texture].name.endswith("brass_roughness.jpg")
+
+
+def test_bundled_glass_is_standard_surface_transmission():
+    for name in ("race", "default"):
+        scene = load_scene(str(ROOT / "usd_scenes" / f"{name}.usda"))
+        glass = _mat(scene, "/World/Looks/Glass")
+        assert (glass.transmission, glass.opacity, glass.ior, glass.roughness) == (1.0, 1.0, 1.5, 0.0)
+
+
+def test_mitsuba_converter_maps_transmission_to_its_dielectric():
+    """transmission 1 is Mitsuba's dielectric (int_ior = ior); 0 < transmission < 1 a blendbsdf of the opaque
+    BSDF and the dielectric with that weight (warp_ibl picks the glass lobe with probability transmission)."""
+    from warp_ibl.testing import mitsuba_scene as ms
+
+    glass = ms.bsdf_dict(Material(transmission=1.0, roughness=0.0, ior=1.45))
+    assert glass == {"type": "dielectric", "int_ior": 1.45, "ext_ior": 1.0}
+    rough = ms.bsdf_dict(Material(transmission=1.0, roughness=0.5, ior=1.5))
+    assert rough["type"] == "roughdielectric" and rough["alpha"] == 0.25
+    part = ms.bsdf_dict(Material(transmission=0.3, roughness=0.5, diffuse_color=(0.5, 0.5, 0.5)))
+    assert part["type"] == "blendbsdf" and part["weight"] == 0.3
+    assert part["bsdf_1"]["type"] == "roughdielectric" and part["bsdf_0"]["type"] == "twosided"
+    assert ms.material_kind(Material(transmission=1.0)) == "dielectric"
+    assert ms.material_kind(Material()) == "coated"
