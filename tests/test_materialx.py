@@ -284,22 +284,46 @@ _DOC = """<?xml version="1.0"?>
 """
 
 
+_MORE = """<?xml version="1.0"?>
+<materialx version="1.39">
+  <open_pbr_surface name="SR_red" type="surfaceshader">
+    <input name="base_color" type="color3" value="0.9, 0.1, 0.1" />
+  </open_pbr_surface>
+  <surfacematerial name="Red" type="material">
+    <input name="surfaceshader" type="surfaceshader" nodename="SR_red" />
+  </surfacematerial>
+  <surfacematerial name="Look" type="material">
+    <input name="surfaceshader" type="surfaceshader" nodename="SR_red" />
+  </surfacematerial>
+</materialx>
+"""
+
+
 def _doc_stage(tmp_path) -> Path:
     (tmp_path / "maps").mkdir()
     _write_png(tmp_path / "maps" / "albedo.png", np.full((2, 2, 3), 255, np.uint8))
     (tmp_path / "looks.mtlx").write_text(_DOC)
+    (tmp_path / "more.mtlx").write_text(_MORE)
     stage = Usd.Stage.CreateNew(str(tmp_path / "scene.usda"))
     stage.DefinePrim("/World/Looks").GetReferences().AddReference("./looks.mtlx", "/MaterialX/Materials")
-    looks = "/World/Looks"
-    for name, look in (("Ball", "Look"), ("Lens", "Glass")):
+    both = stage.DefinePrim("/World/Mx").GetReferences()  # two documents on one prim, default target /MaterialX
+    both.AddReference("./looks.mtlx")
+    both.AddReference("./more.mtlx")
+    looks, mx = "/World/Looks", "/World/Mx/Materials"
+    for name, look in (
+        ("Ball", f"{looks}/Look"),
+        ("Lens", f"{looks}/Glass"),
+        ("Red", f"{mx}/Red"),
+        ("Top", f"{mx}/Look"),
+    ):
         sphere = UsdGeom.Sphere.Define(stage, f"/World/{name}")
-        UsdShade.MaterialBindingAPI.Apply(sphere.GetPrim()).GetDirectBindingRel().SetTargets([f"{looks}/{look}"])
+        UsdShade.MaterialBindingAPI.Apply(sphere.GetPrim()).GetDirectBindingRel().SetTargets([look])
     stage.GetRootLayer().Save()
     return tmp_path / "scene.usda"
 
 
 def test_a_referenced_mtlx_document_loads(tmp_path):
-    """The document's materials appear at the referencing prim (the arc's target /MaterialX/Materials mapped onto
+    """The documents' materials appear at the referencing prim (the arc's target /MaterialX/Materials mapped onto
     /World/Looks), their graphs reduced: albedo (sRGB) x 0.5 tiled 4 times; the glass is transmission 1."""
     path = _doc_stage(tmp_path)
     for source in (str(path), Usd.Stage.Open(str(path))):
@@ -313,6 +337,9 @@ def test_a_referenced_mtlx_document_loads(tmp_path):
         np.testing.assert_allclose(look.diffuse_color, [0.5] * 3, rtol=1e-4)
         assert look.metallic == 1.0 and abs(look.roughness - 0.35) < 1e-6
         assert glass.transmission == 1.0 and abs(glass.ior - 1.45) < 1e-6
+        # Both documents' materials are under /World/Mx/Materials; "Look", in both, is the stronger (first) arc's.
+        np.testing.assert_allclose(_mat(scene, "/World/Mx/Materials/Red").diffuse_color, (0.9, 0.1, 0.1), rtol=1e-6)
+        assert _mat(scene, "/World/Mx/Materials/Look").metallic == 1.0
     # Loading a stage object again replaces the translation: one session sublayer, not one per load.
     stage = Usd.Stage.Open(str(path))
     load_scene(stage)

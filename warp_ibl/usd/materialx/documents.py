@@ -150,16 +150,20 @@ def _quiet():
 
 
 def _graft(source: Sdf.Layer, target: Sdf.Path, layer: Sdf.Layer, prim: Sdf.Path) -> None:
-    """Copy the children of ``target`` in ``source`` under ``prim`` in ``layer``; a name already there (from a
-    stronger arc of the same prim) is kept."""
+    """Merge the children of ``target`` in ``source`` under ``prim`` in ``layer``: a child not there yet is copied,
+    one that is (several documents on one prim share ``Materials``) is merged into, a name both define (a
+    material in two documents) keeps the first, the stronger arc's."""
     spec = source.GetPrimAtPath(target)
     if spec is None:
         return
     Sdf.CreatePrimInLayer(layer, prim)
     for child in spec.nameChildren:
         destination = prim.AppendChild(child.name)
-        if layer.GetPrimAtPath(destination) is None:
+        existing = layer.GetPrimAtPath(destination)
+        if existing is None:
             Sdf.CopySpec(source, child.path, layer, destination)
+        elif existing.typeName in ("", "Scope") and child.typeName in ("", "Scope"):
+            _graft(source, child.path, layer, destination)
 
 
 # ---- translation ----------------------------------------------------------------------------------------------
