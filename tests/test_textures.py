@@ -193,3 +193,125 @@ def test_untextured_variant_ignores_textures(tex):
     out = wp.zeros(1, dtype=wp.vec3)
     wp.launch(_untextured_kernel, dim=1, inputs=[arr, tex, wp.vec2(0.5, 0.5), out])
     np.testing.assert_allclose(out.numpy()[0], (0.1, 0.2, 0.3), atol=1e-7)
+
+
+# ---- the texture node's parameters: scale and bias, wrap modes, the uv transform ----------------------------------
+def _one(image, **params):
+    return T.upload_textures([Texture(np.asarray(image, np.float32), "t", **params)])
+
+
+def test_scale_and_bias_apply_per_channel_after_expansion(image):
+    td = _one(image, scale=(2.0, -1.0, 0.5, 3.0), bias=(-1.0, 1.0, 0.25, -2.0))
+    uv = [centre_uv(x, y) for y in range(H) for x in range(W)]
+    out = TB.texture_sample_batch(td, 0, uv)
+    px = image.reshape(-1, 3)
+    np.testing.assert_allclose(out[:, 0], 2 * px[:, 0] - 1, atol=1e-6)
+    np.testing.assert_allclose(out[:, 1], 1 - px[:, 1], atol=1e-6)
+    np.testing.assert_allclose(out[:, 2], 0.5 * px[:, 2] + 0.25, atol=1e-6)
+    np.testing.assert_allclose(out[:, 3], 3 * 1.0 - 2, atol=1e-6)  # an RGB texture's alpha is 1 before scale
+
+
+def _wrapped(mode, c):
+    """Reference per-axis addressing: the coordinate folded into [0, 1] as the mode says (None: outside, black)."""
+    if mode == "repeat":
+        return c % 1.0
+    if mode == "mirror":
+        m = c % 2.0
+        return 2.0 - m if m > 1.0 else m
+    if mode == "clamp":
+        return min(max(c, 0.0), 1.0)
+    return c if 0.0 <= c <= 1.0 else None
+
+
+@pytest.mark.parametrize("mode", ["repeat", "mirror", "clamp", "black"])
+def test_wrap_modes(image, mode):
+    td = _one(image, wrap_s=mode, wrap_t=mode, bias=(0.0, 0.0, 0.0, 0.0))
+    # texel centres of the image and of its neighbouring tiles (exact lookups in every mode)
+    xs = np.arange(-W, 2 * W)
+    ys = np.arange(-H, 2 * H)
+    uv = np.array([((x + 0.5) / W, 1.0 - (y + 0.5) / H) for y in ys for x in xs])
+    out = TB.texture_sample_batch(td, 0, uv).reshape(len(ys), len(xs), 4)
+    for j, y in enumerate(ys):
+        for i, x in enumerate(xs):
+            u, v = _wrapped(mode, (x + 0.5) / W), _wrapped(mode, (y + 0.5) / H)
+            if u is None or v is None:
+                np.testing.assert_allclose(out[j, i], 0.0, atol=1e-7)
+                continue
+            xi, yi = min(int(u * W), W - 1), min(int(v * H), H - 1)
+            np.testing.assert_allclose(out[j, i, :3], image[yi, xi], atol=1e-5, err_msg=f"{mode} at {(x, y)}")
+
+
+def test_clamp_does_not_blend_across_the_edge(image):
+    td = _one(image, wrap_s="clamp", wrap_t="clamp")
+    y = 2
+    out = TB.texture_sample_batch(td, 0, [(0.0, centre_uv(0, y)[1]), (1.0, centre_uv(0, y)[1])])
+    np.testing.assert_allclose(out[0, :3], image[y, 0], atol=1e-6)
+    np.testing.assert_allclose(out[1, :3], image[y, W - 1], atol=1e-6)
+
+
+def test_uv_transform_maps_st_before_the_lookup(image):
+    m = (0.5, -1.25, 0.3, 2.0, 0.75, -0.2)
+    td = _one(image, uv_transform=m)
+    uv = np.random.default_rng(5).random((300, 2)) * 2 - 0.5
+    out = TB.texture_sample_batch(td, 0, uv)
+    st = np.stack([m[0] * uv[:, 0] + m[1] * uv[:, 1] + m[2], m[3] * uv[:, 0] + m[4] * uv[:, 1] + m[5]], axis=1)
+    ref = np.array([ref_bilinear(image.astype(np.float64), u, v) for u, v in st])
+    np.testing.assert_allclose(out[:, :3], ref, atol=5e-5)
+
+
+def test_bad_texture_parameters_are_refused(image):
+    with pytest.raises(ValueError, match="wrap mode"):
+        _one(image, wrap_s="tile")
+    with pytest.raises(ValueError, match="uv_transform"):
+        _one(image, uv_transform=(1.0, 0.0, np.nan, 0.0, 1.0, 0.0))
+
+
+def test_emissive_and_opacity_textures(tex, image):
+    mats = [Material(emissive_texture=0, opacity_texture=3, opacity_channel=3, opacity_threshold=0.5)]
+    arr = P.build_material_array(mats)
+    rgba = np.random.default_rng(1).random((3, 4, 4)).astype(np.float32)
+    s = TB.surface_at_batch(arr, tex, [0], [centre_uv(4, 3)])
+    np.testing.assert_allclose(s["emission"][0], image[3, 4], atol=1e-6)
+    np.testing.assert_allclose(TB.opacity_at_batch(arr, tex, [0], [centre_uv(1, 2, 4, 3)]), [rgba[2, 1, 3]], atol=1e-6)
+    assert P.material_to_record(mats[0]).alpha_mode == int(P.ALPHA_CUTOUT)
+
+
+def test_usd_transform2d_on_a_checker(tmp_path):
+    """UsdTransform2d (rotation, scale, translation) between the st reader and the texture: the lookup equals the
+    checker at st' = translation + R(rotation) (scale * st), the spec's order."""
+    from material_scenes import textured_stage, write_image
+    from pxr import Sdf, UsdGeom, UsdShade
+
+    from warp_ibl.usd import load_scene
+
+    checker = (np.indices((8, 8)).sum(axis=0) % 2 * 255).astype(np.uint8)[..., None].repeat(3, axis=2)
+    checker[:2, :3] = (255, 0, 0)  # a red corner: orientation is checked too
+    write_image(tmp_path / "checker.png", checker, "uint8")
+    stage, tex, mesh = textured_stage(tmp_path / "s.usda", "checker.png", source="raw")
+    reader = UsdShade.Shader.Define(stage, "/Root/M/reader")
+    reader.CreateIdAttr("UsdPrimvarReader_float2")
+    reader.CreateInput("varname", Sdf.ValueTypeNames.String).Set("myUVs")
+    xf = UsdShade.Shader.Define(stage, "/Root/M/xf")
+    xf.CreateIdAttr("UsdTransform2d")
+    xf.CreateInput("in", Sdf.ValueTypeNames.Float2).ConnectToSource(reader.ConnectableAPI(), "result")
+    xf.CreateInput("rotation", Sdf.ValueTypeNames.Float).Set(30.0)
+    xf.CreateInput("scale", Sdf.ValueTypeNames.Float2).Set((2.0, 0.5))
+    xf.CreateInput("translation", Sdf.ValueTypeNames.Float2).Set((0.25, -0.1))
+    tex.CreateInput("st", Sdf.ValueTypeNames.Float2).ConnectToSource(xf.ConnectableAPI(), "result")
+    pv = UsdGeom.PrimvarsAPI(mesh).CreatePrimvar("myUVs", Sdf.ValueTypeNames.TexCoord2fArray, "vertex")
+    pv.Set([(0.1, 0.2), (0.9, 0.3), (0.4, 0.8)])
+    stage.Save()
+    scene = load_scene(tmp_path / "s.usda")
+    assert not scene.warnings
+    np.testing.assert_allclose(scene.meshes[0].corner_uvs, [(0.1, 0.2), (0.9, 0.3), (0.4, 0.8)])  # the varname
+    m = scene.materials[scene.instances[0].material]
+    texture = scene.textures[m.diffuse_texture]
+    assert texture.uv_set == "myUVs"
+    td = T.upload_textures(scene.textures)
+    st = np.random.default_rng(6).random((400, 2))
+    got = TB.texture_sample_batch(td, m.diffuse_texture, st)[:, :3]
+    c, s = np.cos(np.radians(30.0)), np.sin(np.radians(30.0))
+    scaled = st * (2.0, 0.5)
+    moved = np.stack([c * scaled[:, 0] - s * scaled[:, 1], s * scaled[:, 0] + c * scaled[:, 1]], axis=1) + (0.25, -0.1)
+    ref = np.array([ref_bilinear(checker / 255.0, u, v) for u, v in moved])
+    np.testing.assert_allclose(got, ref, atol=1e-5)
