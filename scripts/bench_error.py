@@ -137,7 +137,7 @@ def furnace_scene() -> Scene:
         materials=[
             lambert((1, 1, 1)),
             Material(diffuse_color=(1, 1, 1), metallic=1.0, roughness=0.0),
-            Material(opacity=0.0, roughness=0.0, ior=1.5),
+            Material(transmission=1.0, roughness=0.0, ior=1.5),
         ],
         shapes=[
             Shape(kind="sphere", radius=0.9, material=k, world_from_object=translate(1.9 * (k - 1), 0, 0))
@@ -488,7 +488,7 @@ def cross_scenes() -> dict:
     mats = {
         "mirror_ball": Material(diffuse_color=(1, 1, 1), metallic=1.0, roughness=0.0),
         "rough_metal_ball": Material(diffuse_color=(1, 1, 1), metallic=1.0, roughness=0.5),
-        "glass_ball": Material(opacity=0.0, roughness=0.0, ior=1.5),
+        "glass_ball": Material(transmission=1.0, roughness=0.0, ior=1.5),
     }
     return {name: (mat, forest) for name, mat in mats.items()}
 

@@ -20,7 +20,7 @@ from warp_ibl.renderer.passes import PreparedScene, RenderSettings, render_prepa
 from warp_ibl.scene.description import Environment, Material, Scene, Shape
 
 WHITE_MIRROR = Material(diffuse_color=(1, 1, 1), metallic=1.0, roughness=0.0)  # Schlick F0 = 1: F = 1
-CLEAR_GLASS = Material(diffuse_color=(1, 1, 1), opacity=0.0, roughness=0.0, ior=1.5)
+CLEAR_GLASS = Material(diffuse_color=(1, 1, 1), transmission=1.0, roughness=0.0, ior=1.5)
 
 
 def render(scene, size, spp, max_depth=8, seed=0, **features):

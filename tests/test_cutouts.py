@@ -8,6 +8,7 @@ opacity: a surface 30% opaque passes 70% of the light, unrefracted (a render wit
 """
 
 import numpy as np
+import pytest
 from material_scenes import add_material, add_texture, black, distant_light, place, quad, white_lambert
 from scenes import constant_env, render_scene
 
@@ -109,9 +110,10 @@ def _veil_scene(opacity: float | None, constant=False) -> Scene:
     return scene
 
 
-def test_partial_opacity_passes_its_complement_unrefracted():
+@pytest.mark.parametrize("constant", [True, False])
+def test_partial_opacity_passes_its_complement_unrefracted(constant):
     clear = render_scene(_veil_scene(None), spp=16, size=24, max_depth=2).image
-    veiled = render_scene(_veil_scene(0.3), spp=64, size=24, max_depth=2).image
+    veiled = render_scene(_veil_scene(0.3, constant), spp=64, size=24, max_depth=2).image
     # per pixel the veil passes 70% of what the camera saw without it (no refraction moves the gradient)
     ratio = veiled.mean(axis=(0, 1)) / clear.mean(axis=(0, 1))
     np.testing.assert_allclose(ratio, 0.7, rtol=0.02)

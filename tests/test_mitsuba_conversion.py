@@ -205,9 +205,9 @@ def test_material_mapping():
     assert gold["type"] == "roughconductor" and gold["distribution"] == "ggx"
     assert np.isclose(gold["alpha"], 0.25) and gold["material"] == "none"
     assert ms.bsdf_dict(Material(metallic=1.0, roughness=0.0))["bsdf"]["type"] == "conductor"
-    glass = ms.bsdf_dict(Material(opacity=0.0, roughness=0.0, ior=1.45))
+    glass = ms.bsdf_dict(Material(transmission=1.0, roughness=0.0, ior=1.45))
     assert glass["type"] == "dielectric" and glass["int_ior"] == 1.45
-    rough_glass = ms.bsdf_dict(Material(opacity=0.5, roughness=0.3))
+    rough_glass = ms.bsdf_dict(Material(transmission=1.0, roughness=0.3))
     assert rough_glass["type"] == "roughdielectric" and np.isclose(rough_glass["alpha"], 0.09)
     plastic = ms.bsdf_dict(Material(metallic=0.25, roughness=0.5))["bsdf"]
     assert plastic["type"] == "blendbsdf" and plastic["weight"] == 0.25

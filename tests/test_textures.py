@@ -135,7 +135,7 @@ def test_material_mapping():
     mats = [
         Material(diffuse_color=(0.2, 0.4, 0.6), roughness=0.5, metallic=0.25, ior=1.45),
         Material(roughness=0.01),  # below the delta threshold
-        Material(opacity=0.5, roughness=0.2, ior=1.33),  # glass
+        Material(transmission=1.0, roughness=0.2, ior=1.33),  # glass
         Material(use_specular_workflow=True, specular_color=(0.1, 0.2, 0.3)),
         Material(emissive_color=(5.0, 4.0, 3.0), diffuse_color=(2.0, -1.0, 0.5), roughness=7.0, ior=0.2),
     ]

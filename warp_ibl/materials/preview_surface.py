@@ -5,8 +5,7 @@ Mapping (docs/usd_support.md lists which USD inputs are read):
   smooth refraction (delta); that threshold is also the smallest alpha a rough lobe ever gets.
 - opacity is coverage: with opacityThreshold > 0 an alpha-tested cut-out (opacity < threshold: no surface,
   else fully opaque, as the spec says), else a surface a fraction ``opacity`` of paths meets and the rest
-  pass unchanged (stochastic transparency). A constant opacity < 1 without a threshold or a texture still
-  makes clear glass (the scenes of warp_ibl < 0.x authored glass that way) until glass is ``transmission``.
+  pass unchanged (stochastic transparency); opacity does not refract.
 - transmission is the weight of the glass lobe (a dielectric with the material's ior and roughness;
   untinted): 1 is glass, 0 opaque; in between each hit picks the glass lobe with that probability.
 - useSpecularWorkflow: the coat's F0 is specularColor and metallic is ignored; otherwise the coat's
@@ -82,15 +81,10 @@ def _textured(index: int, textures=None) -> bool:
     return int(index) >= 0 and (textures is None or int(index) < len(textures))
 
 
-def legacy_glass(mat: Material) -> bool:
-    """A constant opacity < 1 without threshold or texture: today's way of authoring glass (see the docstring)."""
-    return float(mat.opacity) < 1.0 and float(mat.opacity_threshold) <= 0.0 and int(mat.opacity_texture) < 0
-
-
 def alpha_mode(mat: Material, textures=None) -> int:
     """ALPHA_OPAQUE, ALPHA_CUTOUT or ALPHA_STOCHASTIC for a material (``textures``: as for ``_textured``)."""
     has_texture = _textured(mat.opacity_texture, textures)
-    if not has_texture and (float(mat.opacity) >= 1.0 or legacy_glass(mat)):
+    if not has_texture and float(mat.opacity) >= 1.0:
         return int(ALPHA_OPAQUE)
     return int(ALPHA_CUTOUT) if float(mat.opacity_threshold) > 0.0 else int(ALPHA_STOCHASTIC)
 
@@ -160,7 +154,7 @@ def material_to_record(mat: Material) -> MaterialRecord:
     r.specular_color = _vec3_clamped(mat.specular_color, 0.0, 1.0)
     r.use_specular_workflow = int(bool(mat.use_specular_workflow))
     transmission = _clamp01(mat.transmission)
-    r.dielectric = int(transmission >= 1.0 or legacy_glass(mat))
+    r.dielectric = int(transmission >= 1.0)
     r.transmission = transmission
     r.emission = _vec3_clamped(mat.emissive_color)
     r.diffuse_texture = int(mat.diffuse_texture)

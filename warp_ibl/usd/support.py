@@ -228,11 +228,8 @@ FEATURES: tuple[Feature, ...] = (
     _f("opacity", S, "`UsdPreviewSurface` `opacity`, `opacityThreshold`", SUPPORTED,
        "coverage, in every ray query (shadow rays too): with `opacityThreshold` > 0 an alpha-tested cut-out "
        "(opacity < threshold: no surface, else opaque, as the spec says), else stochastic transparency (a surface "
-       "30% opaque lets 70% of paths through unchanged, without refraction); `opacity` may be textured (see "
-       "[materials.md](materials.md))"),
-    _f("opacity-glass", S, "a constant `opacity` < 1 without `opacityThreshold` or texture", APPROXIMATED,
-       "clear glass with the material's `ior` and `roughness`, as warp_ibl's own scenes author glass (no "
-       "warning); `opacityMode` is not read"),
+       "30% opaque lets 70% of paths through unchanged, without refraction); `opacity` may be textured; "
+       "`opacityMode` is not read (see [materials.md](materials.md); glass is MaterialX `transmission`)"),
     _f("normal-map", S, "`UsdPreviewSurface` `normal` from a `UsdUVTexture`", SUPPORTED,
        "a tangent-space normal map after the texture's `scale` and `bias`; tangents from the uv layout (one per "
        "triangle), on meshes only (implicit shapes and SDF solids keep their normals); directions the mapped "
