@@ -196,7 +196,8 @@ def _every_warning_stage(tmp_path: Path) -> Usd.Stage:
 
 
 def _materialx_warnings(stage, f3) -> None:
-    """A standard_surface fed by a noise node, a texture on its IOR, a swizzled colour and an unmodelled sheen."""
+    """A standard_surface fed by a noise node, a texture on its IOR, a swizzled colour, two textures multiplied and
+    an unmodelled sheen."""
     material = UsdShade.Material.Define(stage, "/Looks/MaterialX")
     mx = UsdShade.Shader.Define(stage, "/Looks/MaterialX/Surface")
     mx.CreateIdAttr("ND_standard_surface_surfaceshader")
@@ -216,6 +217,13 @@ def _materialx_warnings(stage, f3) -> None:
         UsdShade.Shader(pick.GetPrim()).CreateInput("index", Sdf.ValueTypeNames.Int).Set(channel)
         UsdShade.Shader(swizzle.GetPrim()).CreateInput(f"in{k + 1}", Sdf.ValueTypeNames.Float).ConnectToSource(pick)
     mx.CreateInput("base_color", f3).ConnectToSource(swizzle)
+    other = _shader(stage, "/Looks/MaterialX/Other", "ND_image_color3", "out", f3)
+    UsdShade.Shader(other.GetPrim()).CreateInput("file", Sdf.ValueTypeNames.Asset).Set(str(ROOT / "docs" / "race.png"))
+    product = _shader(stage, "/Looks/MaterialX/Product", "ND_multiply_color3", "out", f3)
+    UsdShade.Shader(product.GetPrim()).CreateInput("in1", f3).ConnectToSource(image)
+    UsdShade.Shader(product.GetPrim()).CreateInput("in2", f3).ConnectToSource(other)
+    mx.CreateInput("coat", Sdf.ValueTypeNames.Float).Set(1.0)
+    mx.CreateInput("coat_color", f3).ConnectToSource(product)  # two textures in one input
     _bound(stage, "/MxBall", material)
 
 

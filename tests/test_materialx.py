@@ -224,6 +224,27 @@ def test_tiledimage_and_address_modes(tmp_path):
     np.testing.assert_allclose(mat.diffuse_color, [1.0] * 3, rtol=1e-4)  # white in sRGB is 1 in linear
 
 
+def test_two_textures_in_one_input_read_the_second_as_its_mean(tmp_path):
+    """base_color = image A x image B: A is looked up, scaled by B's mean (one warning naming the node)."""
+    a, b = tmp_path / "a.png", tmp_path / "b.png"
+    _write_png(a, np.full((2, 2, 3), 255, np.uint8))
+    _write_png(b, np.array([[[0, 0, 0]], [[255, 255, 255]]], np.uint8))  # mean 0.5 (raw)
+    stage = Usd.Stage.CreateInMemory()
+    material, surface = _material(stage, "/Look", STD)
+    product = _shader(stage, "/Look/Product", "ND_multiply_color3")
+    product.CreateInput("in1", C3).ConnectToSource(_image_node(stage, "/Look/A", a).CreateOutput("out", C3))
+    product.CreateInput("in2", C3).ConnectToSource(_image_node(stage, "/Look/B", b).CreateOutput("out", C3))
+    surface.CreateInput("base_color", C3).ConnectToSource(product.CreateOutput("out", C3))
+    _ball(stage, "/Ball", material)
+    scene = load_scene(stage)
+    assert len(scene.warnings) == 1 and support.kind_of(scene.warnings[0]).key == "mtlx-two-textures"
+    assert "/Look (/Look/Product)" in scene.warnings[0]
+    mat = _mat(scene, "/Look")
+    tex = scene.textures[mat.diffuse_texture]
+    assert tex.name.endswith("a.png")
+    np.testing.assert_allclose(tex.scale[:3], [0.5] * 3)
+
+
 def test_an_unsupported_node_kind_is_one_warning_naming_material_and_node():
     """Two materials feed base_color from a noise node: one warning line (one kind), naming the first material and
     its node; the input takes its node-definition default (0.8 grey)."""

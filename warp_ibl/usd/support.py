@@ -202,10 +202,13 @@ FEATURES: tuple[Feature, ...] = (
        "`multiply`, `add`, `subtract`, `divide`, `mix`, `invert`, `normalmap`", SUPPORTED,
        "reduced to one texture lookup (with per-channel scale and bias, wrap modes, an affine uv map) or a constant "
        "per input"),
-    _f("mtlx-node", S, "other MaterialX nodes, and networks that do not reduce to one texture lookup (two textures "
-       "multiplied, mixed or combined)", SKIPPED,
-       "the surface input they feed takes its node-definition default",
+    _f("mtlx-node", S, "other MaterialX nodes (noise, procedural patterns, ...) and texture coordinates they make",
+       SKIPPED, "the surface input they feed takes its node-definition default",
        "MaterialX node {node} unsupported (the input's default used)"),
+    _f("mtlx-two-textures", S, "MaterialX networks that combine two textures in one input (`multiply`, `mix`, "
+       "`divide`, `combine` of two images)", APPROXIMATED,
+       "the first texture is looked up, the second is read as its mean value",
+       "two MaterialX textures combined by {op}: the second read as its mean"),
     _f("mtlx-input-ignored", S, "MaterialX surface inputs the BSDF does not model (sheen, subsurface, thin film, "
        "anisotropy, transmission colour and depth, coat IOR and normal, diffuse roughness, ...)", APPROXIMATED,
        "reported when connected or authored away from their defaults, and ignored",

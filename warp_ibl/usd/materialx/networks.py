@@ -130,6 +130,24 @@ class _Context:
     memo: dict = field(default_factory=dict)
     reads_primvars: bool = False
 
+    def warn(self, text: str, node: str) -> None:
+        """One warning (a ``support.warning`` text) naming the material and the node."""
+        self.reader.warn(text, f"{self.material} ({node})")
+
+    def texture(self, v: _Val, feeding: str) -> int:
+        """The scene texture of a textured value (-1: none, or its file cannot be read)."""
+        return -1 if v.image is None else _textures(self.reader).index(self.warn, v, feeding)
+
+    def mean(self, v: _Val, feeding: str) -> tuple:
+        """A textured value's mean over its image (what a surface without uvs shows; its fallback when the file
+        cannot be read); a constant as it is."""
+        index = self.texture(v, feeding)
+        if index < 0:
+            return v.value
+        tex = self.reader.scene.textures[index]
+        means = _textures(self.reader).means(index)
+        return tuple(float(tex.scale[c] * means[c] + tex.bias[c]) for c in v.channels)
+
 
 def surface_shader(material: UsdShade.Material) -> UsdShade.Shader | None:
     """The material's MaterialX surface (``outputs:mtlx:surface``, else a universal output) when it is one of
@@ -168,16 +186,18 @@ def _tinted_base(s: _Surface, weight: str, color: str, coat: str, coat_color: st
 def _standard_surface(s: _Surface) -> dict:
     """Autodesk Standard Surface 1.0 (its MaterialX node definition) -> the UsdPreviewSurface-like Material."""
     out = {}
-    s.color_field(out, "diffuse_color", _tinted_base(s, "base", "base_color", "coat", "coat_color"), "diffuse_texture")
-    s.scalar_field(out, "metallic", s.scalar("metalness"), "metallic_texture", "metallic_channel")
-    s.scalar_field(out, "roughness", s.scalar("specular_roughness"), "roughness_texture", "roughness_channel")
+    base = _tinted_base(s, "base", "base_color", "coat", "coat_color")
+    s.color_field(out, "diffuse_color", base, "diffuse_texture", "base_color")
+    s.scalar_field(out, "metallic", s.scalar("metalness"), "metallic_texture", "metallic_channel", "metalness")
+    roughness = s.scalar("specular_roughness")
+    s.scalar_field(out, "roughness", roughness, "roughness_texture", "roughness_channel", "specular_roughness")
     out["ior"] = s.number("specular_IOR")
     _specular_tint(s, out, s.number("specular"), s.constant_color("specular_color"), out["ior"], "metalness")
     out["transmission"] = s.number("transmission")
     _coat(out, s.number("coat"), s, "coat_roughness")
     emission = s.mul(s.scalar("emission"), s.color("emission_color"))
-    s.color_field(out, "emissive_color", emission, "emissive_texture")
-    s.scalar_field(out, "opacity", s.luminance(s.color("opacity")), "opacity_texture", "opacity_channel")
+    s.color_field(out, "emissive_color", emission, "emissive_texture", "emission_color")
+    s.scalar_field(out, "opacity", s.luminance(s.color("opacity")), "opacity_texture", "opacity_channel", "opacity")
     out["thin_walled"] = bool(s.number("thin_walled"))
     s.normal_field(out, "normal")
     s.ignored(
@@ -193,17 +213,20 @@ def _open_pbr(s: _Surface) -> dict:
     """OpenPBR Surface 1.1 (its MaterialX node definition) -> the UsdPreviewSurface-like Material."""
     out = {}
     base = _tinted_base(s, "base_weight", "base_color", "coat_weight", "coat_color")
-    s.color_field(out, "diffuse_color", base, "diffuse_texture")
-    s.scalar_field(out, "metallic", s.scalar("base_metalness"), "metallic_texture", "metallic_channel")
-    s.scalar_field(out, "roughness", s.scalar("specular_roughness"), "roughness_texture", "roughness_channel")
+    s.color_field(out, "diffuse_color", base, "diffuse_texture", "base_color")
+    metal = s.scalar("base_metalness")
+    s.scalar_field(out, "metallic", metal, "metallic_texture", "metallic_channel", "base_metalness")
+    roughness = s.scalar("specular_roughness")
+    s.scalar_field(out, "roughness", roughness, "roughness_texture", "roughness_channel", "specular_roughness")
     out["ior"] = s.number("specular_ior")
     _specular_tint(s, out, s.number("specular_weight"), s.constant_color("specular_color"), out["ior"],
                    "base_metalness")  # fmt: skip
     out["transmission"] = s.number("transmission_weight")
     _coat(out, s.number("coat_weight"), s, "coat_roughness")
     emission = s.mul(s.scalar("emission_luminance"), s.color("emission_color"))
-    s.color_field(out, "emissive_color", emission, "emissive_texture")
-    s.scalar_field(out, "opacity", s.scalar("geometry_opacity"), "opacity_texture", "opacity_channel")
+    s.color_field(out, "emissive_color", emission, "emissive_texture", "emission_color")
+    opacity = s.scalar("geometry_opacity")
+    s.scalar_field(out, "opacity", opacity, "opacity_texture", "opacity_channel", "geometry_opacity")
     out["thin_walled"] = bool(s.number("geometry_thin_walled"))
     s.normal_field(out, "geometry_normal")
     s.ignored(
@@ -218,15 +241,15 @@ def _open_pbr(s: _Surface) -> dict:
 def _preview(s: _Surface) -> dict:
     """MaterialX's UsdPreviewSurface node: the UsdPreviewSurface inputs, one to one."""
     out = {}
-    s.color_field(out, "diffuse_color", s.color("diffuseColor"), "diffuse_texture")
-    s.scalar_field(out, "metallic", s.scalar("metallic"), "metallic_texture", "metallic_channel")
-    s.scalar_field(out, "roughness", s.scalar("roughness"), "roughness_texture", "roughness_channel")
+    s.color_field(out, "diffuse_color", s.color("diffuseColor"), "diffuse_texture", "diffuseColor")
+    s.scalar_field(out, "metallic", s.scalar("metallic"), "metallic_texture", "metallic_channel", "metallic")
+    s.scalar_field(out, "roughness", s.scalar("roughness"), "roughness_texture", "roughness_channel", "roughness")
     out["use_specular_workflow"] = bool(round(s.number("useSpecularWorkflow")))
     out["specular_color"] = s.constant_color("specularColor")
     out["ior"] = s.number("ior")
-    s.scalar_field(out, "opacity", s.scalar("opacity"), "opacity_texture", "opacity_channel")
+    s.scalar_field(out, "opacity", s.scalar("opacity"), "opacity_texture", "opacity_channel", "opacity")
     out["opacity_threshold"] = s.number("opacityThreshold")
-    s.color_field(out, "emissive_color", s.color("emissiveColor"), "emissive_texture")
+    s.color_field(out, "emissive_color", s.color("emissiveColor"), "emissive_texture", "emissiveColor")
     _coat(out, s.number("clearcoat"), s, "clearcoatRoughness")
     s.normal_field(out, "normal")
     s.ignored(("displacement",))
@@ -305,37 +328,39 @@ class _Surface:
         if v.image is None:
             return v.value
         self.warn(warning("mtlx-texture-mean", input=name), str(self.shader.GetPath()))
-        return self._mean(v, self._texture(v, name))
+        return self._mean(v, name)
 
     # arithmetic on reduced values
     def mul(self, a: _Val, b: _Val) -> _Val:
-        return _Network(self.ctx).combine("multiply", a, b, self.ctx.material)
+        return _Network(self.ctx).combine("multiply", a, b, str(self.shader.GetPath()))
 
     def mix(self, fg: _Val, bg: _Val, m: _Val) -> _Val:
-        return _Network(self.ctx).mix(fg, bg, m, self.ctx.material)
+        return _Network(self.ctx).mix(fg, bg, m, str(self.shader.GetPath()))
 
     # Material fields
-    def color_field(self, out: dict, name: str, v: _Val, texture_field: str) -> None:
+    def color_field(self, out: dict, name: str, v: _Val, texture_field: str, source: str) -> None:
+        """Material field ``name`` (and ``texture_field``) from a colour value read from input ``source``."""
         v = _resize(v, 3)
         if v.image is not None and v.channels != (0, 1, 2):
             if len(set(v.channels)) == 1 and v.channels[0] == 0:
                 v = replace(v, channels=(0, 1, 2))  # a grey (1-channel) image reads r = g = b
             else:
-                self.warn(warning("mtlx-channels", input=name), v.image.node)
+                self.warn(warning("mtlx-channels", input=source), v.image.node)
                 v = replace(v, channels=(0, 1, 2))
-        index = self._texture(v, name)
+        index = self._texture(v, source)
         if index >= 0:
             self.textured[texture_field] = index
-            out[name] = self._mean(v, index)
+            out[name] = self._mean(v, source)
         else:
             out[name] = v.value
 
-    def scalar_field(self, out: dict, name: str, v: _Val, texture_field: str, channel_field: str) -> None:
-        index = self._texture(v, name)
+    def scalar_field(self, out: dict, name: str, v: _Val, texture_field: str, channel_field: str, source: str):
+        """Material field ``name`` (and its texture and channel fields) from a scalar read from ``source``."""
+        index = self._texture(v, source)
         if index >= 0:
             self.textured[texture_field] = index
             self.textured[channel_field] = v.channels[0]
-            out[name] = self._mean(v, index)[0]
+            out[name] = self._mean(v, source)[0]
         else:
             out[name] = v.value[0]
 
@@ -372,22 +397,16 @@ class _Surface:
         self.warn(warning("mtlx-input-ignored", input=name), str(self.shader.GetPath()))
 
     def warn(self, text: str, node: str) -> None:
-        """One warning (a ``support.warning`` text) naming the material and the node."""
-        self.ctx.reader.warn(text, f"{self.ctx.material} ({node})")
+        self.ctx.warn(text, node)
 
-    # textures
+    def _feeding(self, name: str) -> str:
+        return f"{self.shader.GetPath()}.inputs:{name}"
+
     def _texture(self, v: _Val, name: str) -> int:
-        if v.image is None:
-            return -1
-        return _textures(self.ctx.reader).index(self, v, f"{self.shader.GetPath()}.inputs:{name}")
+        return self.ctx.texture(v, self._feeding(name))
 
-    def _mean(self, v: _Val, index: int) -> tuple:
-        """The mean of a textured value over its image (what a surface without uvs shows), else its fallback."""
-        if index < 0:
-            return v.value
-        tex = self.ctx.reader.scene.textures[index]
-        means = _textures(self.ctx.reader).means(index)
-        return tuple(float(tex.scale[c] * means[c] + tex.bias[c]) for c in v.channels)
+    def _mean(self, v: _Val, name: str) -> tuple:
+        return self.ctx.mean(v, self._feeding(name))
 
 
 def _same(value, default: tuple) -> bool:
@@ -420,7 +439,7 @@ class _TextureTable:
         self.keys: dict[tuple, int] = {}
         self._means: dict[int, np.ndarray] = {}
 
-    def index(self, surface: _Surface, v: _Val, feeding: str) -> int:
+    def index(self, warn, v: _Val, feeding: str) -> int:
         """The scene texture for a textured value (-1 when its file cannot be read: the fallback is used)."""
         from ..materials import asset_file
 
@@ -431,15 +450,13 @@ class _TextureTable:
             return -1
         resolved, authored = asset_file(attr, asset, self.reader.time)
         if not resolved:
-            surface.warn(
-                warning("texture-missing", problem="not found"), f"{img.node} feeding {feeding}; file {authored}"
-            )
+            warn(warning("texture-missing", problem="not found"), f"{img.node} feeding {feeding}; file {authored}")
             return -1
         try:
             pixels, _space = self.reader._image(resolved, img.color_space)
         except SceneError as exc:  # missing, empty, corrupt or unsupported: the fallback is used
             problem = f"unreadable ({image_problem(exc)})"
-            surface.warn(warning("texture-missing", problem=problem), f"{img.node} feeding {feeding}; file {resolved}")
+            warn(warning("texture-missing", problem=problem), f"{img.node} feeding {feeding}; file {resolved}")
             return -1
         scale, bias = [1.0] * 4, [0.0] * 4
         for c, s, b in zip(v.channels, v.scale, v.bias, strict=True):
@@ -532,7 +549,7 @@ class _Network:
             op, b = "add", _affine(b, (-1.0,) * n, (0.0,) * n)
         if op == "divide":
             if b.image is not None:
-                raise _Unreduced("divide by a texture", where)
+                b = self.fold(b, "divide", where)
             op, b = "multiply", _const(1.0 / x if x != 0.0 else 0.0 for x in b.value)
         if a.image is None and b.image is not None:
             a, b = b, a
@@ -545,7 +562,15 @@ class _Network:
             scale = tuple(x + y for x, y in zip(a.scale, b.scale, strict=True))
             bias = tuple(x + y for x, y in zip(a.bias, b.bias, strict=True))
             return _Val(value, a.image, a.channels, scale, bias)
-        raise _Unreduced(f"{op} of two textures", where)
+        return self.combine(op, a, self.fold(b, op, where), where)
+
+    def fold(self, v: _Val, op: str, where: str) -> _Val:
+        """A second texture in one lookup: read as its mean (one ``mtlx-two-textures`` warning)."""
+        self.warn(warning("mtlx-two-textures", op=op), where)
+        return _Val(self.ctx.mean(v, where))
+
+    def warn(self, text: str, node: str) -> None:
+        self.ctx.warn(text, node)
 
     def mix(self, fg: _Val, bg: _Val, m: _Val, where: str) -> _Val:
         """fg * m + bg * (1 - m)."""
@@ -558,7 +583,7 @@ class _Network:
         if fg.image is None and bg.image is None:
             m = _resize(m, n)
             return _affine(m, tuple(f - b for f, b in zip(fg.value, bg.value, strict=True)), bg.value)
-        raise _Unreduced("mix of textures", where)
+        return self.mix(fg, bg, self.fold(m, "mix", where), where)
 
     def _binary(self, node, op):
         where = str(node.GetPath())
@@ -607,9 +632,10 @@ class _Network:
         images = {p.image for p in parts if p.image is not None}
         if not images:
             return _const(p.value[0] for p in parts)
-        if len(images) > 1:
-            raise _Unreduced("combine of textures", str(node.GetPath()))
-        image = images.pop()
+        if len(images) > 1:  # channels of several images: the first image's, the others as their means
+            first = next(p.image for p in parts if p.image is not None)
+            parts = [p if p.image in (None, first) else self.fold(p, "combine", str(node.GetPath())) for p in parts]
+        image = next(p.image for p in parts if p.image is not None)
         channels, scale, bias = [], [], []
         for p in parts:
             if p.image is None:
