@@ -198,7 +198,7 @@ def test_mix_multiply_normalmap_and_place2d_reduce_to_one_texture_lookup(tmp_pat
 
 def test_tiledimage_and_address_modes(tmp_path):
     """tiledimage uvtiling (3, 2) and uvoffset (0.5, 0): uv' = uv * tiling - offset; clamp / mirror address modes
-    and a float image read on roughness (channel 0) with an sRGB-tagged colour image beside it."""
+    and a float image read on roughness (channel 0) with an sRGB-tagged colour image beside it (decoded)."""
     png = tmp_path / "t.png"
     _write_png(png, np.full((2, 2, 3), 255, np.uint8))
     stage = Usd.Stage.CreateInMemory()
@@ -207,7 +207,9 @@ def test_tiledimage_and_address_modes(tmp_path):
     tiled.CreateInput("uvtiling", F2).Set((3.0, 2.0))
     tiled.CreateInput("uvoffset", F2).Set((0.5, 0.0))
     surface.CreateInput("specular_roughness", F).ConnectToSource(tiled.CreateOutput("out", F))
-    color = _image_node(stage, "/Look/Color", png)
+    grey = tmp_path / "grey.png"
+    _write_png(grey, np.full((2, 2, 3), 128, np.uint8))
+    color = _image_node(stage, "/Look/Color", grey)
     color.GetInput("file").GetAttr().SetColorSpace("srgb_texture")
     color.CreateInput("uaddressmode", Sdf.ValueTypeNames.String).Set("clamp")
     color.CreateInput("vaddressmode", Sdf.ValueTypeNames.String).Set("mirror")
@@ -221,7 +223,8 @@ def test_tiledimage_and_address_modes(tmp_path):
     np.testing.assert_allclose(rough.uv_transform, (3, 0, -0.5, 0, 2, 0))
     base = scene.textures[mat.diffuse_texture]
     assert (base.wrap_s, base.wrap_t) == ("clamp", "mirror")
-    np.testing.assert_allclose(mat.diffuse_color, [1.0] * 3, rtol=1e-4)  # white in sRGB is 1 in linear
+    srgb = ((128 / 255 + 0.055) / 1.055) ** 2.4  # IEC 61966-2-1 decoding of the tagged srgb_texture
+    np.testing.assert_allclose(mat.diffuse_color, [srgb] * 3, rtol=1e-3)  # base 1 (the default) x the texel
 
 
 def test_two_textures_in_one_input_read_the_second_as_its_mean(tmp_path):
