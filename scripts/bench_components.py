@@ -7,7 +7,10 @@ is reported, with a random-direction baseline for reference. It answers "what li
 numbers add up to the cost of a bounce (intersect + NEE + BSDF sampling). Light samples: each UsdLux kind's
 own sample from a point on the race floor, and a light set's queries with 1 or 100 sphere lights beside
 the environment (its light pool filled, as in a render): the NEE sample (alias pick, the kind's sample, the
-pmf), and the area-light hit and occlusion tests of rays leaving the floor upwards.
+pmf), and the area-light hit and occlusion tests of rays leaving the floor upwards. Materials (issue 12): a
+bilinear texture lookup (plain, and with a uv transform, mirror wrap, scale and bias), the alpha test of one hit
+(a cut-out's opacity lookup and threshold, or a stochastic draw), a normal map (lookup, tangent frame, side test),
+and the alpha-tested nearest hit against the plain one on a scene of cut-out cards.
 """
 
 import argparse
@@ -20,7 +23,8 @@ import warp as wp
 
 ROOT = Path(__file__).resolve().parents[1]
 
-from warp_ibl.geometry.hit import T_MISS  # noqa: E402
+from warp_ibl.geometry.hit import T_MISS, Hit  # noqa: E402
+from warp_ibl.geometry.scene_geometry import GeometryData, make_scene_queries, upload_geometry  # noqa: E402
 from warp_ibl.geometry.shapes import AXIS_RECT, ROUND_SPHERE, ShapesData, make_shape_funcs, shape_kinds, upload_shapes  # noqa: E402
 from warp_ibl.lights.default_env import load_environment, make_default_environment  # noqa: E402
 from warp_ibl.lights.environment import EnvironmentOptions  # noqa: E402
@@ -34,9 +38,12 @@ from warp_ibl.lights.envmap import (  # noqa: E402
 )
 from warp_ibl.lights.light_set import LightsData, light_set_funcs, upload_lights  # noqa: E402
 from warp_ibl.lights.records import LightRecord, pack_light  # noqa: E402
+from warp_ibl.materials.alpha import make_alpha_queries, surface_present  # noqa: E402
 from warp_ibl.materials.bsdf import SurfaceParams, bsdf_eval_pdf, bsdf_sample, make_surface_params  # noqa: E402
-from warp_ibl.materials.textures import TextureData, upload_textures  # noqa: E402
-from warp_ibl.scene.description import Light, Scene  # noqa: E402
+from warp_ibl.materials.normal_map import mapped_normal  # noqa: E402
+from warp_ibl.materials.preview_surface import MaterialRecord, build_material_array  # noqa: E402
+from warp_ibl.materials.textures import TextureData, texture_sample, upload_textures  # noqa: E402
+from warp_ibl.scene.description import Light, Material, MeshInstance, Scene, Texture, TriangleMesh  # noqa: E402
 from warp_ibl.testing.envmap_batch import light_pool  # noqa: E402
 from warp_ibl.testing.light_batch import record_sample  # noqa: E402
 from warp_ibl.usd.loader import load_scene  # noqa: E402
@@ -237,6 +244,155 @@ def light_rows(env_desc, pool, bounds) -> list[tuple[str, float]]:
     return rows
 
 
+TEXTURE_SIZE = 1024  # texels per side of the benchmark textures (RGBA float: 16 MiB, past the caches)
+CARDS = 64  # cut-out cards in the alpha-tested query's scene
+
+
+@wp.struct
+class MaterialInputs:
+    materials: wp.array(dtype=MaterialRecord)
+    tex: TextureData
+
+
+@wp.func
+def lookup_plain_body(data: MaterialInputs, u: wp.vec3) -> wp.vec3:
+    c = texture_sample(data.tex, 0, wp.vec2(u[0], u[1]))
+    return wp.vec3(c[0], c[1], c[3])
+
+
+@wp.func
+def lookup_transformed_body(data: MaterialInputs, u: wp.vec3) -> wp.vec3:
+    c = texture_sample(data.tex, 1, wp.vec2(u[0], u[1]))
+    return wp.vec3(c[0], c[1], c[3])
+
+
+@wp.func
+def material_hit(material: int, u: wp.vec3) -> Hit:
+    h = Hit()
+    h.t = 1.0
+    h.normal = wp.vec3(0.0, 1.0, 0.0)
+    h.geo_normal = wp.vec3(0.0, 1.0, 0.0)
+    h.uv = wp.vec2(u[0], u[1])
+    h.material = material
+    h.tangent = wp.vec4(1.0, 0.0, 0.0, 1.0)
+    return h
+
+
+@wp.func
+def alpha_cutout_body(data: MaterialInputs, u: wp.vec3) -> wp.vec3:
+    if surface_present(data.materials, data.tex, material_hit(0, u), int(u[2] * 1.0e6), 0):
+        return wp.vec3(1.0)
+    return wp.vec3(0.0)
+
+
+@wp.func
+def alpha_stochastic_body(data: MaterialInputs, u: wp.vec3) -> wp.vec3:
+    if surface_present(data.materials, data.tex, material_hit(1, u), int(u[2] * 1.0e6), 0):
+        return wp.vec3(1.0)
+    return wp.vec3(0.0)
+
+
+@wp.func
+def normal_map_body(data: MaterialInputs, u: wp.vec3) -> wp.vec3:
+    return mapped_normal(data.materials, data.tex, material_hit(2, u), wp.normalize(wp.vec3(0.3, 0.9, 0.1)))
+
+
+def material_inputs() -> MaterialInputs:
+    """Two RGBA textures (the second transformed, mirrored, scaled and biased) and three materials: a cut-out, a
+    stochastic 50% veil and a normal map, all reading them."""
+    img = np.random.default_rng(2).random((TEXTURE_SIZE, TEXTURE_SIZE, 4)).astype(np.float32)
+    textures = [
+        Texture(img, "plain"),
+        Texture(img, "transformed", scale=(2, 2, 2, 1), bias=(-1, -1, -1, 0), wrap_s="mirror", wrap_t="clamp",
+                uv_transform=(0.8, -0.6, 0.1, 0.6, 0.8, 0.2)),
+    ]  # fmt: skip
+    materials = [
+        Material(opacity_texture=0, opacity_channel=3, opacity_threshold=0.5),
+        Material(opacity=0.5),
+        Material(normal_texture=1),
+    ]
+    data = MaterialInputs()
+    data.materials = build_material_array(materials, "cpu")
+    data.tex = upload_textures(textures, "cpu")
+    return data
+
+
+def cards_scene(cut: bool) -> Scene:
+    """CARDS parallel unit quads stacked along -z in front of the camera ray wedge, cut out in a fine checker."""
+    checker = (np.indices((64, 64)).sum(axis=0) % 2).astype(np.float32)
+    img = np.stack([checker] * 4, axis=-1)
+    pts, tris, uvs = [], [], []
+    for k in range(CARDS):
+        z = -2.0 - 0.1 * k
+        base = len(pts)
+        pts += [(-4.0, -3.0, z), (4.0, -3.0, z), (4.0, 3.0, z), (-4.0, 3.0, z)]
+        tris += [(base, base + 1, base + 2), (base, base + 2, base + 3)]
+        uvs += [(0, 0), (1, 0), (1, 1), (0, 0), (1, 1), (0, 1)]
+    n = np.tile((0.0, 0.0, 1.0), (3 * len(tris), 1)).astype(np.float32)
+    mesh = TriangleMesh("cards", np.array(pts, np.float32), np.array(tris, np.int32), n, np.array(uvs, np.float32))
+    material = Material(opacity_texture=0, opacity_channel=3, opacity_threshold=0.5) if cut else Material()
+    return Scene(materials=[material], textures=[Texture(img, "checker")], meshes=[mesh],
+                 instances=[MeshInstance(0)])  # fmt: skip
+
+
+@wp.struct
+class CardsInputs:
+    geometry: GeometryData
+    materials: wp.array(dtype=MaterialRecord)
+    tex: TextureData
+
+
+def cards_bodies(intersect):
+    """Loop bodies of the plain and the alpha-tested nearest hit over the cards, for a scene's ``intersect``."""
+    alpha_intersect, _ = make_alpha_queries(intersect)
+
+    @wp.func
+    def plain_body(data: CardsInputs, u: wp.vec3) -> wp.vec3:
+        d = wp.normalize(wp.vec3(u[0] - 0.5, u[1] - 0.5, -1.0))
+        return wp.vec3(intersect(data.geometry, wp.vec3(0.0), d, 1.0e30, 0.0).t, 0.0, 0.0)
+
+    @wp.func
+    def alpha_body(data: CardsInputs, u: wp.vec3) -> wp.vec3:
+        d = wp.normalize(wp.vec3(u[0] - 0.5, u[1] - 0.5, -1.0))
+        h = alpha_intersect(data.geometry, data.materials, data.tex, wp.vec3(0.0), d, 1.0e30, 0.0, 7)
+        return wp.vec3(h.t, 0.0, 0.0)
+
+    return plain_body, alpha_body
+
+
+def cards_rows() -> list[tuple[str, float]]:
+    """ns per nearest-hit query on the cards: plain (opaque cards) and alpha-tested (cut-out cards)."""
+    rows = []
+    for cut in (False, True):
+        scene = cards_scene(cut)
+        geometry = upload_geometry(scene, "cpu")
+        plain_body, alpha_body = cards_bodies(make_scene_queries(geometry)[0])
+        data = CardsInputs()
+        data.geometry = geometry.data
+        data.materials = build_material_array(scene.materials, "cpu")
+        data.tex = upload_textures(scene.textures, "cpu")
+        if cut:
+            name = f"alpha-tested nearest hit, {CARDS} checker cut-out cards"
+            rows.append((name, time_kernel(loop_kernel(CardsInputs, alpha_body), [data], threads=2000)))
+        else:
+            name = f"plain nearest hit, {CARDS} opaque cards"
+            rows.append((name, time_kernel(loop_kernel(CardsInputs, plain_body), [data], threads=2000)))
+    return rows
+
+
+def material_rows() -> list[tuple[str, float]]:
+    data = material_inputs()
+    size = f"{TEXTURE_SIZE}^2 RGBA"
+    bodies = [
+        (f"texture lookup ({size}, bilinear, repeat)", lookup_plain_body),
+        (f"texture lookup ({size}, uv transform, mirror/clamp, scale+bias)", lookup_transformed_body),
+        ("alpha test, cut-out (opacity lookup + threshold)", alpha_cutout_body),
+        ("alpha test, stochastic (constant opacity 0.5)", alpha_stochastic_body),
+        ("normal map (lookup + tangent frame)", normal_map_body),
+    ]
+    return [(name, time_kernel(loop_kernel(MaterialInputs, body), [data])) for name, body in bodies]
+
+
 def time_kernel(kernel, inputs, threads=20000, repeats=5) -> float:
     out = wp.zeros(threads, dtype=wp.vec3, device="cpu")
     wp.launch(kernel, dim=16, inputs=[*inputs, out], device="cpu")  # compile and warm up
@@ -278,9 +434,12 @@ def main() -> int:
     rows.append((f"shapes intersect ({race})", time_kernel(loop_kernel(ShapesData, intersect_body), [shapes])))
     rows.append((f"shapes occluded ({race})", time_kernel(loop_kernel(ShapesData, occluded_body), [shapes])))
     rows += light_rows(env_desc, pool, (np.full(3, -5.0), np.full(3, 5.0)))
-    print(f"{'building block':<48} {'ns/call':>8}")
+    rows += material_rows()
+    rows += cards_rows()
+    width = max(48, max(len(name) for name, _ in rows))
+    print(f"{'building block':<{width}} {'ns/call':>8}")
     for name, ns in rows:
-        print(f"{name:<48} {ns:8.1f}")
+        print(f"{name:<{width}} {ns:8.1f}")
     return 0
 
 

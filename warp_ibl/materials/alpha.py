@@ -23,7 +23,7 @@ import warp as wp
 from ..geometry.hit import T_MISS, Hit, miss, spawn_origin
 from ..geometry.scene_geometry import GeometryData
 from .preview_surface import ALPHA_CUTOUT, ALPHA_OPAQUE, MaterialRecord
-from .textures import TextureData, opacity_at
+from .textures import TextureData, record_opacity
 
 # Most surfaces one ray passes through before it is taken as unobstructed (foliage stacks a few dozen cards).
 MAX_LAYERS = 64
@@ -37,7 +37,7 @@ def surface_present(
     m = materials[wp.clamp(hit.material, 0, materials.shape[0] - 1)]
     if m.alpha_mode == ALPHA_OPAQUE:
         return True
-    a = opacity_at(materials, tex, hit.material, hit.uv)
+    a = record_opacity(m, tex, hit.uv)
     if m.alpha_mode == ALPHA_CUTOUT:
         return a >= m.opacity_threshold
     if a >= 1.0:

@@ -257,12 +257,17 @@ def make_surface_at(inputs: tuple[str, ...] | bool):
 
 
 @wp.func
-def opacity_at(materials: wp.array(dtype=MaterialRecord), tex: TextureData, material: int, uv: wp.vec2) -> float:
-    """A material's opacity (coverage) at uv: its texture's channel where it has one, else the constant."""
-    m = materials[wp.clamp(material, 0, materials.shape[0] - 1)]
+def record_opacity(m: MaterialRecord, tex: TextureData, uv: wp.vec2) -> float:
+    """A material row's opacity (coverage) at uv: its texture's channel where it has one, else the constant."""
     if textured(tex, m.opacity_texture, uv):
         return wp.clamp(texture_sample(tex, m.opacity_texture, uv)[m.opacity_channel], 0.0, 1.0)
     return m.opacity
+
+
+@wp.func
+def opacity_at(materials: wp.array(dtype=MaterialRecord), tex: TextureData, material: int, uv: wp.vec2) -> float:
+    """``record_opacity`` of material index ``material`` (clamped into the table)."""
+    return record_opacity(materials[wp.clamp(material, 0, materials.shape[0] - 1)], tex, uv)
 
 
 surface_at = make_surface_at(True)
