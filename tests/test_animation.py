@@ -9,6 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import warp_ibl
+from warp_ibl import cli
 from warp_ibl.renderer.frames import frame_label, frame_path, parse_frames, render_frames
 from warp_ibl.renderer.passes import PreparedScene, RenderSettings, render_prepared
 from warp_ibl.usd.loader import load_scene, open_stage, smooth_vertex_normals
@@ -246,3 +248,47 @@ def test_animated_assets_move_as_the_stage_says(shared_dir, name):
             world.append(ours)
         seen.append(np.concatenate(world))
     assert max(np.abs(seen[i] - seen[0]).max() for i in (1, 2)) > 1e-3, f"{name}: nothing moved"
+
+
+@pytest.mark.parametrize("name", ["AnimatedCube", "RiggedSimple"])
+def test_animated_assets_render_frames_that_differ(shared_dir, tmp_path, name):
+    images = warp_ibl.render(_asset(shared_dir, name), frames="1:9:8", spp=2, width=24, height=24, threads=2)
+    assert len(images) == 2 and all(np.all(np.isfinite(i)) for i in images)
+    assert np.abs(images[0] - images[1]).max() > 0.05
+
+
+# ---- the public ways in: Python and the command line -----------------------------------------------------------
+def test_render_frames_returns_one_image_per_frame_equal_to_its_still(tmp_path):
+    stage = _animated_stage(tmp_path / "anim.usda")
+    kw = dict(spp=2, width=24, height=16, threads=2)
+    images = warp_ibl.render(stage, frames="1:3:2", **kw)
+    assert len(images) == 2
+    assert np.array_equal(images[1], warp_ibl.render(stage, time=3, **kw))
+    results = warp_ibl.render(stage, frames=[2.0], return_result=True, **kw)
+    assert results[0].spp == 2 and np.array_equal(results[0].image, warp_ibl.render(stage, time=2.0, **kw))
+    with pytest.raises(ValueError, match="time or frames"):
+        warp_ibl.render(stage, time=1, frames="1:2", **kw)
+
+
+def test_cli_writes_numbered_frames(tmp_path, capsys):
+    import OpenImageIO as oiio
+
+    from warp_ibl.images import read_exr_layers
+
+    stage = _animated_stage(tmp_path / "anim.usda")
+    base = ["render", str(stage), "--spp", "2", "--width", "24", "--height", "16", "--quiet"]
+    assert cli.main(base + ["--frames", "1:3", "-o", str(tmp_path / "out" / "f.###.exr")]) == 0
+    for t in (1, 2, 3):
+        assert (tmp_path / "out" / f"f.00{t}.exr").is_file() and (tmp_path / "out" / f"f.00{t}.png").is_file()
+    out = capsys.readouterr().out
+    assert "anim.usda frame 0002: 24x16, 2 spp" in out and "f.003.png" in out
+    frame = tmp_path / "out" / "f.002.exr"
+    inp = oiio.ImageInput.open(str(frame))
+    assert float(inp.spec().getattribute("warp_ibl:time_code")) == 2.0
+    inp.close()
+    still = warp_ibl.render(stage, time=2, spp=2, width=24, height=16)
+    np.testing.assert_allclose(read_exr_layers(frame)["beauty"], still, rtol=2e-3, atol=1e-3)  # half floats
+    assert cli.main(base + ["--frame", "2", "-o", str(tmp_path / "one.exr")]) == 0
+    assert (tmp_path / "one.0002.exr").is_file()
+    assert cli.main(base + ["--frames", "3:1"]) == cli.EXIT_INPUT
+    assert "the last frame comes before the first" in capsys.readouterr().err

@@ -25,11 +25,13 @@ def default_scene_path() -> Path:
     return path
 
 
-def load_scene(stage_or_path, *, time=None, camera: str | None = None) -> Scene:
+def load_scene(
+    stage_or_path, *, time=None, camera: str | None = None, variants=(), render_settings: str | None = None
+) -> Scene:
     """Read a USD stage (a path or a ``Usd.Stage``) into a plain ``Scene``; see ``warp_ibl.usd.loader``."""
     from .usd import load_scene as _load
 
-    return _load(stage_or_path, time=time, camera=camera)
+    return _load(stage_or_path, time=time, camera=camera, variants=variants, render_settings=render_settings)
 
 
 def as_scene(stage_or_path) -> Scene:
@@ -65,6 +67,11 @@ def render(
     keywords are those of ``warp_ibl.renderer.render_scene``: ``spp=64, time_limit=None, width=512,
     height=512, max_depth=8, seed=0, device="cpu", threads=None, progress=False, strategy="mis",
     env_sampling="importance", sampler="independent"``.
+    A USD stage's shot (docs/animation.md): ``time`` (a time code; default the stage's start), or ``frames`` (a
+    ``"START:END[:STEP]"`` string or time codes: a list of images, or of results, one per frame, the scene
+    updated between frames rather than prepared again), ``camera`` (a prim path), ``variants`` (``set=selection``
+    strings), ``render_settings`` (a ``UsdRender.Settings`` prim path; the stage's own is used by default, and
+    its resolution unless ``width`` / ``height`` are given).
     """
     from .renderer.passes import render_scene
 
@@ -79,15 +86,54 @@ def render(
             aovs += tuple(name for name in AUX_AOVS if name not in aovs)
     if aovs:
         settings["aovs"] = aovs
-    scene = with_environment(as_scene(stage_or_path), environment)
-    result = render_scene(scene, **settings)
+    shot_keys = {k: settings.pop(k) for k in SHOT_KEYWORDS if settings.get(k) not in (None, ())}
+    if isinstance(stage_or_path, Scene):
+        if shot_keys:
+            raise ValueError(f"{', '.join(shot_keys)}: only for a USD stage, not a Scene")
+        results = [render_scene(with_environment(stage_or_path, environment), **settings)]
+    else:
+        results = _render_shot(stage_or_path, environment, shot_keys, settings)
     if denoise:
         from .denoise import denoise_render
 
-        result.denoised = denoise_render(result)[0]
-    if return_result:
-        return result
-    return (result.image, result.denoised) if denoise else result.image
+        for result in results:
+            result.denoised = denoise_render(result)[0]
+    out = [r if return_result else (r.image, r.denoised) if denoise else r.image for r in results]
+    return out if "frames" in shot_keys else out[0]
+
+
+# render()'s keywords that choose the shot of a USD stage (see _render_shot).
+SHOT_KEYWORDS = ("time", "frames", "camera", "variants", "render_settings")
+
+
+def _render_shot(stage_or_path, environment, shot: dict, settings: dict) -> list:
+    """The RenderResults of a stage at ``time`` (one) or at each of ``frames`` (a ``START:END[:STEP]`` string or
+    time codes), through ``camera`` or the render settings' (``variants`` selected first); the stage's
+    ``UsdRender.Settings`` resolution applies unless ``width`` / ``height`` are given."""
+    from .renderer.frames import parse_frames, render_frames
+    from .renderer.passes import RenderSettings
+    from .usd.render_settings import StageShot
+
+    if "time" in shot and "frames" in shot:
+        raise ValueError("give time or frames, not both")
+    source = default_scene_path() if stage_or_path is None else stage_or_path
+    variants = tuple(shot.get("variants", ()))
+    stage = StageShot(source, camera=shot.get("camera"), variants=variants, render_settings=shot.get("render_settings"))
+    width, height = stage.resolution(settings.get("width"), settings.get("height"), (512, 512))
+    settings.update(width=width, height=height)
+    env = with_environment(Scene(), environment).environment  # read once for every frame
+    device = settings.pop("device", "cpu")
+    frames = shot.get("frames")
+    times = parse_frames(frames) if isinstance(frames, str) else None if frames is None else [float(t) for t in frames]
+    render_settings = RenderSettings(**settings)
+    render_settings.validate()
+
+    def scene_at(t):
+        scene = stage.scene(t, width, height)
+        return scene if env is None else replace(scene, environment=env)
+
+    frames_out = render_frames(scene_at, times or [shot.get("time")], render_settings, device=device)
+    return [result for _, result, _ in frames_out]
 
 
 def preview(stage_or_path, **kwargs):

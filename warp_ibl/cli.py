@@ -125,6 +125,38 @@ def add_render_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--denoise", action="store_true",
                    help="also write X.denoised.exr and X.denoised.png, denoised by Open Image Denoise "
                    "(pip install pyoidn) with the albedo and normal AOVs, which it turns on")  # fmt: skip
+    add_shot_arguments(p)
+
+
+def add_shot_arguments(p: argparse.ArgumentParser) -> None:
+    """Which frames, camera, variants and render settings (docs/animation.md)."""
+    frames = p.add_mutually_exclusive_group()
+    frames.add_argument("--frames", type=frame_range, metavar="START:END[:STEP]",
+                        help="render these USD time codes (END included), writing X.0001.exr, X.0002.exr, ...; "
+                        "a run of '#' in -o sets the digits (-o out.###.exr)")  # fmt: skip
+    frames.add_argument("--frame", type=frame_number, metavar="N",
+                        help="render the stage at time code N, written as a numbered frame")  # fmt: skip
+    p.add_argument("--camera", metavar="PRIM", help="the UsdGeom.Camera to render through (default: the render "
+                   "settings' camera, else the first camera)")  # fmt: skip
+    p.add_argument("--variant", action="append", default=[], metavar="SET=SELECTION",
+                   help="select a variant before reading the stage (on every prim with that variant set, or "
+                   "/Prim{SET=SELECTION} on one prim); repeatable")  # fmt: skip
+    p.add_argument("--render-settings", metavar="PRIM", help="the UsdRender.Settings prim to use (default: the "
+                   "stage's renderSettingsPrimPath, else its only one); options given here override "
+                   "it")  # fmt: skip
+
+
+def frame_range(text: str) -> list[float]:
+    """An argparse type: ``START:END[:STEP]`` as the list of time codes."""
+    from .renderer.frames import parse_frames
+
+    try:
+        return parse_frames(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+frame_number = float_option(math.isfinite, "a finite time code")
 
 
 class InputError(Exception):
@@ -273,7 +305,7 @@ def _outputs(outputs: list[Path], denoised: list[Path], result, metadata: dict, 
 def run_render(args: argparse.Namespace) -> int:
     """Run ``warp-ibl render``: check every input and output, load, render, write; returns the exit status."""
     from .api import default_scene_path
-    from .images import display_path, write_outputs
+    from .images import display_path
     from .renderer.passes import AOV_NAMES, RenderSettings, check_film_memory
 
     scene_path = input_file(args.scene, "scene") if args.scene else default_scene_path()
@@ -286,9 +318,11 @@ def run_render(args: argparse.Namespace) -> int:
             raise InputError(INSTALL_MESSAGE)
         aovs.update(AUX_AOVS)
     progress = not args.quiet and sys.stderr.isatty()
+    shot = _open_shot(args, scene_path)
+    width, height = shot.resolution(args.width, args.height, (DEFAULT_SIZE, DEFAULT_SIZE))
     settings = RenderSettings(
-        width=args.width or DEFAULT_SIZE,
-        height=args.height or DEFAULT_SIZE,
+        width=width,
+        height=height,
         spp=None if args.time else (args.spp or DEFAULT_SPP),
         time_limit=args.time,
         max_depth=args.max_depth,
@@ -305,38 +339,110 @@ def run_render(args: argparse.Namespace) -> int:
         check_film_memory(settings.width, settings.height)
     except (ValueError, MemoryError) as exc:
         raise InputError(str(exc)) from None
-    outputs = output_paths(args.output, scene_path)
+    outputs = output_paths(args.output or shot.shot.product_name, scene_path)
     if args.aovs and not any(p.suffix.lower() == ".exr" for p in outputs):
         raise InputError(f"--aovs: the AOV layers are written in an EXR, and {display_path(outputs[0])} "
                          "has none beside it (use -o X.exr or X.png)")  # fmt: skip
     denoised = denoised_paths(outputs) if args.denoise else []
+    times = args.frames or ([args.frame] if args.frame is not None else None)
+    if times is not None:
+        return _run_frames(args, shot, scene_path, env, settings, outputs + denoised, times)
     with _Signals() as signals:
-        result, warnings_before = _render(args, scene_path, env, settings, signals)
+        result, warnings_before = _render(args, scene_path, env, settings, signals, shot)
         if result.spp == 0:  # stopped before the first pass ended
             raise _Interrupted(signals.signum or signal.SIGINT, "interrupted before rendering: nothing written")
-        denoising = None
-        if args.denoise:  # after an interrupt too: the image of the passes done is denoised
-            from .denoise import denoise_render
-
-            result.denoised, seconds, prefiltered = denoise_render(result)
-            denoising = (seconds, prefiltered)
-        metadata = _metadata(scene_path, env, settings, result)
-        write_outputs(_outputs(outputs, denoised, result, metadata, denoising), exposure=args.exposure)
+        denoising = _write(args, scene_path, env, settings, result, outputs, denoised)
     for w in result.warnings[warnings_before:]:
         print(f"warning: {w}", file=sys.stderr)
-    h, w_ = result.image.shape[:2]
-    where = f"{result.threads} threads" if result.device == "cpu" else result.device
-    note = "" if denoising is None else f", denoised in {denoising[0]:.2f} s"
-    print(f"{display_path(scene_path.name)}: {w_}x{h}, {result.spp} spp, {result.seconds:.2f} s, "
-          f"{result.paths_per_second / 1e6:.2f} M paths/s ({where}){note} -> "
-          f"{', '.join(display_path(p) for p in outputs + denoised)}")  # fmt: skip
+    _summary(scene_path.name, result, outputs + denoised, denoising)
     if signals.signum is not None:
         print(f"warp-ibl: interrupted after {result.spp} spp", file=sys.stderr)
         return 128 + signals.signum
     return 0
 
 
-def _render(args, scene_path: Path, env: Path | None, settings, signals: _Signals):
+def _write(args, scene_path: Path, env, settings, result, outputs, denoised, extra=None):
+    """Denoise (``--denoise``) and write one render's files; returns the denoise (seconds, prefiltered) or None."""
+    from .images import write_outputs
+
+    denoising = None
+    if args.denoise:  # after an interrupt too: the image of the passes done is denoised
+        from .denoise import denoise_render
+
+        result.denoised, seconds, prefiltered = denoise_render(result)
+        denoising = (seconds, prefiltered)
+    metadata = {**_metadata(scene_path, env, settings, result), **(extra or {})}
+    write_outputs(_outputs(outputs, denoised, result, metadata, denoising), exposure=args.exposure)
+    return denoising
+
+
+def _summary(name: str, result, paths, denoising) -> None:
+    """The one-line summary of a render (or of one frame: ``name`` says which)."""
+    from .images import display_path
+
+    h, w_ = result.image.shape[:2]
+    where = f"{result.threads} threads" if result.device == "cpu" else result.device
+    note = "" if denoising is None else f", denoised in {denoising[0]:.2f} s"
+    print(f"{display_path(name)}: {w_}x{h}, {result.spp} spp, {result.seconds:.2f} s, "
+          f"{result.paths_per_second / 1e6:.2f} M paths/s ({where}){note} -> "
+          f"{', '.join(display_path(p) for p in paths)}")  # fmt: skip
+
+
+def _open_shot(args, scene_path: Path):
+    """The stage opened once, its --variant selections made and its render settings read."""
+    from .usd.render_settings import StageShot
+
+    return StageShot(scene_path, camera=args.camera, variants=args.variant, render_settings=args.render_settings)
+
+
+def _run_frames(args, shot, scene_path: Path, env: Path | None, settings, paths: list[Path], times) -> int:
+    """Render ``times`` one after the other (``renderer.frames``), writing each frame's numbered files as it ends."""
+    from .api import with_environment
+    from .images import check_output_path
+    from .renderer.frames import frame_label, frame_path, render_frames
+    from .runtime import init_warp
+
+    frame_paths = [[frame_path(p, t) for p in paths] for t in times]
+    for path in (p for group in frame_paths for p in group):
+        check_output_path(path)
+    init_warp(args.device)
+    printed: set[str] = set()
+
+    def scene_at(t: float):
+        return with_environment(shot.scene(t, settings.width, settings.height), env)
+
+    def prepared(prep) -> None:
+        for w in prep.warnings:
+            if w not in printed:
+                print(f"warning: {w}", file=sys.stderr)
+                printed.add(w)
+        prep.compile(settings)  # the first frame's compile: a signal here ends the run at once
+        signals.defer()
+        _say_started(args, settings)
+
+    n_out = len(paths) // 2 if args.denoise else len(paths)
+    with _Signals() as signals:
+        frames = render_frames(scene_at, times, settings, device=args.device, stop=signals.stop, on_prepared=prepared)
+        for (t, result, _update), group in zip(frames, frame_paths, strict=False):
+            if result.spp == 0:
+                raise _Interrupted(signals.signum or signal.SIGINT, "interrupted before the frame ended: not written")
+            extra = {"warp_ibl:time_code": t}
+            denoising = _write(args, scene_path, env, settings, result, group[:n_out], group[n_out:], extra)
+            _summary(f"{scene_path.name} frame {frame_label(t)}", result, group, denoising)
+    if signals.signum is not None:
+        print(f"warp-ibl: interrupted at frame {frame_label(t)} after {result.spp} spp", file=sys.stderr)
+        return 128 + signals.signum
+    return 0
+
+
+def _say_started(args, settings) -> None:
+    if not args.quiet and not settings.progress:  # no progress bar (stderr is not a terminal): say it started
+        budget = f"{settings.time_limit:g} s" if settings.time_limit else f"{settings.spp} spp"
+        note = "SIGINT/SIGTERM: stop and write the image so far"
+        print(f"rendering {settings.width}x{settings.height}, {budget} ({note})", file=sys.stderr, flush=True)
+
+
+def _render(args, scene_path: Path, env: Path | None, settings, signals: _Signals, shot=None):
     """Load, compile and render under ``signals``; returns the RenderResult and how many warnings were printed."""
     import warp as wp
 
@@ -350,16 +456,13 @@ def _render(args, scene_path: Path, env: Path | None, settings, signals: _Signal
             wp.get_device(args.device)
         except Exception as exc:
             raise InputError(f"device {args.device!r} is not available: {exc}") from None
-    scene = with_environment(as_scene(scene_path), env)
+    scene = with_environment(shot.scene(None, settings.width, settings.height) if shot else as_scene(scene_path), env)
     prepared = PreparedScene(scene, args.device)
     for w in prepared.warnings:
         print(f"warning: {w}", file=sys.stderr)
     prepared.compile(settings)  # may take minutes the first time: a signal here ends the run at once
     signals.defer()
-    if not args.quiet and not settings.progress:  # no progress bar (stderr is not a terminal): say it started
-        budget = f"{settings.time_limit:g} s" if settings.time_limit else f"{settings.spp} spp"
-        note = "SIGINT/SIGTERM: stop and write the image so far"
-        print(f"rendering {settings.width}x{settings.height}, {budget} ({note})", file=sys.stderr, flush=True)
+    _say_started(args, settings)
     return render_prepared(prepared, settings, stop=signals.stop), len(prepared.warnings)
 
 
