@@ -248,6 +248,29 @@ def test_two_textures_in_one_input_read_the_second_as_its_mean(tmp_path):
     np.testing.assert_allclose(tex.scale[:3], [0.5] * 3)
 
 
+def test_an_image_node_without_a_file_is_its_default():
+    """An image with no file reads its ``default`` (MaterialX): emission = extract(image) x convert(image) of one
+    file-less image is 0 with no warning (the shader ball's neutral material), base_color its default colour."""
+    stage = Usd.Stage.CreateInMemory()
+    material, surface = _material(stage, "/Look", STD)
+    image = _shader(stage, "/Look/Image", "ND_image_vector3", default=(V3, (0.25, 0.5, 0.75)))
+    out = image.CreateOutput("out", V3)
+    pick = _shader(stage, "/Look/Pick", "ND_extract_vector3")
+    pick.CreateInput("in", V3).ConnectToSource(out)
+    colour = _shader(stage, "/Look/Colour", "ND_convert_vector3_color3")
+    colour.CreateInput("in", V3).ConnectToSource(out)
+    surface.CreateInput("emission", F).ConnectToSource(pick.CreateOutput("out", F))
+    surface.CreateInput("emission_color", C3).ConnectToSource(colour.CreateOutput("out", C3))
+    surface.CreateInput("base_color", C3).ConnectToSource(colour.GetOutput("out"))
+    _ball(stage, "/Ball", material)
+    scene = load_scene(stage)
+    assert scene.warnings == []
+    mat = _mat(scene, "/Look")
+    np.testing.assert_allclose(mat.emissive_color, np.array([0.25, 0.5, 0.75]) * 0.25)
+    np.testing.assert_allclose(mat.diffuse_color, (0.25, 0.5, 0.75))
+    assert mat.diffuse_texture == -1 and mat.emissive_texture == -1
+
+
 def test_an_unsupported_node_kind_is_one_warning_naming_material_and_node():
     """Two materials feed base_color from a noise node: one warning line (one kind), naming the first material and
     its node; the input takes its node-definition default (0.8 grey)."""

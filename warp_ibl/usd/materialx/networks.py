@@ -699,12 +699,15 @@ class _Network:
             wrap = tuple(str(self.raw(node, n) or "periodic") for n in ("uaddressmode", "vaddressmode"))
         if fallback is None:
             fallback = _resize(self.arg(node, "default"), 4).value
-        color_space = _color_space(attr, node)
-        image = _Image(str(node.GetPath()), attr, color_space, tuple(_WRAPS.get(w, "repeat") for w in wrap), uv.m,
-                       uv.uv_set, tuple(fallback))  # fmt: skip
         nodedef = node_definition(node.GetShaderId())
         kind = nodedef.getType() if nodedef is not None else "color3"
         n = {"float": 1, "vector2": 2, "color3": 3, "vector3": 3, "color4": 4, "vector4": 4}.get(kind, 3)
+        asset = attr.Get(self.time) if attr is not None else None
+        if not isinstance(asset, Sdf.AssetPath) or not asset.path:
+            return _const(tuple(fallback)[:n])  # no file: the node's default, as MaterialX reads an empty filename
+        color_space = _color_space(attr, node)
+        image = _Image(str(node.GetPath()), attr, color_space, tuple(_WRAPS.get(w, "repeat") for w in wrap), uv.m,
+                       uv.uv_set, tuple(fallback))  # fmt: skip
         return _texture_val(image, tuple(range(n)))
 
     # texture coordinates
