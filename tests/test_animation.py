@@ -15,7 +15,7 @@ from warp_ibl.renderer.frames import frame_label, frame_path, parse_frames, rend
 from warp_ibl.renderer.passes import PreparedScene, RenderSettings, render_prepared
 from warp_ibl.usd.loader import load_scene, open_stage, smooth_vertex_normals
 
-from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdSkel, Vt  # isort: skip
+from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdShade, UsdSkel, Vt  # isort: skip
 from skel_scenes import skinned_strip  # isort: skip
 
 ASSETS = ("AnimatedCube", "BoxAnimated", "InterpolationTest", "AnimatedTriangle", "RiggedSimple")
@@ -89,6 +89,39 @@ def _animated_stage(path: Path) -> Path:
         intensity.Set(10.0 * t, t)
     stage.GetRootLayer().Save()
     return path
+
+
+def test_every_kind_of_value_is_read_at_the_frame(tmp_path):
+    """A gprim's radius, an SDF prim's radius, a material input, a light, a dome and a camera, each sampled at
+    t = 0 and 10: read at t = 5 they are USD's linear interpolation (the usdGeom/usdLux/usdShade attributes)."""
+    stage = Usd.Stage.CreateInMemory()
+    ball = UsdGeom.Sphere.Define(stage, "/Ball")
+    sdf = stage.DefinePrim("/Blob", "WarpIblSphere")
+    sdf.CreateAttribute("radius", Sdf.ValueTypeNames.Double)
+    material = UsdShade.Material.Define(stage, "/Look")
+    shader = UsdShade.Shader.Define(stage, "/Look/Surface")
+    shader.CreateIdAttr("UsdPreviewSurface")
+    colour = shader.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f)
+    material.CreateSurfaceOutput().ConnectToSource(shader.ConnectableAPI(), "surface")
+    UsdShade.MaterialBindingAPI.Apply(ball.GetPrim()).Bind(material)
+    lamp = UsdLux.SphereLight.Define(stage, "/Lamp")
+    dome = UsdLux.DomeLight.Define(stage, "/Dome")
+    cam = UsdGeom.Camera.Define(stage, "/Cam")
+    for t, v in ((0.0, 1.0), (10.0, 3.0)):
+        ball.GetRadiusAttr().Set(v, t)
+        sdf.GetAttribute("radius").Set(0.5 * v, t)
+        colour.Set(Gf.Vec3f(0.1 * v, 0.2, 0.3), t)
+        lamp.CreateIntensityAttr().Set(10.0 * v, t)
+        lamp.CreateRadiusAttr().Set(0.1 * v, t)
+        dome.CreateIntensityAttr().Set(v, t)
+        cam.CreateFocalLengthAttr().Set(20.0 * v, t)
+    scene = load_scene(stage, time=5.0)
+    assert scene.shapes[0].radius == pytest.approx(2.0)
+    assert scene.sdf_solids[0].root.params["radius"] == pytest.approx(1.0)
+    assert scene.materials[scene.shapes[0].material].diffuse_color == pytest.approx((0.2, 0.2, 0.3))
+    assert scene.lights[0].radiance[0] == pytest.approx(20.0) and scene.lights[0].radius == pytest.approx(0.2)
+    assert scene.environment.scale[0] == pytest.approx(2.0)
+    assert scene.camera.focal_length == pytest.approx(40.0)
 
 
 class _ModuleLoads:
