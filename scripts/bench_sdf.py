@@ -46,30 +46,29 @@ def build_kernels(geom):
 
     from warp_ibl.geometry.hit import offset_origin
     from warp_ibl.geometry.sdf import SdfData
-    from warp_ibl.geometry.sdf.codegen import field_funcs
-    from warp_ibl.geometry.sdf.params import BLOCK_SIGMA, BLOCK_XFORM, SOLID_BLOCK, affine_point
+    from warp_ibl.geometry.sdf.params import (
+        BLOCK_BASE,
+        BLOCK_CLASS,
+        BLOCK_SIGMA,
+        BLOCK_XFORM,
+        SOLID_BLOCK,
+        affine_point,
+    )
 
     stats = geom.intersect_stats
-    fields, _, _ = field_funcs(geom.structures)
+    field_any = geom.field_any
 
-    # world distance = min over solids of sigma * field(object_from_world p), as evaluate_field does
-    def make_world(prev, field, i):
-        so = SOLID_BLOCK * i
-
-        def f(data: SdfData, p: wp.vec3) -> float:
-            P = data.params
+    @wp.func
+    def world_f(data: SdfData, p: wp.vec3) -> float:
+        # world distance = min over solids of sigma * field(object_from_world p), as evaluate_field does
+        P = data.params
+        d = float(1.0e30)
+        for s in range(data.count):
+            so = SOLID_BLOCK * s
             q = affine_point(P, so + BLOCK_XFORM, p)
-            return wp.min(prev(data, p), P[so + BLOCK_SIGMA] * field(data, q))
-
-        return f
-
-    def none(data: SdfData, p: wp.vec3) -> float:
-        return 1.0e30
-
-    world = wp.func(none, name="bench_world_0", module="unique")
-    for i, f in enumerate(fields):
-        world = wp.func(make_world(world, f, i), name=f"bench_world_{i + 1}", module="unique")
-    world_f = world
+            c = int(P[so + BLOCK_CLASS])
+            d = wp.min(d, P[so + BLOCK_SIGMA] * field_any(data, c, int(P[so + BLOCK_BASE]), q))
+        return d
 
     @wp.kernel(enable_backward=False, module="unique")
     def ours(

@@ -96,8 +96,12 @@ CASES = {
 }
 
 
-def coverage(name: str, size: int, sub: int = SUB) -> dict:
+SUBS = {"union_200": 2}  # samples per pixel side where the default would make the test slow
+
+
+def coverage(name: str, size: int, sub: int | None = None) -> dict:
     """Coverage of the SDF render and of the reference for one case; bias and wrong pixels."""
+    sub = sub or SUBS.get(name, SUB)
     tree, smooth, eye, target, fov = CASES[name]
     cam = camera(eye, target, fov)
     ro, rd = pixel_rays(cam, size, sub)

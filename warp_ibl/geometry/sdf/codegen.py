@@ -1,11 +1,12 @@
 """CSG trees -> generated Warp code: one nested ``@wp.func`` per node, numbers in a params array.
 
 ``plan_solid`` flattens an ``SdfSolid`` into a *structure* (nested tuples: kind, has-transform flag,
-children) plus the float parameters and curve records it reads. ``field_func(structure)`` generates
-the distance function from the structure alone, reading numbers at fixed offsets of
-``SdfData.params``: editing a radius, a transform, a smoothness or a curve's points changes only the
-arrays, while a new topology (or a node gaining/losing its transform) generates new code. Factories
-are cached by structure, so equal topologies share one compiled module.
+children) plus the float parameters and curve records it reads. ``field_dispatch(classes)`` generates
+the distance functions from the distinct structures alone, reading numbers at offsets from a base index
+into ``SdfData.params`` passed at run time: editing a radius, a transform, a smoothness or a curve's
+points changes only the arrays, while a new topology (or a node gaining/losing its transform) generates
+new code. Solids and subtrees of equal structure share one function, and scenes with the same set of
+structures share one compiled module (a grid of 1000 equal CSG pieces compiles one piece).
 
 Transforms: each non-root node with a non-identity ``parent_from_local`` (times the rotation that takes
 a primitive's ``axis`` to +Y) stores ``local_from_parent`` (3x4) and ``sigma``, the matrix's smallest
@@ -72,6 +73,8 @@ class SdfData:
     # Curve records, 4 vec4 per tube span: (A, radius), (B, 0), (C, 0), (bounding centre, bounding radius);
     # 1 vec4 per chain sphere: (centre, radius).
     curves: wp.array(dtype=wp.vec4)
+    count: int  # number of solids
+    bvh: wp.uint64  # wp.Bvh over the solids' world boxes (0 when the geometry was made without)
 
 
 # ------------------------------------------------------------------------------------------ planning
@@ -160,8 +163,24 @@ class _Plan:
         elif kind in OPERATIONS:
             if not node.children:
                 raise ValueError(f"SDF {kind} {node.name!r} has no operands")
-            self.params.append(max(float(node.smoothness), 0.0))
-            kids = tuple(self.node(c, _node_matrix(c)) for c in node.children)
+            k = max(float(node.smoothness), 0.0)
+            self.params.append(k)
+            outer, blocks, kids, spheres = self.params, [], [], []
+            for c in node.children:
+                self.params = []
+                kids.append(self.node(c, _node_matrix(c)))
+                blocks.append(self.params)
+                spheres.append(bound_sphere(c))
+            self.params = outer
+            kids = tuple(kids)
+            if kind == "union" and k == 0.0:  # min is commutative: equal children in space order (tight ranges)
+                order = _space_order(kids, spheres)
+                blocks, spheres = [blocks[i] for i in order], [spheres[i] for i in order]
+            for block in blocks:
+                self.params.extend(block)
+            if kind in SKIPPING:
+                for lo, hi in [(i, i + 1) for i in range(len(kids))] + fold_ranges(kids):
+                    self.params.extend(_sphere_record(merge_spheres(spheres[lo:hi])))
             return (kind, has_xf, kids)
         else:
             raise ValueError(f"unknown SDF node kind {kind!r} ({node.name})")
@@ -258,7 +277,145 @@ def node_size(structure: tuple) -> int:
     n += {"curve": 2, "chain": 3}.get(kind, 0)
     if kind in OPERATIONS:
         n += 1 + sum(node_size(k) for k in kids)
+        if kind in SKIPPING:
+            n += RECORD * (len(kids) + len(fold_ranges(kids)))
     return n
+
+
+# ------------------------------------------------------------------------------ bounds per subtree
+#
+# A fold may skip an operand whose field cannot change the result: for a union, smin(acc, f, k) = acc when
+# f >= acc + k (min(acc, f) = acc when k = 0); for a subtraction, max(acc, -f) smoothed is acc when
+# f >= k - acc. Each operand (and each range of operands) carries a bounding sphere record (centre, R, lam)
+# with f(p) >= lam |p - centre| - R everywhere (exact primitives give lam = 1; see bound_sphere), so the test
+# ``lam |p - c| - R >= threshold`` skips exactly the evaluations that would not change the field.
+
+#: Operations whose operands carry bound records (an intersection can only skip with an upper bound).
+SKIPPING = ("union", "subtraction")
+RECORD = 5  # floats per bound record: centre (3), R, lam
+#: Consecutive children of equal structure folded in a loop (not unrolled) from this many on, in chunks.
+RUN_LOOP = 4
+CHUNK = 8
+
+
+def fold_steps(kids: tuple) -> list[tuple[int, int, bool]]:
+    """The fold's steps after the first operand: (first, end, is_loop) child ranges. Runs of RUN_LOOP or more
+    equal children are loops over chunks of at most CHUNK children; other children are one step each."""
+    steps, i, n = [], 1, len(kids)
+    while i < n:
+        j = i
+        while j < n and kids[j] == kids[i]:
+            j += 1
+        if j - i >= RUN_LOOP:
+            steps.extend((a, min(a + CHUNK, j), True) for a in range(i, j, CHUNK))
+        else:
+            steps.extend((a, a + 1, False) for a in range(i, j))
+        i = j
+    return steps
+
+
+def fold_ranges(kids: tuple) -> list[tuple[int, int]]:
+    """Child ranges that get a bound record besides the children's own, in the generator's order: the apply
+    tree's nodes in pre-order (a loop step is a leaf with a record; a single child uses its own)."""
+    steps = fold_steps(kids)
+    out: list[tuple[int, int]] = []
+
+    def visit(lo: int, hi: int) -> None:
+        if hi - lo == 1:
+            if steps[lo][2]:
+                out.append(steps[lo][:2])
+            return
+        out.append((steps[lo][0], steps[hi - 1][1]))
+        mid = (lo + hi) // 2
+        visit(lo, mid)
+        visit(mid, hi)
+
+    if steps:
+        visit(0, len(steps))
+    return out
+
+
+def merge_spheres(spheres: list) -> tuple[np.ndarray, float, float]:
+    """One (centre, R, lam) whose bound holds wherever each of ``spheres``' does (the min of their bounds)."""
+    if len(spheres) == 1:
+        return spheres[0]
+    cs = np.array([s[0] for s in spheres])
+    lam = min(s[2] for s in spheres)
+    c = 0.5 * (cs.min(axis=0) + cs.max(axis=0))
+    # lam_i |p - c_i| - R_i >= lam |p - c| - lam |c - c_i| - R_i
+    r = max(s[1] + lam * float(np.linalg.norm(c - s[0])) for s in spheres)
+    return c, r, lam
+
+
+def bound_sphere(node: SdfNode) -> tuple[np.ndarray, float, float]:
+    """(centre, R, lam) in the node's parent frame with field(p) >= lam |p - centre| - R for every p.
+
+    Exact primitives: any sphere holding the solid (lam = 1; inside, the depth is at most R - |p - c|).
+    A transform with singular values s_min <= s_max: lam *= s_min / s_max, R *= s_min. Unions: the merged
+    sphere, R raised by k/4 per smooth blend; subtraction: its first operand's; intersection: the smallest
+    operand's (the max is above each). Planes: R = inf (never skipped)."""
+    kind, p = node.kind, node.params
+    c, lam = np.zeros(3), 1.0
+    if kind == "sphere":
+        r = float(p["radius"])
+    elif kind == "box":
+        r = float(np.linalg.norm(np.asarray(p["size"], dtype=np.float64) * 0.5))
+    elif kind == "torus":
+        r = float(p["major_radius"] + p["minor_radius"])
+    elif kind == "cone":
+        r = float(np.hypot(0.5 * p["height"], max(p["bottom_radius"], p["top_radius"])))
+    elif kind == "capsule":
+        r = float(0.5 * p["height"] + p["radius"])
+    elif kind == "cylinder":
+        r = float(np.hypot(0.5 * p["height"], p["radius"]))
+    elif kind == "curve":
+        lo, hi = node_box(node, 0.0, np.eye(4))
+        c = 0.5 * (lo + hi) if np.all(lo <= hi) else np.zeros(3)
+        r = float(np.linalg.norm(hi - lo) * 0.5) if np.all(lo <= hi) else 0.0
+    elif kind in OPERATIONS:
+        kids = [bound_sphere(ch) for ch in node.children]
+        if kind == "union":
+            c, r, lam = merge_spheres(kids)
+            r += 0.25 * max(float(node.smoothness), 0.0) * (len(kids) - 1)
+        elif kind == "subtraction":
+            c, r, lam = kids[0]
+        else:
+            c, r, lam = min(kids, key=lambda s: s[1])
+    else:  # plane
+        r = math.inf
+    m = _node_matrix(node)
+    sv = np.linalg.svd(m[:3, :3], compute_uv=False)
+    return m[:3, :3] @ c + m[:3, 3], r * float(sv.min()), lam * float(sv.min() / sv.max())
+
+
+def _sphere_record(sphere) -> list[float]:
+    c, r, lam = sphere
+    return [*np.asarray(c, dtype=np.float64).tolist(), min(float(r), 1.0e30), float(lam)]
+
+
+def _space_order(kids: tuple, spheres: list) -> list[int]:
+    """Children reordered along a Morton curve of their sphere centres, within each run of equal structure."""
+    order = list(range(len(kids)))
+    i = 1
+    while i < len(kids):
+        j = i
+        while j < len(kids) and kids[j] == kids[i]:
+            j += 1
+        if j - i >= RUN_LOOP:
+            cs = np.array([spheres[a][0] for a in range(i, j)])
+            lo, hi = cs.min(axis=0), cs.max(axis=0)
+            q = np.clip(((cs - lo) / np.maximum(hi - lo, 1e-30) * 1023).astype(np.int64), 0, 1023)
+            codes = [_morton(*v) for v in q]
+            order[i:j] = [i + a for a in np.argsort(codes, kind="stable")]
+        i = j
+    return order
+
+
+def _morton(x: int, y: int, z: int) -> int:
+    code = 0
+    for bit in range(10):
+        code |= ((x >> bit) & 1) << (3 * bit) | ((y >> bit) & 1) << (3 * bit + 1) | ((z >> bit) & 1) << (3 * bit + 2)
+    return code
 
 
 def structure_key(structures: tuple) -> str:
@@ -383,186 +540,318 @@ def _span_distance(data: SdfData, j: int, p: wp.vec3) -> float:
 
 
 class _Gen:
-    """Builds the closures of one structure; names are unique within the module."""
+    """Builds the closures of a set of structures; one function per distinct (sub)structure.
+
+    Every generated field is ``(data, b, p) -> float`` where ``b`` is the index in ``data.params`` where the
+    node's numbers start: offsets inside a node are structure constants, so solids (and subtrees) of equal
+    structure share one function, whatever their place in the array.
+    """
 
     def __init__(self, module: str):
         self.module = module
         self.count = 0
+        self.memo: dict = {}
 
-    def func(self, f, tag: str):
+    def func(self, f, tag: str, inline=None):
         self.count += 1
-        return wp.func(f, name=f"sdf_{tag}_{self.count}", module=self.module)
+        return wp.func(f, name=f"sdf_{tag}_{self.count}", module=self.module, inline=inline)
 
-    def node(self, structure: tuple, o: int):
+    def node(self, structure: tuple):
+        if structure not in self.memo:
+            self.memo[structure] = self._node(structure)
+        return self.memo[structure]
+
+    def _node(self, structure: tuple):
         kind, has_xf, kids = structure
         if has_xf:
-            inner = self._shape(structure, o + XFORM_SIZE)
+            inner = self.node((kind, False, kids))
 
-            def f_xf(data: SdfData, p: wp.vec3) -> float:
+            def f_xf(data: SdfData, b: int, p: wp.vec3) -> float:
                 P = data.params
-                return P[o + NODE_SIGMA] * inner(data, affine_point(P, o + NODE_XFORM, p))
+                return P[b + NODE_SIGMA] * inner(data, b + XFORM_SIZE, affine_point(P, b + NODE_XFORM, p))
 
             return self.func(f_xf, "xf")
-        return self._shape(structure, o)
-
-    def _shape(self, structure: tuple, o: int):  # noqa: C901 - one branch per node kind
-        kind, _, kids = structure
-        if kind == "sphere":
-
-            def f(data: SdfData, p: wp.vec3) -> float:
-                return sd_sphere(p, data.params[o])
-
-        elif kind == "box":
-
-            def f(data: SdfData, p: wp.vec3) -> float:
-                P = data.params
-                return sd_box(p, wp.vec3(P[o], P[o + 1], P[o + 2]), P[o + 3])
-
-        elif kind == "torus":
-
-            def f(data: SdfData, p: wp.vec3) -> float:
-                return sd_torus(p, data.params[o], data.params[o + 1])
-
-        elif kind == "plane":
-
-            def f(data: SdfData, p: wp.vec3) -> float:
-                P = data.params
-                return sd_plane(p, wp.vec3(P[o], P[o + 1], P[o + 2]), P[o + 3])
-
-        elif kind == "cone":
-
-            def f(data: SdfData, p: wp.vec3) -> float:
-                P = data.params
-                return sd_capped_cone(p, P[o], P[o + 1], P[o + 2])
-
-        elif kind == "capsule":
-
-            def f(data: SdfData, p: wp.vec3) -> float:
-                return sd_capsule(p, data.params[o], data.params[o + 1])
-
-        elif kind == "cylinder":
-
-            def f(data: SdfData, p: wp.vec3) -> float:
-                return sd_cylinder(p, data.params[o], data.params[o + 1])
-
-        elif kind == "curve":
-
-            def f(data: SdfData, p: wp.vec3) -> float:
-                # Exact tube: min over spans of (distance to span - radius). First the span whose bounding
-                # sphere is nearest (usually the winner), then only spans whose bound can still beat it.
-                start = int(data.params[o])
-                count = int(data.params[o + 1])
-                first = int(0)
-                first_lower = float(1.0e30)
-                for i in range(count):
-                    bs = data.curves[4 * (start + i) + 3]
-                    lower = wp.length(p - wp.vec3(bs[0], bs[1], bs[2])) - bs[3]
-                    if lower < first_lower:
-                        first_lower = lower
-                        first = i
-                best = float(1.0e30)
-                if count > 0:
-                    best = _span_distance(data, 4 * (start + first), p)
-                for i in range(count):
-                    j = 4 * (start + i)
-                    bs = data.curves[j + 3]
-                    lower = wp.length(p - wp.vec3(bs[0], bs[1], bs[2])) - bs[3]
-                    if lower < best and i != first:
-                        best = wp.min(best, _span_distance(data, j, p))
-                return best
-
-        elif kind == "chain":
-
-            def f(data: SdfData, p: wp.vec3) -> float:
-                # The seed's chain: spheres smoothly united in order (left fold), k from params.
-                start = int(data.params[o])
-                count = int(data.params[o + 1])
-                k = data.params[o + 2]
-                acc = float(1.0e30)
-                for i in range(count):
-                    s = data.curves[start + i]
-                    d = wp.length(p - wp.vec3(s[0], s[1], s[2])) - s[3]
-                    if i == 0:
-                        acc = d
-                    else:
-                        acc = op_union(acc, d, k)
-                return acc
-
-        elif kind in OPERATIONS:
+        if kind in OPERATIONS:
             op = {"union": op_union, "subtraction": op_subtraction, "intersection": op_intersection}[kind]
-            child_o = o + 1  # params[o] is the smoothness
-            funcs = []
+            items, rel = [], 1  # params[b] is the smoothness; children follow, then the bound records
             for kid in kids:
-                funcs.append(self.node(kid, child_o))
-                child_o += node_size(kid)
-            if len(funcs) == 1:
-                return funcs[0]
-            return self._fold(op, funcs, o)
-        else:
-            raise ValueError(f"unknown SDF node kind {kind!r}")
-        return self.func(f, kind)
+                items.append((self.node(kid), rel))
+                rel += node_size(kid)
+            if len(items) == 1:
+                g, r = items[0]
 
-    def _fold(self, op, funcs: list, ko: int):
-        """The left fold op(...op(op(f0, f1), f2)..., fn) (smooth operations are not associative), generated as
-        a balanced tree of functions that apply a range of operands to an accumulator: nesting depth log2(n),
-        so a union of hundreds of children stays within Python's and Warp's recursion limits."""
-        first = funcs[0]
-        rest = self._apply(op, funcs, 1, len(funcs), ko)
+                def only(data: SdfData, b: int, p: wp.vec3) -> float:
+                    return g(data, b + r, p)
 
-        def f(data: SdfData, p: wp.vec3) -> float:
-            return rest(data, p, first(data, p))
+                return self.func(only, "op")
+            return self._fold(op, kind, items, kids, rel)
+        return self.func(_primitive(kind), kind)
+
+    def _fold(self, op, kind: str, items: list, kids: tuple, records: int):
+        """The left fold op(...op(op(f0, f1), f2)..., fn) (smooth operations are not associative), as a
+        balanced tree of functions applying a range of operands to an accumulator (nesting depth ~log2(n), so
+        unions of thousands of children compile); runs of equal children are loops over chunks. For unions and
+        subtractions every tree node and operand first tests its bound record and returns the accumulator
+        unchanged when the operands cannot change it (see SKIPPING)."""
+        skip = {"union": _union_skip, "subtraction": _subtraction_skip}.get(kind, _never_skip)
+        steps = fold_steps(kids)
+        next_record = [records + RECORD * len(kids)]  # range records follow the children's, in fold_ranges order
+
+        def take() -> int:
+            r = next_record[0]
+            next_record[0] += RECORD
+            return r
+
+        def child_record(i: int) -> int:
+            return records + RECORD * i
+
+        def build(lo: int, hi: int):
+            """(function, offset of its bound record) of steps lo..hi."""
+            if hi - lo == 1:
+                first, end, loop = steps[lo]
+                g, r = items[first]
+                if loop:
+                    stride = items[first + 1][1] - r if end - first > 1 else 0
+                    rec = take()
+                    return self._loop_step(op, skip, g, r, end - first, stride, rec, child_record(first)), rec
+                return self._one_step(op, skip, g, r, child_record(first)), child_record(first)
+            rec = take()
+            mid = (lo + hi) // 2
+            left, lrec = build(lo, mid)
+            right, rrec = build(mid, hi)
+            return self._both(kind, skip, left, right, rec, lrec, rrec), rec
+
+        rest = build(0, len(steps))[0]
+        g0, r0 = items[0]
+
+        def f(data: SdfData, b: int, p: wp.vec3) -> float:
+            return rest(data, b, p, g0(data, b + r0, p))
 
         return self.func(f, "op")
 
-    def _apply(self, op, funcs: list, lo: int, hi: int, ko: int):
-        if hi - lo == 1:
-            g = funcs[lo]
+    def _one_step(self, op, skip, g, r: int, rec: int):
+        def one(data: SdfData, b: int, p: wp.vec3, acc: float) -> float:
+            k = data.params[b]
+            if skip(data.params, b + rec, p, acc, k):
+                return acc
+            return op(acc, g(data, b + r, p), k)
 
-            def one(data: SdfData, p: wp.vec3, acc: float) -> float:
-                return op(acc, g(data, p), data.params[ko])
+        return self.func(one, "fold")
 
-            return self.func(one, "fold")
-        mid = (lo + hi) // 2
-        left = self._apply(op, funcs, lo, mid, ko)
-        right = self._apply(op, funcs, mid, hi, ko)
+    def _loop_step(self, op, skip, g, r: int, count: int, stride: int, rec: int, rec0: int):
+        key = ("loop", op, skip, g, stride)
+        if key not in self.memo:
+            # One out-of-line loop per operand structure, offsets and count passed at run time: a chunk's
+            # operands are compiled once, not unrolled at every chunk.
+            def run(data: SdfData, b: int, p: wp.vec3, acc: float, r: int, count: int, rec0: int) -> float:
+                k = data.params[b]
+                a = acc
+                for i in range(count):
+                    if not skip(data.params, b + rec0 + i * RECORD, p, a, k):
+                        a = op(a, g(data, b + r + i * stride, p), k)
+                return a
 
-        def both(data: SdfData, p: wp.vec3, acc: float) -> float:
-            return right(data, p, left(data, p, acc))
+            self.memo[key] = self.func(run, "run", inline=False)
+        run_f = self.memo[key]
 
-        return self.func(both, "fold")
+        def loop(data: SdfData, b: int, p: wp.vec3, acc: float) -> float:
+            if skip(data.params, b + rec, p, acc, data.params[b]):
+                return acc
+            return run_f(data, b, p, acc, r, count, rec0)
+
+        return self.func(loop, "loop")
+
+    def _both(self, kind: str, skip, left, right, rec: int, lrec: int, rrec: int):
+        if kind != "union":
+
+            def both(data: SdfData, b: int, p: wp.vec3, acc: float) -> float:
+                if skip(data.params, b + rec, p, acc, data.params[b]):
+                    return acc
+                return right(data, b, p, left(data, b, p, acc))
+
+            return self.func(both, "fold")
+
+        def nearer_first(data: SdfData, b: int, p: wp.vec3, acc: float) -> float:
+            # A hard union is a min in any order: the side whose bound is nearer first, so that the accumulator
+            # is small when the other side's bound is tested (traversal like a BVH's). Smooth: fold order.
+            P = data.params
+            k = P[b]
+            if skip(P, b + rec, p, acc, k):
+                return acc
+            if k <= 0.0 and _lower(P, b + rrec, p) < _lower(P, b + lrec, p):
+                return left(data, b, p, right(data, b, p, acc))
+            return right(data, b, p, left(data, b, p, acc))
+
+        return self.func(nearer_first, "fold", inline=False)
 
 
-def _root_wrapper(inner):
-    def root(data: SdfData, p: wp.vec3) -> float:
-        return inner(data, p)
+@wp.func
+def _lower(P: wp.array(dtype=float), o: int, p: wp.vec3) -> float:
+    """The bound record at P[o:o + RECORD]: lam |p - c| - R, a lower bound of the operands' fields."""
+    return P[o + 4] * wp.length(p - wp.vec3(P[o], P[o + 1], P[o + 2])) - P[o + 3]
+
+
+@wp.func
+def _union_skip(P: wp.array(dtype=float), o: int, p: wp.vec3, acc: float, k: float) -> bool:
+    return _lower(P, o, p) >= acc + k
+
+
+@wp.func
+def _subtraction_skip(P: wp.array(dtype=float), o: int, p: wp.vec3, acc: float, k: float) -> bool:
+    return _lower(P, o, p) >= k - acc
+
+
+@wp.func
+def _never_skip(P: wp.array(dtype=float), o: int, p: wp.vec3, acc: float, k: float) -> bool:
+    return False
+
+
+def _primitive(kind: str):  # noqa: C901 - one branch per node kind
+    """The field of a leaf node, reading its numbers at params[b:]."""
+    if kind == "sphere":
+
+        def f(data: SdfData, b: int, p: wp.vec3) -> float:
+            return sd_sphere(p, data.params[b])
+
+    elif kind == "box":
+
+        def f(data: SdfData, b: int, p: wp.vec3) -> float:
+            P = data.params
+            return sd_box(p, wp.vec3(P[b], P[b + 1], P[b + 2]), P[b + 3])
+
+    elif kind == "torus":
+
+        def f(data: SdfData, b: int, p: wp.vec3) -> float:
+            return sd_torus(p, data.params[b], data.params[b + 1])
+
+    elif kind == "plane":
+
+        def f(data: SdfData, b: int, p: wp.vec3) -> float:
+            P = data.params
+            return sd_plane(p, wp.vec3(P[b], P[b + 1], P[b + 2]), P[b + 3])
+
+    elif kind == "cone":
+
+        def f(data: SdfData, b: int, p: wp.vec3) -> float:
+            P = data.params
+            return sd_capped_cone(p, P[b], P[b + 1], P[b + 2])
+
+    elif kind == "capsule":
+
+        def f(data: SdfData, b: int, p: wp.vec3) -> float:
+            return sd_capsule(p, data.params[b], data.params[b + 1])
+
+    elif kind == "cylinder":
+
+        def f(data: SdfData, b: int, p: wp.vec3) -> float:
+            return sd_cylinder(p, data.params[b], data.params[b + 1])
+
+    elif kind == "curve":
+        f = _curve_field
+    elif kind == "chain":
+        f = _chain_field
+    else:
+        raise ValueError(f"unknown SDF node kind {kind!r}")
+    return f
+
+
+def _curve_field(data: SdfData, b: int, p: wp.vec3) -> float:
+    """Exact tube: min over spans of (distance to span - radius). First the span whose bounding sphere is
+    nearest (usually the winner), then only spans whose bound can still beat it."""
+    start = int(data.params[b])
+    count = int(data.params[b + 1])
+    first = int(0)
+    first_lower = float(1.0e30)
+    for i in range(count):
+        bs = data.curves[4 * (start + i) + 3]
+        lower = wp.length(p - wp.vec3(bs[0], bs[1], bs[2])) - bs[3]
+        if lower < first_lower:
+            first_lower = lower
+            first = i
+    best = float(1.0e30)
+    if count > 0:
+        best = _span_distance(data, 4 * (start + first), p)
+    for i in range(count):
+        j = 4 * (start + i)
+        bs = data.curves[j + 3]
+        lower = wp.length(p - wp.vec3(bs[0], bs[1], bs[2])) - bs[3]
+        if lower < best and i != first:
+            best = wp.min(best, _span_distance(data, j, p))
+    return best
+
+
+def _chain_field(data: SdfData, b: int, p: wp.vec3) -> float:
+    """The seed's chain: spheres smoothly united in order (left fold), k from params."""
+    start = int(data.params[b])
+    count = int(data.params[b + 1])
+    k = data.params[b + 2]
+    acc = float(1.0e30)
+    for i in range(count):
+        s = data.curves[start + i]
+        d = wp.length(p - wp.vec3(s[0], s[1], s[2])) - s[3]
+        if i == 0:
+            acc = d
+        else:
+            acc = op_union(acc, d, k)
+    return acc
+
+
+def _class_dispatch(gen: _Gen, roots: list, lo: int, hi: int):
+    if hi - lo == 1:
+        return roots[lo]
+    mid = (lo + hi) // 2
+    left = _class_dispatch(gen, roots, lo, mid)
+    right = _class_dispatch(gen, roots, mid, hi)
+
+    def pick(data: SdfData, c: int, b: int, p: wp.vec3) -> float:
+        if c < mid:
+            return left(data, c, b, p)
+        return right(data, c, b, p)
+
+    return gen.func(pick, "class")
+
+
+def _class_root(field):
+    def root(data: SdfData, c: int, b: int, p: wp.vec3) -> float:
+        return field(data, b, p)
 
     return root
 
 
+def structure_classes(structures: tuple) -> tuple:
+    """The distinct structures of a scene in a canonical order (scenes with the same set share code)."""
+    return tuple(sorted(set(structures), key=repr))
+
+
 @functools.cache
-def field_funcs(structures: tuple) -> tuple:
-    """Generated fields ``(data, p_object) -> float`` for each solid structure, with their param offsets."""
-    gen = _Gen(f"warp_ibl_sdf_{structure_key(structures)}")
-    funcs, offsets = [], []
-    o = SOLID_BLOCK * len(structures)
-    for i, s in enumerate(structures):
-        root = _root_wrapper(gen.node(s, o))
-        # The tracer calls a solid's field from several places (march, refinement, normal taps): keeping the
-        # root out of line compiles the tree once per solid instead of once per call site (compile time).
-        funcs.append(wp.func(root, name=f"sdf_root_{i}", module=gen.module, inline=False))
-        offsets.append(o)
-        o += node_size(s)
-    return tuple(funcs), tuple(offsets), gen.module
+def field_dispatch(classes: tuple) -> tuple:
+    """``(field_any, module)``: ``field_any(data, c, b, p_object) -> float`` is the field of structure class
+    ``c`` (an index into ``classes``) whose numbers start at ``params[b]``.
+
+    One generated function per distinct (sub)structure; the dispatch is a balanced tree of comparisons on c.
+    ``field_any`` is compiled out of line once and called from every place the tracer evaluates a field
+    (march, refinement, normal taps), instead of being inlined at each (compile time).
+    """
+    gen = _Gen(f"warp_ibl_sdf_{structure_key(classes)}")
+    roots = [gen.func(_class_root(gen.node(s)), "root") for s in classes]
+    pick = _class_dispatch(gen, roots, 0, len(roots))
+
+    def field_any(data: SdfData, c: int, b: int, p: wp.vec3) -> float:
+        return pick(data, c, b, p)
+
+    return gen.func(field_any, "any", inline=False), gen.module
 
 
-def solid_block(solid: SdfSolid, lo: np.ndarray, hi: np.ndarray) -> list[float]:
-    """The per-solid numbers: object_from_world (3x4), object box, material, sigma."""
+def solid_block(solid: SdfSolid, lo: np.ndarray, hi: np.ndarray, cls: int, base: int) -> list[float]:
+    """The per-solid numbers: object_from_world (3x4), object box, material, sigma, structure class, node base."""
     m = root_matrix(solid)
     if not np.all(np.isfinite(m)) or not min_scale(m) > 1e-12:
         raise ValueError(f"SDF solid {solid.name!r}: singular or non-finite transform")
     inv = np.linalg.inv(m)
-    # In the order of params.BLOCK_XFORM, BLOCK_BOX_LO, BLOCK_BOX_HI, BLOCK_MATERIAL, BLOCK_SIGMA.
-    block = [*pack_affine(inv), *lo.tolist(), *hi.tolist(), float(solid.material), min_scale(m)]
+    # In the order of params.BLOCK_XFORM, BLOCK_BOX_LO, BLOCK_BOX_HI, BLOCK_MATERIAL, BLOCK_SIGMA, BLOCK_CLASS,
+    # BLOCK_BASE.
+    block = [*pack_affine(inv), *lo.tolist(), *hi.tolist(), float(solid.material), min_scale(m), float(cls)]
+    block.append(float(base))
     assert len(block) == SOLID_BLOCK
     return block
 

@@ -6,6 +6,8 @@ then the nodes' numbers in the generator's order. A solid's block::
     BLOCK_XFORM     object_from_world, the 3x4 affine part row by row (12 floats)
     BLOCK_BOX_LO    object-space box lo (3)     BLOCK_BOX_HI  box hi (3)
     BLOCK_MATERIAL  material index (1)          BLOCK_SIGMA   smallest singular value of world_from_object (1)
+    BLOCK_CLASS     index of the solid's structure among the scene's distinct structures (1)
+    BLOCK_BASE      index in params where the solid's node numbers start (1)
 
 A transformed node starts with ``XFORM_SIZE`` floats: local_from_parent (3x4, at ``NODE_XFORM``) and its
 sigma (at ``NODE_SIGMA``). Affine maps are packed by ``pack_affine`` and applied by ``affine_point`` /
@@ -25,7 +27,9 @@ BLOCK_BOX_LO = wp.constant(12)
 BLOCK_BOX_HI = wp.constant(15)
 BLOCK_MATERIAL = wp.constant(18)
 BLOCK_SIGMA = wp.constant(19)
-SOLID_BLOCK = 20
+BLOCK_CLASS = wp.constant(20)
+BLOCK_BASE = wp.constant(21)
+SOLID_BLOCK = 22
 
 NODE_XFORM = wp.constant(0)
 NODE_SIGMA = wp.constant(12)

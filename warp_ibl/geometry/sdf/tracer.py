@@ -36,18 +36,21 @@ from .codegen import (
     SdfData,
     check_finite,
     check_node,
-    field_funcs,
+    field_dispatch,
     min_scale,
     object_box,
     plan_solid,
     root_matrix,
     solid_block,
     solid_reach,
+    structure_classes,
     structure_key,
 )
 from .params import (
+    BLOCK_BASE,
     BLOCK_BOX_HI,
     BLOCK_BOX_LO,
+    BLOCK_CLASS,
     BLOCK_MATERIAL,
     BLOCK_SIGMA,
     BLOCK_XFORM,
@@ -104,11 +107,16 @@ def _max_abs(v: wp.vec3) -> float:
     return wp.max(wp.abs(v[0]), wp.max(wp.abs(v[1]), wp.abs(v[2])))
 
 
-def make_solid_tracer(field, so: int):
-    """Tracing functions of one solid whose generated field is ``field`` and whose block starts at ``so``."""
+def make_march(field):
+    """The march of any solid: ``field(data, c, b, class, base, p)`` is the scene's generated field dispatch."""
 
-    def march(data: SdfData, ro_w: wp.vec3, rd_w: wp.vec3, t_max: float, cone: float, want_normal: int) -> TraceResult:
+    def march(
+        data: SdfData, solid: int, ro_w: wp.vec3, rd_w: wp.vec3, t_max: float, cone: float, want_normal: int
+    ) -> TraceResult:
         P = data.params
+        so = solid * SOLID_BLOCK
+        c = int(P[so + BLOCK_CLASS])
+        b = int(P[so + BLOCK_BASE])
         res = TraceResult()
         res.hit = miss()
         res.steps = 0
@@ -135,7 +143,7 @@ def make_solid_tracer(field, so: int):
         sgn = float(1.0)
         f0 = float(0.0)
         if span[0] <= 0.0:  # the ray starts in the box: inside the solid -> trace the negated field
-            f0 = field(data, base)
+            f0 = field(data, c, b, base)
             res.evals += 1
             if f0 < 0.0:
                 sgn = -1.0
@@ -163,7 +171,7 @@ def make_solid_tracer(field, so: int):
                     continue
                 capped = 0
                 break
-            r = sgn * field(data, base + rd * s)
+            r = sgn * field(data, c, b, base + rd * s)
             res.evals += 1
             res.steps += 1
             if omega > 1.0 and r + prev_r < step:
@@ -207,7 +215,7 @@ def make_solid_tracer(field, so: int):
             stride = 2.0 * r_safe
             for _j in range(PROBES):
                 sb = wp.min(sa + wp.max(stride, fa), s_end)
-                fb = sgn * field(data, base + rd * sb)
+                fb = sgn * field(data, c, b, base + rd * sb)
                 res.evals += 1
                 res.steps += 1
                 if fb < -skin:
@@ -225,7 +233,7 @@ def make_solid_tracer(field, so: int):
         side = int(0)
         for _j in range(REFINE_STEPS):
             sm = (sa * fb - sb * fa) / (fb - fa)
-            fm = sgn * field(data, base + rd * sm)
+            fm = sgn * field(data, c, b, base + rd * sm)
             res.evals += 1
             if fm > 0.0:
                 sa = sm
@@ -256,10 +264,10 @@ def make_solid_tracer(field, so: int):
             k2 = wp.vec3(-1.0, 1.0, -1.0)
             k3 = wp.vec3(1.0, 1.0, 1.0)
             g = (
-                k0 * field(data, p + k0 * h)
-                + k1 * field(data, p + k1 * h)
-                + k2 * field(data, p + k2 * h)
-                + k3 * field(data, p + k3 * h)
+                k0 * field(data, c, b, p + k0 * h)
+                + k1 * field(data, c, b, p + k1 * h)
+                + k2 * field(data, c, b, p + k2 * h)
+                + k3 * field(data, c, b, p + k3 * h)
             )
             res.evals += 4
             nw = affine_transpose_vector(P, so + BLOCK_XFORM, g)
@@ -279,63 +287,82 @@ def make_solid_tracer(field, so: int):
 
 
 @functools.cache
-def _tracers(structures: tuple):
-    """intersect / occluded / intersect_stats for a tuple of solid structures (cached by topology)."""
-    fields, offsets, module = field_funcs(structures)
-    marches = [
-        wp.func(make_solid_tracer(f, SOLID_BLOCK * i), name=f"sdf_march_{i}", module=module, inline=None)
-        for i, f in enumerate(fields)
-    ]
+def _tracers(classes: tuple, use_bvh: bool):
+    """intersect / occluded / intersect_stats for a set of solid structures (cached by the set).
 
-    def chain_intersect(prev, march):
-        def f(data: SdfData, ro: wp.vec3, rd: wp.vec3, t_max: float, cone: float) -> TraceResult:
-            a = prev(data, ro, rd, t_max, cone)
-            b = march(data, ro, rd, wp.min(t_max, a.hit.t), cone, 1)
-            if b.hit.t < a.hit.t:
-                b.evals += a.evals
-                b.steps += a.steps
-                return b
-            a.evals += b.evals
-            a.steps += b.steps
-            return a
+    With ``use_bvh`` a ray visits only the solids whose world box it meets (``wp.Bvh`` over the solids'
+    boxes, traversal pruned at the nearest hit so far); without, every solid in turn (the reference the
+    BVH is tested against)."""
+    field_any, module = field_dispatch(classes)
+    march = wp.func(make_march(field_any), name="sdf_march", module=module)
 
-        return f
+    if use_bvh:
 
-    def none_intersect(data: SdfData, ro: wp.vec3, rd: wp.vec3, t_max: float, cone: float) -> TraceResult:
-        r = TraceResult()
-        r.hit = miss()
-        r.steps = 0
-        r.evals = 0
-        return r
+        def stats(data: SdfData, ro: wp.vec3, rd: wp.vec3, t_max: float, cone: float) -> TraceResult:
+            best = TraceResult()
+            best.hit = miss()
+            best.hit.t = t_max
+            steps = int(0)
+            evals = int(0)
+            query = wp.bvh_query_ray(data.bvh, ro, rd)
+            i = int(0)
+            while wp.bvh_query_next(query, i, best.hit.t):
+                r = march(data, i, ro, rd, best.hit.t, cone, 1)
+                steps += r.steps
+                evals += r.evals
+                if r.hit.t < best.hit.t:
+                    best = r
+            if best.hit.t >= t_max:
+                best.hit = miss()
+            best.steps = steps
+            best.evals = evals
+            return best
 
-    stats = wp.func(none_intersect, name="sdf_stats_0", module=module)
-    for i, m in enumerate(marches):
-        stats = wp.func(chain_intersect(stats, m), name=f"sdf_stats_{i + 1}", module=module)
-    stats_f = stats
+        def occluded(data: SdfData, ro: wp.vec3, rd: wp.vec3, t_max: float, cone: float) -> bool:
+            query = wp.bvh_query_ray(data.bvh, ro, rd)
+            i = int(0)
+            while wp.bvh_query_next(query, i, t_max):
+                if march(data, i, ro, rd, t_max, cone, 0).hit.t < t_max:
+                    return True
+            return False
+
+    else:
+
+        def stats(data: SdfData, ro: wp.vec3, rd: wp.vec3, t_max: float, cone: float) -> TraceResult:
+            best = TraceResult()
+            best.hit = miss()
+            best.hit.t = t_max
+            steps = int(0)
+            evals = int(0)
+            for i in range(data.count):
+                r = march(data, i, ro, rd, best.hit.t, cone, 1)
+                steps += r.steps
+                evals += r.evals
+                if r.hit.t < best.hit.t:
+                    best = r
+            if best.hit.t >= t_max:
+                best.hit = miss()
+            best.steps = steps
+            best.evals = evals
+            return best
+
+        def occluded(data: SdfData, ro: wp.vec3, rd: wp.vec3, t_max: float, cone: float) -> bool:
+            for i in range(data.count):
+                if march(data, i, ro, rd, t_max, cone, 0).hit.t < t_max:
+                    return True
+            return False
+
+    tag = "bvh" if use_bvh else "all"
+    stats_f = wp.func(stats, name=f"sdf_stats_{tag}", module=module)
 
     def intersect(data: SdfData, ro: wp.vec3, rd: wp.vec3, t_max: float, cone: float) -> Hit:
         return stats_f(data, ro, rd, t_max, cone).hit
 
-    def chain_occluded(prev, march):
-        def f(data: SdfData, ro: wp.vec3, rd: wp.vec3, t_max: float, cone: float) -> bool:
-            if prev(data, ro, rd, t_max, cone):
-                return True
-            return march(data, ro, rd, t_max, cone, 0).hit.t < t_max
-
-        return f
-
-    def none_occluded(data: SdfData, ro: wp.vec3, rd: wp.vec3, t_max: float, cone: float) -> bool:
-        return False
-
-    occ = wp.func(none_occluded, name="sdf_occ_0", module=module)
-    for i, m in enumerate(marches):
-        occ = wp.func(chain_occluded(occ, m), name=f"sdf_occ_{i + 1}", module=module)
-
     return (
-        wp.func(intersect, name="sdf_intersect", module=module),
-        occ,
+        wp.func(intersect, name=f"sdf_intersect_{tag}", module=module),
+        wp.func(occluded, name=f"sdf_occluded_{tag}", module=module),
         stats_f,
-        fields,
+        field_any,
         module,
     )
 
@@ -346,33 +373,42 @@ class SdfGeometry:
 
     ``intersect(data, ro, rd, t_max, cone) -> Hit`` (outward normals, ``Hit.material`` = the solid's
     material); ``occluded(data, ro, rd, t_max, cone) -> bool``; ``intersect_stats`` returns a
-    ``TraceResult`` (hit plus field evaluations). ``cone`` is the pixel spread in radians (0 = exact).
+    ``TraceResult`` (hit plus steps and field evaluations). ``cone`` is the pixel spread in radians: it
+    sets the normals' finite-difference step only (hits are crossings, whatever the cone).
     """
 
     data: SdfData
     intersect: object
     occluded: object
     intersect_stats: object
-    fields: tuple
+    field_any: object
     bounds: tuple[np.ndarray, np.ndarray]
     key: str
     structures: tuple
+    classes: tuple
     params: wp.array
     curves: wp.array
+    bvh: object  # the wp.Bvh over the solids' world boxes (None without)
 
 
-def _pack(solids: list[SdfSolid]) -> tuple[tuple, list[float], list]:
+def _pack(solids: list[SdfSolid]) -> tuple[tuple, tuple, list[float], list]:
+    """(structures, classes, params, curve records): solid blocks first, then each solid's node numbers."""
     curves: list = []
-    structures, node_params, blocks = [], [], []
-    for solid in solids:
-        structure, params = plan_solid(solid, curves)
+    planned = [plan_solid(solid, curves) for solid in solids]
+    structures = tuple(p[0] for p in planned)
+    classes = structure_classes(structures)
+    index = {c: i for i, c in enumerate(classes)}
+    blocks: list[float] = []
+    base = SOLID_BLOCK * len(solids)
+    for solid, (structure, params) in zip(solids, planned, strict=True):
         lo, hi = object_box(solid)
-        blocks.extend(solid_block(solid, lo, hi))
-        structures.append(structure)
-        node_params.extend(params)
-    values = blocks + node_params
+        blocks.extend(solid_block(solid, lo, hi, index[structure], base))
+        base += len(params)
+    values = blocks + [v for _, params in planned for v in params]
+    if len(values) >= 2**24:
+        raise ValueError("SDF geometry: over 16M parameters (indices are stored as float32)")
     check_finite(values, "SDF geometry")
-    return tuple(structures), values, curves
+    return structures, classes, values, curves
 
 
 def _curve_array(curves: list) -> np.ndarray:
@@ -381,18 +417,40 @@ def _curve_array(curves: list) -> np.ndarray:
     return np.ascontiguousarray(crv if len(crv) else np.zeros((1, 4)), dtype=np.float32)
 
 
-def make_sdf_geometry(solids: list[SdfSolid], device=None) -> SdfGeometry:
-    """Generate (or reuse, by topology) the tracing code for ``solids`` and upload their numbers."""
-    structures, values, curves = _pack(list(solids))
-    intersect, occluded, stats, fields, _module = _tracers(structures)
-    params = wp.array(np.asarray(values if values else [0.0], dtype=np.float32), dtype=float, device=device)
-    curves_arr = wp.array(_curve_array(curves), dtype=wp.vec4, device=device)
+def _data(values: list[float], curves: list, device) -> SdfData:
     data = SdfData()
-    data.params = params
-    data.curves = curves_arr
+    data.params = wp.array(np.asarray(values if values else [0.0], dtype=np.float32), dtype=float, device=device)
+    data.curves = wp.array(_curve_array(curves), dtype=wp.vec4, device=device)
+    data.count = 0
+    data.bvh = wp.uint64(0)
+    return data
+
+
+def world_boxes(solids: list[SdfSolid]) -> tuple[np.ndarray, np.ndarray]:
+    """(lo, hi) arrays (N, 3) of the solids' world boxes, widened by float32 rounding of the box test."""
+    boxes = [solid_bounds(s) for s in solids]
+    lo, hi = np.array([b[0] for b in boxes], np.float64), np.array([b[1] for b in boxes], np.float64)
+    pad = 1e-6 * np.maximum(np.max(np.abs(np.concatenate([lo, hi], axis=1)), axis=1, keepdims=True), 1.0)
+    return lo - pad, hi + pad
+
+
+def make_sdf_geometry(solids: list[SdfSolid], device=None, use_bvh: bool = True) -> SdfGeometry:
+    """Generate (or reuse, by the set of structures) the tracing code for ``solids`` and upload their numbers.
+
+    ``use_bvh=False`` marches every solid for every ray (the reference for the BVH's tests)."""
+    solids = list(solids)
+    structures, classes, values, curves = _pack(solids)
+    intersect, occluded, stats, field_any, _module = _tracers(classes, use_bvh)
+    data = _data(values, curves, device)
+    data.count = len(solids)
+    bvh = None
     if solids:
-        boxes = [solid_bounds(s) for s in solids]
-        bounds = (np.min([b[0] for b in boxes], axis=0), np.max([b[1] for b in boxes], axis=0))
+        lo, hi = world_boxes(solids)
+        bounds = (lo.min(axis=0), hi.max(axis=0))
+        if use_bvh:
+            bvh = wp.Bvh(wp.array(lo.astype(np.float32), dtype=wp.vec3, device=device),
+                         wp.array(hi.astype(np.float32), dtype=wp.vec3, device=device))  # fmt: skip
+            data.bvh = bvh.id
     else:
         bounds = (np.full(3, np.inf), np.full(3, -np.inf))
     return SdfGeometry(
@@ -400,12 +458,14 @@ def make_sdf_geometry(solids: list[SdfSolid], device=None) -> SdfGeometry:
         intersect=intersect,
         occluded=occluded,
         intersect_stats=stats,
-        fields=fields,
+        field_any=field_any,
         bounds=bounds,
-        key=structure_key(structures),
+        key=structure_key(classes) + ("" if use_bvh else "-all"),
         structures=structures,
-        params=params,
-        curves=curves_arr,
+        classes=classes,
+        params=data.params,
+        curves=data.curves,
+        bvh=bvh,
     )
 
 
@@ -445,33 +505,17 @@ def solid_bounds(solid: SdfSolid) -> tuple[np.ndarray, np.ndarray]:
     return lo, hi
 
 
-def _make_dispatch(prev, field, i: int):
-    def f(data: SdfData, s: int, p: wp.vec3) -> float:
-        if s == i:
-            return field(data, p)
-        return prev(data, s, p)
-
-    return f
-
-
-def _no_field(data: SdfData, s: int, p: wp.vec3) -> float:
-    return 1.0e30
-
-
 @functools.cache
-def _field_kernel(structures: tuple):
+def _field_kernel(classes: tuple):
     """One kernel evaluating any of the solids (world points, world distance bound) for host-side use."""
-    fields, _, module = field_funcs(structures)
-    dispatch = wp.func(_no_field, name="sdf_field_none", module=module)
-    for i, field in enumerate(fields):
-        dispatch = wp.func(_make_dispatch(dispatch, field, i), name=f"sdf_field_any_{i}", module=module)
-    field_any = dispatch
+    field_any, module = field_dispatch(classes)
 
     def k(data: SdfData, points: wp.array(dtype=wp.vec3), out: wp.array2d(dtype=float)):
         s, i = wp.tid()
         so = s * SOLID_BLOCK
-        p = affine_point(data.params, so + BLOCK_XFORM, points[i])
-        out[s, i] = data.params[so + BLOCK_SIGMA] * field_any(data, s, p)
+        P = data.params
+        p = affine_point(P, so + BLOCK_XFORM, points[i])
+        out[s, i] = P[so + BLOCK_SIGMA] * field_any(data, int(P[so + BLOCK_CLASS]), int(P[so + BLOCK_BASE]), p)
 
     return wp.kernel(k, enable_backward=False, module=module)
 
@@ -479,15 +523,12 @@ def _field_kernel(structures: tuple):
 def evaluate_fields(solids: list[SdfSolid], points: np.ndarray, device=None) -> np.ndarray:
     """Signed distances (S, N) of several solids at world points (N, 3): one generated kernel for all."""
     pts = np.ascontiguousarray(np.asarray(points, dtype=np.float32).reshape(-1, 3))
-    structures, values, curves = _pack(list(solids))
     out = wp.zeros((len(solids), len(pts)), dtype=float, device=device)
     if len(pts) and len(solids):
-        kernel = _field_kernel(structures)
-        data = SdfData()
-        data.params = wp.array(np.asarray(values, dtype=np.float32), dtype=float, device=device)
-        data.curves = wp.array(_curve_array(curves), dtype=wp.vec4, device=device)
+        _, classes, values, curves = _pack(list(solids))
+        data = _data(values, curves, device)
         inputs = [data, wp.array(pts, dtype=wp.vec3, device=device), out]
-        wp.launch(kernel, (len(solids), len(pts)), inputs=inputs, device=device)
+        wp.launch(_field_kernel(classes), (len(solids), len(pts)), inputs=inputs, device=device)
     return out.numpy()
 
 
