@@ -325,3 +325,38 @@ def test_cli_writes_numbered_frames(tmp_path, capsys):
     assert (tmp_path / "one.0002.exr").is_file()
     assert cli.main(base + ["--frames", "3:1"]) == cli.EXIT_INPUT
     assert "the last frame comes before the first" in capsys.readouterr().err
+
+
+def test_a_signal_during_a_frame_writes_it_and_renders_no_more(tmp_path):
+    """SIGINT half a second into frame 2 of 1..3 (--time 60; frame 1 is cut to 2 spp by the driver): frame 1
+    complete, frame 2 written with its passes so far (``warp_ibl:interrupted``), no frame 3, status 130."""
+    import subprocess
+    import sys
+
+    import OpenImageIO as oiio
+
+    stage = _animated_stage(tmp_path / "anim.usda")
+    code = (
+        "import dataclasses, os, signal, sys, threading\nfrom warp_ibl.renderer import frames\n"
+        "real, calls = frames.render_prepared, []\n"
+        "def render(prepared, settings, camera=None, stop=None):\n"
+        "    calls.append(1)\n"
+        "    if len(calls) == 1:\n"
+        "        settings = dataclasses.replace(settings, spp=2, time_limit=None)\n"
+        "    else:\n"
+        "        threading.Timer(0.5, os.kill, (os.getpid(), signal.SIGINT)).start()\n"
+        "    return real(prepared, settings, camera, stop)\n"
+        "frames.render_prepared = render\n"
+        "from warp_ibl.cli import main\nraise SystemExit(main(sys.argv[1:]))\n"
+    )
+    args = ["render", str(stage), "--frames", "1:3", "--width", "16", "--height", "16", "--quiet", "-o", "f.exr"]
+    r = subprocess.run([sys.executable, "-c", code, *args, "--time", "60"], cwd=tmp_path, capture_output=True,
+                       text=True, timeout=120)  # fmt: skip
+    assert r.returncode == 130, r.stderr
+    assert sorted(p.name for p in tmp_path.glob("f.*")) == ["f.0001.exr", "f.0001.png", "f.0002.exr", "f.0002.png"]
+    assert r.stderr.strip().splitlines()[-1].startswith("warp-ibl: interrupted at frame 0002 after ")
+    for frame, interrupted in (("f.0001.exr", 0), ("f.0002.exr", 1)):
+        inp = oiio.ImageInput.open(str(tmp_path / frame))
+        assert inp.spec().getattribute("warp_ibl:interrupted") == interrupted
+        assert inp.spec().getattribute("warp_ibl:spp") >= 1
+        inp.close()
