@@ -138,6 +138,22 @@ def test_unauthored_inputs_take_the_node_definition_defaults():
     np.testing.assert_allclose((mat.roughness, mat.ior, mat.metallic, mat.transmission), (0.2, 1.5, 0, 0), rtol=1e-6)
 
 
+def test_subsurface_is_a_diffuse_lobe_of_the_subsurface_colour():
+    """Both models mix the diffuse and subsurface lobes by the subsurface weight; the subsurface lobe is
+    approximated by a diffuse one of ``subsurface_color`` (StandardShaderBall's bubblegum is pink this way)."""
+    stage = Usd.Stage.CreateInMemory()
+    pbr, _ = _material(stage, "/Gum", "ND_open_pbr_surface_surfaceshader", subsurface_weight=(F, 1.0),
+                       subsurface_color=(C3, (1.0, 0.22, 0.493)))  # fmt: skip
+    std, _ = _material(stage, "/Half", STD, base_color=(C3, (0.2, 0.2, 0.2)), subsurface=(F, 0.5),
+                       subsurface_color=(C3, (1.0, 0.6, 0.2)))  # fmt: skip
+    _ball(stage, "/A", pbr)
+    _ball(stage, "/B", std)
+    scene = load_scene(stage)
+    assert scene.warnings == []
+    np.testing.assert_allclose(_mat(scene, "/Gum").diffuse_color, (1.0, 0.22, 0.493), rtol=1e-6)
+    np.testing.assert_allclose(_mat(scene, "/Half").diffuse_color, (0.6, 0.4, 0.2), rtol=1e-6)
+
+
 def test_specular_weight_and_colour_of_a_dielectric_become_its_f0():
     """specular 0.5 x specular_color on a non-metal: F0 = 0.5 c ((ior - 1) / (ior + 1))^2 (specular workflow)."""
     stage = Usd.Stage.CreateInMemory()
@@ -290,7 +306,7 @@ def test_an_unsupported_node_kind_is_one_warning_naming_material_and_node():
 def test_unmodelled_inputs_are_one_warning_when_authored_away_from_their_defaults():
     stage = Usd.Stage.CreateInMemory()
     quiet, _ = _material(stage, "/Quiet", STD, sheen=(F, 0.0))  # authored at its default: no warning
-    loud, _ = _material(stage, "/Loud", STD, sheen=(F, 0.7), subsurface=(F, 0.2))
+    loud, _ = _material(stage, "/Loud", STD, sheen=(F, 0.7), thin_film_thickness=(F, 0.2))
     _ball(stage, "/A", quiet)
     _ball(stage, "/B", loud)
     scene = load_scene(stage)

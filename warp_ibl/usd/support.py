@@ -209,8 +209,9 @@ FEATURES: tuple[Feature, ...] = (
        "`divide`, `combine` of two images)", APPROXIMATED,
        "the first texture is looked up, the second is read as its mean value",
        "two MaterialX textures combined by {op}: the second read as its mean"),
-    _f("mtlx-input-ignored", S, "MaterialX surface inputs the BSDF does not model (sheen, subsurface, thin film, "
-       "anisotropy, transmission colour and depth, coat IOR and normal, diffuse roughness, ...)", APPROXIMATED,
+    _f("mtlx-input-ignored", S, "MaterialX surface inputs the BSDF does not model (sheen / fuzz, thin film, "
+       "anisotropy, transmission colour and depth, coat IOR and normal, diffuse roughness, ...; subsurface is "
+       "approximated by a diffuse lobe of its colour, without a warning)", APPROXIMATED,
        "reported when connected or authored away from their defaults, and ignored",
        "MaterialX input {input} not modelled (ignored)"),
     _f("mtlx-texture-mean", S, "a texture on a MaterialX input that takes a constant (`specular_IOR`, `transmission`, "

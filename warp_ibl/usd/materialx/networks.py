@@ -172,10 +172,15 @@ def read_material(reader, material: UsdShade.Material, shader: UsdShade.Shader, 
 
 
 # ---- the surface models ---------------------------------------------------------------------------------------
-def _tinted_base(s: _Surface, weight: str, color: str, coat: str, coat_color: str) -> _Val:
-    """base weight * base colour, tinted by the coat's colour where the coat covers it (both models: the layers
-    under the coat are multiplied by mix(1, coat_color, coat))."""
+def _tinted_base(s: _Surface, weight: str, color: str, coat: str, coat_color: str, sss: str) -> _Val:
+    """The diffuse base: weight x colour, mixed towards ``subsurface_color`` by the subsurface weight (both
+    models mix the diffuse and subsurface lobes; the subsurface lobe is approximated by a diffuse one of that
+    colour), tinted by the coat's colour where the coat covers it (the layers under the coat are multiplied by
+    mix(1, coat_color, coat))."""
     base = s.mul(s.scalar(weight), s.color(color))
+    sss_w = s.scalar(sss)
+    if sss_w.image is not None or sss_w.value[0] != 0.0:
+        base = s.mix(s.color("subsurface_color"), base, sss_w)
     coat_w, tint = s.scalar(coat), s.color(coat_color)
     if coat_w.image is None and coat_w.value[0] == 0.0:
         return base
@@ -186,7 +191,7 @@ def _tinted_base(s: _Surface, weight: str, color: str, coat: str, coat_color: st
 def _standard_surface(s: _Surface) -> dict:
     """Autodesk Standard Surface 1.0 (its MaterialX node definition) -> the UsdPreviewSurface-like Material."""
     out = {}
-    base = _tinted_base(s, "base", "base_color", "coat", "coat_color")
+    base = _tinted_base(s, "base", "base_color", "coat", "coat_color", "subsurface")
     s.color_field(out, "diffuse_color", base, "diffuse_texture", "base_color")
     s.scalar_field(out, "metallic", s.scalar("metalness"), "metallic_texture", "metallic_channel", "metalness")
     roughness = s.scalar("specular_roughness")
@@ -202,7 +207,7 @@ def _standard_surface(s: _Surface) -> dict:
     s.normal_field(out, "normal")
     s.ignored(
         ("diffuse_roughness", "specular_anisotropy", "transmission_color", "transmission_depth",
-         "transmission_scatter", "transmission_dispersion", "transmission_extra_roughness", "subsurface", "sheen",
+         "transmission_scatter", "transmission_dispersion", "transmission_extra_roughness", "sheen",
          "coat_anisotropy", "coat_IOR", "coat_normal", "coat_affect_color", "coat_affect_roughness",
          "thin_film_thickness", "tangent")
     )  # fmt: skip
@@ -212,7 +217,7 @@ def _standard_surface(s: _Surface) -> dict:
 def _open_pbr(s: _Surface) -> dict:
     """OpenPBR Surface 1.1 (its MaterialX node definition) -> the UsdPreviewSurface-like Material."""
     out = {}
-    base = _tinted_base(s, "base_weight", "base_color", "coat_weight", "coat_color")
+    base = _tinted_base(s, "base_weight", "base_color", "coat_weight", "coat_color", "subsurface_weight")
     s.color_field(out, "diffuse_color", base, "diffuse_texture", "base_color")
     metal = s.scalar("base_metalness")
     s.scalar_field(out, "metallic", metal, "metallic_texture", "metallic_channel", "base_metalness")
@@ -231,7 +236,7 @@ def _open_pbr(s: _Surface) -> dict:
     s.normal_field(out, "geometry_normal")
     s.ignored(
         ("base_diffuse_roughness", "specular_roughness_anisotropy", "transmission_color", "transmission_depth",
-         "transmission_scatter", "transmission_dispersion_scale", "subsurface_weight", "fuzz_weight",
+         "transmission_scatter", "transmission_dispersion_scale", "fuzz_weight",
          "coat_roughness_anisotropy", "coat_ior", "coat_darkening", "thin_film_weight", "geometry_coat_normal",
          "geometry_tangent")
     )  # fmt: skip
