@@ -287,6 +287,34 @@ def test_an_image_node_without_a_file_is_its_default():
     assert mat.diffuse_texture == -1 and mat.emissive_texture == -1
 
 
+def test_a_geompropvalue_uv_set_is_the_primvar_the_mesh_reads(tmp_path):
+    """An image whose texcoord is geompropvalue("uv2"): the texture's uv_set and the mesh's uvs are primvars:uv2
+    (not primvars:st, which the mesh also has)."""
+    png = tmp_path / "t.png"
+    _write_png(png, np.full((2, 2, 3), 200, np.uint8))
+    stage = Usd.Stage.CreateInMemory()
+    material, surface = _material(stage, "/Look", STD)
+    reader = _shader(stage, "/Look/Uv2", "ND_geompropvalue_vector2")
+    reader.CreateInput("geomprop", Sdf.ValueTypeNames.String).Set("uv2")
+    image = _image_node(stage, "/Look/Image", png)
+    image.CreateInput("texcoord", F2).ConnectToSource(reader.CreateOutput("out", F2))
+    surface.CreateInput("base_color", C3).ConnectToSource(image.CreateOutput("out", C3))
+    mesh = UsdGeom.Mesh.Define(stage, "/Tri")
+    mesh.CreatePointsAttr([(0, 0, 0), (1, 0, 0), (0, 1, 0)])
+    mesh.CreateFaceVertexCountsAttr([3])
+    mesh.CreateFaceVertexIndicesAttr([0, 1, 2])
+    mesh.CreateSubdivisionSchemeAttr("none")
+    pv = UsdGeom.PrimvarsAPI(mesh)
+    pv.CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray, UsdGeom.Tokens.vertex).Set([(9, 9)] * 3)
+    uv2 = [(0.0, 0.0), (1.0, 0.0), (0.0, 1.0)]
+    pv.CreatePrimvar("uv2", Sdf.ValueTypeNames.TexCoord2fArray, UsdGeom.Tokens.vertex).Set(uv2)
+    UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim()).Bind(material)
+    scene = load_scene(stage)
+    assert scene.warnings == []
+    assert scene.textures[_mat(scene, "/Look").diffuse_texture].uv_set == "uv2"
+    np.testing.assert_allclose(scene.meshes[0].corner_uvs, uv2)
+
+
 def test_an_unsupported_node_kind_is_one_warning_naming_material_and_node():
     """Two materials feed base_color from a noise node: one warning line (one kind), naming the first material and
     its node; the input takes its node-definition default (0.8 grey)."""

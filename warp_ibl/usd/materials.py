@@ -157,7 +157,9 @@ class MaterialReader:
         if path not in self._uv_names:
             self._uv_names[path] = None
             shader = self._surface(material, warn=False)
-            if shader is not None:
+            if shader is not None and shader.GetShaderId() in materialx.SURFACE_MODELS:
+                self._uv_names[path] = materialx.uv_primvar(self, material, shader)
+            elif shader is not None:
                 for inp in shader.GetInputs():
                     src = self._source(shader, inp.GetBaseName())
                     if src[0] == "output" and src[1].GetShaderId() == "UsdUVTexture":

@@ -171,6 +171,32 @@ def read_material(reader, material: UsdShade.Material, shader: UsdShade.Shader, 
     return Material(name=ctx.material, **fields), ctx.reads_primvars
 
 
+def uv_primvar(reader, material: UsdShade.Material, shader: UsdShade.Shader) -> str | None:
+    """The primvar the first image node of a MaterialX network (inputs in authored order, depth first) reads its
+    texture coordinates from; None when the network has no image."""
+    net = _Network(_Context(reader, str(material.GetPath()), None))
+    stack, seen = [shader], set()
+    while stack:
+        node = stack.pop(0)
+        for inp in node.GetInputs():
+            attrs = inp.GetValueProducingAttributes(False)
+            if not attrs or UsdShade.Utils.GetBaseNameAndType(attrs[0].GetName())[1] != UsdShade.AttributeType.Output:
+                continue
+            source = UsdShade.Shader(attrs[0].GetPrim())
+            if str(source.GetPath()) in seen:
+                continue
+            seen.add(str(source.GetPath()))
+            nodedef = node_definition(source.GetShaderId() or "")
+            category = nodedef.getNodeString() if nodedef is not None else ""
+            if category in ("image", "tiledimage", "UsdUVTexture"):
+                try:
+                    return net._coords(source, "st" if category == "UsdUVTexture" else "texcoord").uv_set
+                except _Unreduced:
+                    return None
+            stack.append(source)
+    return None
+
+
 # ---- the surface models ---------------------------------------------------------------------------------------
 def _tinted_base(s: _Surface, weight: str, color: str, coat: str, coat_color: str, sss: str) -> _Val:
     """The diffuse base: weight x colour, mixed towards ``subsurface_color`` by the subsurface weight (both
