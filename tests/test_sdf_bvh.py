@@ -145,6 +145,52 @@ def test_first_hit_is_the_same_with_and_without_the_bvh(seed):
     np.testing.assert_array_equal(t_short < 5.0, t0 < 5.0)
 
 
+def _tube(n_points=60, radius=0.08, seed=2):
+    """A wavy degree-2 B-spline tube (n_points control points) over a few other solids."""
+    rng = np.random.default_rng(seed)
+    s = np.linspace(0, 1, n_points)
+    pts = np.stack([6 * s - 3, 0.8 * np.sin(9 * s), 0.6 * np.cos(13 * s)], axis=1) + rng.normal(
+        scale=0.05, size=(n_points, 3)
+    )
+    params = {
+        "points": pts,
+        "basis": "bspline",
+        "degree": 2,
+        "wrap": "nonperiodic",
+        "curve_vertex_counts": np.array([n_points]),
+        "radii": np.full(n_points, radius),
+        "mode": "tube",
+    }
+    m = _xf(rng, 0.5)
+    return SdfSolid(root=SdfNode("curve", params=params), world_from_object=m, material=7), pts, m
+
+
+def test_split_curve_spans_hit_like_the_whole_tube():
+    """A tube curve is split into its spans in the BVH: the same first hits as marching the whole tube, also
+    for rays starting inside the tube (which must leave through the tube's surface, not a span's)."""
+    curve, pts, m = _tube()
+    solids = [curve, *random_scene(n=12, spread=3.0, seed=4)]
+    rng = np.random.default_rng(8)
+    ro, rd = _rays(solids, 1500, rng)
+    centre = 0.25 * pts[:-2] + 0.5 * pts[1:-1] + 0.25 * pts[2:]  # span midpoints: on the curve, inside the tube
+    o_in = centre @ m[:3, :3].T + m[:3, 3]
+    d_in = _unit_rows(rng.normal(size=o_in.shape))
+    ro, rd = np.concatenate([ro, o_in, o_in]), np.concatenate([rd, d_in, -d_in])
+    geom = make_sdf_geometry(solids, "cpu")
+    assert len(geom.data.items) > len(solids)  # the curve's spans are BVH items
+    t, n, mat, ev = trace(solids, ro, rd, use_bvh=True)
+    t0, n0, mat0, ev0 = trace(solids, ro, rd, use_bvh=False)
+    hit = t0 < 1e29
+    np.testing.assert_array_equal(t < 1e29, hit)
+    np.testing.assert_allclose(t[hit], t0[hit], rtol=1e-5, atol=1e-5)
+    np.testing.assert_array_equal(mat[hit], mat0[hit])
+    inside = slice(len(ro) - 2 * len(o_in), None)
+    exits = ro[inside] + rd[inside] * t[inside, None]
+    assert np.all(t[inside] < 1e29)
+    assert np.max(np.abs(evaluate_fields([curve], exits)[0])) < 1e-4  # out through the tube's wall
+    assert ev.mean() < ev0.mean()
+
+
 def test_a_ray_that_misses_every_box_costs_no_field_evaluation():
     solids = random_scene(seed=3)
     lo, hi = world_boxes(solids)

@@ -75,6 +75,7 @@ class SdfData:
     curves: wp.array(dtype=wp.vec4)
     count: int  # number of solids
     bvh: wp.uint64  # wp.Bvh over the solids' world boxes (0 when the geometry was made without)
+    items: wp.array(dtype=int)  # the block of each BVH item (a solid, or one span of a split curve)
 
 
 # ------------------------------------------------------------------------------------------ planning
@@ -274,7 +275,7 @@ def node_size(structure: tuple) -> int:
     kind, has_xf, kids = structure
     n = XFORM_SIZE if has_xf else 0
     n += {"sphere": 1, "box": 4, "torus": 2, "plane": 4, "cone": 3, "capsule": 2, "cylinder": 2}.get(kind, 0)
-    n += {"curve": 2, "chain": 3}.get(kind, 0)
+    n += {"curve": 2, "chain": 3, "span": 1}.get(kind, 0)
     if kind in OPERATIONS:
         n += 1 + sum(node_size(k) for k in kids)
         if kind in SKIPPING:
@@ -748,6 +749,11 @@ def _primitive(kind: str):  # noqa: C901 - one branch per node kind
 
     elif kind == "curve":
         f = _curve_field
+    elif kind == "span":
+
+        def f(data: SdfData, b: int, p: wp.vec3) -> float:
+            return _span_distance(data, 4 * int(data.params[b]), p)
+
     elif kind == "chain":
         f = _chain_field
     else:
@@ -842,16 +848,17 @@ def field_dispatch(classes: tuple) -> tuple:
     return gen.func(field_any, "any", inline=False), gen.module
 
 
-def solid_block(solid: SdfSolid, lo: np.ndarray, hi: np.ndarray, cls: int, base: int) -> list[float]:
-    """The per-solid numbers: object_from_world (3x4), object box, material, sigma, structure class, node base."""
+def solid_block(solid: SdfSolid, lo: np.ndarray, hi: np.ndarray, cls: int, base: int, parent: int) -> list[float]:
+    """The per-solid numbers: object_from_world (3x4), object box, material, sigma, structure class, node base,
+    parent block (see params)."""
     m = root_matrix(solid)
     if not np.all(np.isfinite(m)) or not min_scale(m) > 1e-12:
         raise ValueError(f"SDF solid {solid.name!r}: singular or non-finite transform")
     inv = np.linalg.inv(m)
     # In the order of params.BLOCK_XFORM, BLOCK_BOX_LO, BLOCK_BOX_HI, BLOCK_MATERIAL, BLOCK_SIGMA, BLOCK_CLASS,
-    # BLOCK_BASE.
+    # BLOCK_BASE, BLOCK_PARENT.
     block = [*pack_affine(inv), *lo.tolist(), *hi.tolist(), float(solid.material), min_scale(m), float(cls)]
-    block.append(float(base))
+    block += [float(base), float(parent)]
     assert len(block) == SOLID_BLOCK
     return block
 

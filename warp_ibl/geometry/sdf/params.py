@@ -8,6 +8,10 @@ then the nodes' numbers in the generator's order. A solid's block::
     BLOCK_MATERIAL  material index (1)          BLOCK_SIGMA   smallest singular value of world_from_object (1)
     BLOCK_CLASS     index of the solid's structure among the scene's distinct structures (1)
     BLOCK_BASE      index in params where the solid's node numbers start (1)
+    BLOCK_PARENT    the block's own index for a solid; for a span of a split curve, the curve solid's (1)
+
+Blocks 0..N-1 are the solids; a tube curve at the root of a solid is also split into one block per span
+(after the solids), which the BVH holds instead of the whole curve (``tracer.make_sdf_geometry``).
 
 A transformed node starts with ``XFORM_SIZE`` floats: local_from_parent (3x4, at ``NODE_XFORM``) and its
 sigma (at ``NODE_SIGMA``). Affine maps are packed by ``pack_affine`` and applied by ``affine_point`` /
@@ -29,7 +33,8 @@ BLOCK_MATERIAL = wp.constant(18)
 BLOCK_SIGMA = wp.constant(19)
 BLOCK_CLASS = wp.constant(20)
 BLOCK_BASE = wp.constant(21)
-SOLID_BLOCK = 22
+BLOCK_PARENT = wp.constant(22)
+SOLID_BLOCK = 23
 
 NODE_XFORM = wp.constant(0)
 NODE_SIGMA = wp.constant(12)

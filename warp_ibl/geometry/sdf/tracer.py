@@ -45,13 +45,16 @@ from .codegen import (
     solid_reach,
     structure_classes,
     structure_key,
+    transform_box,
 )
+from .curves import curve_spans
 from .params import (
     BLOCK_BASE,
     BLOCK_BOX_HI,
     BLOCK_BOX_LO,
     BLOCK_CLASS,
     BLOCK_MATERIAL,
+    BLOCK_PARENT,
     BLOCK_SIGMA,
     BLOCK_XFORM,
     SOLID_BLOCK,
@@ -117,10 +120,7 @@ def make_march(field):
         so = solid * SOLID_BLOCK
         c = int(P[so + BLOCK_CLASS])
         b = int(P[so + BLOCK_BASE])
-        res = TraceResult()
-        res.hit = miss()
-        res.steps = 0
-        res.evals = 0
+        res = _start()
         rdv = affine_vector(P, so + BLOCK_XFORM, rd_w)
         rd_len = wp.length(rdv)
         if rd_len < 1.0e-30 or rd_len > 1.0e30:
@@ -286,64 +286,101 @@ def make_march(field):
     return march
 
 
+@wp.func
+def _start() -> TraceResult:
+    r = TraceResult()
+    r.hit = miss()
+    r.steps = 0
+    r.evals = 0
+    return r
+
+
+@wp.func
+def _nearer(best: TraceResult, r: TraceResult) -> TraceResult:
+    """The nearer hit of two marches, with the work of both."""
+    out = best
+    if r.hit.t < best.hit.t:
+        out = r
+    out.steps = best.steps + r.steps
+    out.evals = best.evals + r.evals
+    return out
+
+
 @functools.cache
-def _tracers(classes: tuple, use_bvh: bool):
+def _tracers(classes: tuple, use_bvh: bool, split: bool = False):
     """intersect / occluded / intersect_stats for a set of solid structures (cached by the set).
 
-    With ``use_bvh`` a ray visits only the solids whose world box it meets (``wp.Bvh`` over the solids'
-    boxes, traversal pruned at the nearest hit so far); without, every solid in turn (the reference the
-    BVH is tested against)."""
+    With ``use_bvh`` a ray visits only the items whose world box it meets (``wp.Bvh`` over the solids' boxes
+    and the spans of split curves, traversal pruned at the nearest hit so far); without, every solid whole,
+    in turn (the reference the BVH is tested against). A split curve's first hit from outside is the nearest
+    of its spans' (the tube is their union); a ray starting inside the tube (``split``: found by a point query
+    on the BVH) marches the whole curve instead, and skips its spans."""
     field_any, module = field_dispatch(classes)
     march = wp.func(make_march(field_any), name="sdf_march", module=module)
+
+    @wp.func
+    def inside_split(data: SdfData, ro: wp.vec3) -> wp.vec2i:
+        """(the split curve solid whose tube holds ro, or -1; field evaluations spent)."""
+        inside = int(-1)
+        evals = int(0)
+        if wp.static(split):
+            P = data.params
+            q = wp.bvh_query_aabb(data.bvh, ro, ro)
+            i = int(0)
+            while wp.bvh_query_next(q, i):
+                blk = data.items[i]
+                so = blk * SOLID_BLOCK
+                parent = int(P[so + BLOCK_PARENT])
+                if parent != blk:
+                    p = affine_point(P, so + BLOCK_XFORM, ro)
+                    evals += 1
+                    if field_any(data, int(P[so + BLOCK_CLASS]), int(P[so + BLOCK_BASE]), p) < 0.0:
+                        inside = parent
+        return wp.vec2i(inside, evals)
 
     if use_bvh:
 
         def stats(data: SdfData, ro: wp.vec3, rd: wp.vec3, t_max: float, cone: float) -> TraceResult:
-            best = TraceResult()
-            best.hit = miss()
+            best = _start()
             best.hit.t = t_max
-            steps = int(0)
-            evals = int(0)
+            start = inside_split(data, ro)
+            inside = start[0]
+            best.evals = start[1]
+            if inside >= 0:
+                best = _nearer(best, march(data, inside, ro, rd, t_max, cone, 1))
             query = wp.bvh_query_ray(data.bvh, ro, rd)
             i = int(0)
             while wp.bvh_query_next(query, i, best.hit.t):
-                r = march(data, i, ro, rd, best.hit.t, cone, 1)
-                steps += r.steps
-                evals += r.evals
-                if r.hit.t < best.hit.t:
-                    best = r
+                blk = data.items[i]
+                if inside < 0 or int(data.params[blk * SOLID_BLOCK + BLOCK_PARENT]) != inside:
+                    best = _nearer(best, march(data, blk, ro, rd, best.hit.t, cone, 1))
             if best.hit.t >= t_max:
                 best.hit = miss()
-            best.steps = steps
-            best.evals = evals
             return best
 
         def occluded(data: SdfData, ro: wp.vec3, rd: wp.vec3, t_max: float, cone: float) -> bool:
+            inside = inside_split(data, ro)[0]
+            if inside >= 0:
+                if march(data, inside, ro, rd, t_max, cone, 0).hit.t < t_max:
+                    return True
             query = wp.bvh_query_ray(data.bvh, ro, rd)
             i = int(0)
             while wp.bvh_query_next(query, i, t_max):
-                if march(data, i, ro, rd, t_max, cone, 0).hit.t < t_max:
-                    return True
+                blk = data.items[i]
+                if inside < 0 or int(data.params[blk * SOLID_BLOCK + BLOCK_PARENT]) != inside:
+                    if march(data, blk, ro, rd, t_max, cone, 0).hit.t < t_max:
+                        return True
             return False
 
     else:
 
         def stats(data: SdfData, ro: wp.vec3, rd: wp.vec3, t_max: float, cone: float) -> TraceResult:
-            best = TraceResult()
-            best.hit = miss()
+            best = _start()
             best.hit.t = t_max
-            steps = int(0)
-            evals = int(0)
             for i in range(data.count):
-                r = march(data, i, ro, rd, best.hit.t, cone, 1)
-                steps += r.steps
-                evals += r.evals
-                if r.hit.t < best.hit.t:
-                    best = r
+                best = _nearer(best, march(data, i, ro, rd, best.hit.t, cone, 1))
             if best.hit.t >= t_max:
                 best.hit = miss()
-            best.steps = steps
-            best.evals = evals
             return best
 
         def occluded(data: SdfData, ro: wp.vec3, rd: wp.vec3, t_max: float, cone: float) -> bool:
@@ -352,7 +389,7 @@ def _tracers(classes: tuple, use_bvh: bool):
                     return True
             return False
 
-    tag = "bvh" if use_bvh else "all"
+    tag = ("bvh" if use_bvh else "all") + ("_split" if split else "")
     stats_f = wp.func(stats, name=f"sdf_stats_{tag}", module=module)
 
     def intersect(data: SdfData, ro: wp.vec3, rd: wp.vec3, t_max: float, cone: float) -> Hit:
@@ -391,24 +428,57 @@ class SdfGeometry:
     bvh: object  # the wp.Bvh over the solids' world boxes (None without)
 
 
-def _pack(solids: list[SdfSolid]) -> tuple[tuple, tuple, list[float], list]:
-    """(structures, classes, params, curve records): solid blocks first, then each solid's node numbers."""
+#: The structure of one span of a split tube curve (its field is that span's tube).
+SPAN = ("span", False, ())
+CURVE_ROOT = ("curve", False, ())
+
+
+def _span_boxes(solid: SdfSolid) -> tuple[np.ndarray, np.ndarray]:
+    """Object-space boxes (S, 3) of each span's tube of a root curve, padded like ``object_box``."""
+    spans, radii, _ = curve_spans(solid.root.params)
+    lo = spans.min(axis=1) - radii[:, None]
+    hi = spans.max(axis=1) + radii[:, None]
+    pad = 1e-4 * np.maximum(1.0, np.max(np.abs(np.concatenate([lo, hi], axis=1)), axis=1, keepdims=True))
+    return lo - pad, hi + pad
+
+
+def _pack(solids: list[SdfSolid], split: bool = False) -> tuple[tuple, tuple, list[float], list, list]:
+    """(structures, classes, params, curve records, BVH items with their world boxes).
+
+    Solid blocks first, then (with ``split``) one block per span of every solid whose root is a tube curve,
+    then the node numbers. Items: the blocks the BVH holds, as (block, world lo, world hi)."""
     curves: list = []
     planned = [plan_solid(solid, curves) for solid in solids]
     structures = tuple(p[0] for p in planned)
-    classes = structure_classes(structures)
+    spans = []  # (solid index, first span record, object boxes)
+    if split:
+        for i, (solid, (structure, params)) in enumerate(zip(solids, planned, strict=True)):
+            if structure == CURVE_ROOT and params[1] > 0:
+                spans.append((i, int(params[0]), _span_boxes(solid)))
+    classes = structure_classes(structures + ((SPAN,) if spans else ()))
     index = {c: i for i, c in enumerate(classes)}
+    n_blocks = len(solids) + sum(len(sp[2][0]) for sp in spans)
     blocks: list[float] = []
-    base = SOLID_BLOCK * len(solids)
-    for solid, (structure, params) in zip(solids, planned, strict=True):
+    base = SOLID_BLOCK * n_blocks
+    for i, (solid, (structure, params)) in enumerate(zip(solids, planned, strict=True)):
         lo, hi = object_box(solid)
-        blocks.extend(solid_block(solid, lo, hi, index[structure], base))
+        blocks.extend(solid_block(solid, lo, hi, index[structure], base, i))
         base += len(params)
-    values = blocks + [v for _, params in planned for v in params]
+    items = [(i, *solid_bounds(solid)) for i, solid in enumerate(solids)]
+    split_solids = {sp[0] for sp in spans}
+    items = [it for it in items if it[0] not in split_solids]
+    span_params: list[float] = []
+    for i, first, (los, his) in spans:
+        m = root_matrix(solids[i])
+        for j, (lo, hi) in enumerate(zip(los, his, strict=True)):
+            items.append((len(blocks) // SOLID_BLOCK, *transform_box(m, lo, hi)))
+            blocks.extend(solid_block(solids[i], lo, hi, index[SPAN], base + len(span_params), i))
+            span_params.append(float(first + j))
+    values = blocks + [v for _, params in planned for v in params] + span_params
     if len(values) >= 2**24:
         raise ValueError("SDF geometry: over 16M parameters (indices are stored as float32)")
     check_finite(values, "SDF geometry")
-    return structures, classes, values, curves
+    return structures, classes, values, curves, items
 
 
 def _curve_array(curves: list) -> np.ndarray:
@@ -423,34 +493,44 @@ def _data(values: list[float], curves: list, device) -> SdfData:
     data.curves = wp.array(_curve_array(curves), dtype=wp.vec4, device=device)
     data.count = 0
     data.bvh = wp.uint64(0)
+    data.items = wp.zeros(1, dtype=int, device=device)
     return data
+
+
+def _padded(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Boxes (N, 3) widened by float32 rounding of the box test."""
+    pad = 1e-6 * np.maximum(np.max(np.abs(np.concatenate([lo, hi], axis=1)), axis=1, keepdims=True), 1.0)
+    return lo - pad, hi + pad
 
 
 def world_boxes(solids: list[SdfSolid]) -> tuple[np.ndarray, np.ndarray]:
     """(lo, hi) arrays (N, 3) of the solids' world boxes, widened by float32 rounding of the box test."""
     boxes = [solid_bounds(s) for s in solids]
-    lo, hi = np.array([b[0] for b in boxes], np.float64), np.array([b[1] for b in boxes], np.float64)
-    pad = 1e-6 * np.maximum(np.max(np.abs(np.concatenate([lo, hi], axis=1)), axis=1, keepdims=True), 1.0)
-    return lo - pad, hi + pad
+    return _padded(np.array([b[0] for b in boxes], np.float64), np.array([b[1] for b in boxes], np.float64))
 
 
 def make_sdf_geometry(solids: list[SdfSolid], device=None, use_bvh: bool = True) -> SdfGeometry:
     """Generate (or reuse, by the set of structures) the tracing code for ``solids`` and upload their numbers.
 
-    ``use_bvh=False`` marches every solid for every ray (the reference for the BVH's tests)."""
+    The BVH holds each solid's world box, except that a solid whose root is a tube curve is split into its
+    spans (a ray marches only the spans it meets). ``use_bvh=False`` marches every solid whole for every ray
+    (the reference for the BVH's tests)."""
     solids = list(solids)
-    structures, classes, values, curves = _pack(solids)
-    intersect, occluded, stats, field_any, _module = _tracers(classes, use_bvh)
+    structures, classes, values, curves, items = _pack(solids, split=use_bvh)
+    split = SPAN in classes
+    intersect, occluded, stats, field_any, _module = _tracers(classes, use_bvh, split)
     data = _data(values, curves, device)
     data.count = len(solids)
     bvh = None
     if solids:
         lo, hi = world_boxes(solids)
         bounds = (lo.min(axis=0), hi.max(axis=0))
-        if use_bvh:
-            bvh = wp.Bvh(wp.array(lo.astype(np.float32), dtype=wp.vec3, device=device),
-                         wp.array(hi.astype(np.float32), dtype=wp.vec3, device=device))  # fmt: skip
+        if use_bvh and items:
+            ilo, ihi = _padded(np.array([it[1] for it in items]), np.array([it[2] for it in items]))
+            bvh = wp.Bvh(wp.array(ilo.astype(np.float32), dtype=wp.vec3, device=device),
+                         wp.array(ihi.astype(np.float32), dtype=wp.vec3, device=device))  # fmt: skip
             data.bvh = bvh.id
+            data.items = wp.array(np.array([it[0] for it in items], np.int32), dtype=int, device=device)
     else:
         bounds = (np.full(3, np.inf), np.full(3, -np.inf))
     return SdfGeometry(
@@ -499,8 +579,6 @@ def solid_bounds(solid: SdfSolid) -> tuple[np.ndarray, np.ndarray]:
     m = root_matrix(solid)
     if np.any(lo > hi):
         return lo, hi
-    from .codegen import transform_box
-
     lo, hi = transform_box(m, np.maximum(lo, -BIG), np.minimum(hi, BIG))
     return lo, hi
 
@@ -525,7 +603,7 @@ def evaluate_fields(solids: list[SdfSolid], points: np.ndarray, device=None) -> 
     pts = np.ascontiguousarray(np.asarray(points, dtype=np.float32).reshape(-1, 3))
     out = wp.zeros((len(solids), len(pts)), dtype=float, device=device)
     if len(pts) and len(solids):
-        _, classes, values, curves = _pack(list(solids))
+        _, classes, values, curves, _ = _pack(list(solids))
         data = _data(values, curves, device)
         inputs = [data, wp.array(pts, dtype=wp.vec3, device=device), out]
         wp.launch(_field_kernel(classes), (len(solids), len(pts)), inputs=inputs, device=device)
