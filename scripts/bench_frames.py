@@ -3,11 +3,13 @@
     python scripts/bench_frames.py [--spp 16] [--size 256] [--frames 8] [--rounds 3] [--threads N]
 
 Scenes: ``deform`` (a grid of --grid x --grid quads, 2 triangles each, whose points ripple every frame: the
-world mesh is refit), ``instances`` (the same grid placed 64 times by a PointInstancer whose positions move: the
-instance level is rewritten, the object mesh untouched), and, when ../shared is there, the animated USDZ assets
-InterpolationTest (10 meshes with animated transforms) and RiggedSimple (UsdSkel skinning). A round renders the
-frames as an animation (``renderer.frames.render_frames``: the first frame prepares, the others update) and as
-stills (each frame loaded, prepared and rendered afresh, kernels already compiled). Printed per scene: the
+world mesh is refit), ``instances`` (a 40 x 40 grid placed 64 times by a PointInstancer whose positions move: the
+instance level is rewritten, the object mesh untouched), ``set + mover`` (a static --grid grid and a small grid
+moving over it, both baked: the set is read once and its world arrays reused, the world mesh refit), and, when
+../shared is there, the animated USDZ assets InterpolationTest (10 meshes with animated transforms) and
+RiggedSimple (UsdSkel skinning). A round renders the frames as an animation (``renderer.frames.render_frames``
+with a ``frame_cache``, as the command line does: the first frame prepares, the others update) and as stills
+(each frame loaded, prepared and rendered afresh, kernels already compiled). Printed per scene: the
 medians over rounds and frames 2.. of the load (stage read at the frame), the update or prepare, and the passes,
 and the overhead ratio (load + update) / (load + prepare). Timings are noisy (+-25%): compare the medians.
 """
@@ -79,6 +81,22 @@ def instances_stage(folder: Path, n: int, frames: int) -> Path:
     return folder / "instances.usdc"
 
 
+def set_and_mover_stage(folder: Path, n: int, frames: int) -> Path:
+    """A static n x n grid (the set) and a small grid moving over it (placed once: both baked in world space)."""
+    stage = Usd.Stage.CreateNew(str(folder / "set.usdc"))
+    x, z = np.meshgrid(np.linspace(-1, 1, n + 1), np.linspace(-1, 1, n + 1), indexing="ij")
+    p = np.stack([x, 0.05 * np.sin(9.0 * x) * np.cos(7.0 * z), z], axis=-1).reshape(-1, 3).astype(np.float32)
+    _grid(stage, "/Set", n).CreatePointsAttr(Vt.Vec3fArray.FromNumpy(p))
+    mover = _grid(stage, "/Mover", 10)
+    mover.CreatePointsAttr(Vt.Vec3fArray.FromNumpy((0.2 * p[:: max(1, len(p) // 121)][:121]).astype(np.float32)))
+    op = mover.AddTranslateOp()
+    for t in range(1, frames + 1):
+        op.Set(Gf.Vec3d(0.1 * t - 0.4, 0.3, 0.0), t)
+    _camera_and_light(stage)
+    stage.GetRootLayer().Save()
+    return folder / "set.usdc"
+
+
 def _camera_and_light(stage: Usd.Stage) -> None:
     cam = UsdGeom.Camera.Define(stage, "/Cam")
     cam.AddTranslateOp().Set(Gf.Vec3d(0, 1.5, 3))
@@ -90,11 +108,14 @@ def bench(name: str, path: Path, times: list[float], settings: RenderSettings, r
     stage = open_stage(path)
     scene_at = lambda t: load_scene(stage, time=t)  # noqa: E731
     PreparedScene(scene_at(times[0])).compile(settings)  # compile outside the timings
+    cache: dict = {}
+    frame_at = lambda t: load_scene(stage, time=t, frame_cache=cache)  # noqa: E731
     seq = {"load": [], "update": [], "passes": []}
     still = {"load": [], "prepare": [], "passes": []}
     refits = builds = 0
     for _ in range(rounds):
-        for _t, result, update in list(render_frames(scene_at, times, settings))[1:]:
+        cache.clear()
+        for _t, result, update in list(render_frames(frame_at, times, settings))[1:]:
             seq["load"].append(update.load_seconds)
             seq["update"].append(update.seconds)
             seq["passes"].append(result.seconds)
@@ -166,6 +187,8 @@ def main() -> int:
         bench(f"deform {2 * args.grid**2 // 1000}k tris", deform_stage(folder, args.grid, args.frames), times,
               settings, args.rounds)  # fmt: skip
         bench("instances 64x", instances_stage(folder, 40, args.frames), times, settings, args.rounds)
+        bench(f"set {2 * args.grid**2 // 1000}k + mover", set_and_mover_stage(folder, args.grid, args.frames), times,
+              settings, args.rounds)  # fmt: skip
     for asset, span in (("InterpolationTest", (0.0, 40.0)), ("RiggedSimple", (1.0, 50.0))):
         path = SHARED / asset / f"{asset}.usdz"
         if path.is_file():

@@ -45,7 +45,7 @@ def test_frame_paths_number_before_the_extension_or_fill_the_hash_run():
 
 # ---- a synthetic animated stage ---------------------------------------------------------------------------------
 def _animated_stage(path: Path) -> Path:
-    """Frames 1..3: a grid whose points move (the baked mesh), two placements of one instanced mesh whose
+    """Frames 1..3: a grid whose points move and a triangle whose transform moves (both baked), two placements of one instanced mesh whose
     transforms move (the instance level), a sphere that moves, a camera that turns, a sphere light that dims."""
     stage = Usd.Stage.CreateNew(str(path))
     stage.SetStartTimeCode(1)
@@ -71,6 +71,12 @@ def _animated_stage(path: Path) -> Path:
         prim.GetReferences().AddInternalReference("/Protos")
         prim.SetInstanceable(True)
         moves.append(UsdGeom.Xformable(prim).AddTranslateOp())
+    tri = UsdGeom.Mesh.Define(stage, "/Tri")  # placed once (baked in world space), moved by its transform
+    tri.CreatePointsAttr([(0, 0, 0), (0.6, 0, 0), (0, 0.6, 0)])
+    tri.CreateFaceVertexCountsAttr([3])
+    tri.CreateFaceVertexIndicesAttr([0, 1, 2])
+    tri.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
+    tri_move = tri.AddTranslateOp()
     ball = UsdGeom.Sphere.Define(stage, "/Ball")
     ball.CreateRadiusAttr(0.4)
     ball_move = ball.AddTranslateOp()
@@ -85,6 +91,7 @@ def _animated_stage(path: Path) -> Path:
         for i, op in enumerate(moves):
             op.Set(Gf.Vec3d(1.0 + 0.1 * t, -1.0 + i, -0.5), t)
         ball_move.Set(Gf.Vec3d(0.3 * t - 0.6, 0.8, 0), t)
+        tri_move.Set(Gf.Vec3d(-0.4 * t, 0.4 * t - 1.2, 0.2), t)
         turn.Set(2.0 * t, t)
         intensity.Set(10.0 * t, t)
     stage.GetRootLayer().Save()
@@ -122,6 +129,27 @@ def test_every_kind_of_value_is_read_at_the_frame(tmp_path):
     assert scene.lights[0].radiance[0] == pytest.approx(20.0) and scene.lights[0].radius == pytest.approx(0.2)
     assert scene.environment.scale[0] == pytest.approx(2.0)
     assert scene.camera.focal_length == pytest.approx(40.0)
+
+
+def test_a_frame_cache_reads_static_meshes_once_and_replays_their_warnings(tmp_path):
+    """``frame_cache``: a mesh whose own attributes are not time-sampled (its transform may be) is the same
+    TriangleMesh in every frame, with its warnings (here: subdivision) each time; a deforming one is read anew."""
+    stage = Usd.Stage.Open(str(_animated_stage(tmp_path / "anim.usda")))
+    UsdGeom.Mesh(stage.GetPrimAtPath("/Protos/Quad")).CreateSubdivisionSchemeAttr(UsdGeom.Tokens.catmullClark)
+    cache: dict = {}
+    scenes = [load_scene(stage, time=t, frame_cache=cache) for t in (1.0, 2.0)]
+    by_name = [
+        {scene.meshes[i.mesh].name.split("/")[-1]: scene.meshes[i.mesh] for i in scene.instances} for scene in scenes
+    ]
+    assert by_name[0]["Quad"] is by_name[1]["Quad"]  # static (the instances' prototype): read once
+    assert by_name[0]["Grid"] is not by_name[1]["Grid"]  # its points are time-sampled
+    assert not np.array_equal(by_name[0]["Grid"].points, by_name[1]["Grid"].points)
+    assert scenes[0].warnings == scenes[1].warnings == load_scene(stage, time=2.0).warnings
+    assert any(w.startswith("subdivision (catmullClark)") for w in scenes[1].warnings)
+    uncached = load_scene(stage, time=2.0)
+    assert [i.world_from_object.tolist() for i in uncached.instances] == [
+        i.world_from_object.tolist() for i in scenes[1].instances
+    ]
 
 
 class _ModuleLoads:

@@ -324,6 +324,28 @@ class _Structures:
         self.items: dict = {}
         self.device = device
         self.builds = self.refits = 0
+        # host-side work reused from the previous build: cleaned meshes by index, baked placements by key
+        self.previous_cleaned = previous.cleaned if previous is not None else {}
+        self.previous_baked = previous.baked if previous is not None else {}
+        self.cleaned: dict = {}
+        self.baked: dict = {}
+
+    def clean(self, index: int, mesh: TriangleMesh) -> dict:
+        """``_clean(mesh)``, or the previous build's when that mesh index held the same arrays."""
+        arrays = (mesh.points, mesh.triangles, mesh.corner_normals, mesh.corner_uvs, mesh.triangle_materials)
+        old = self.previous_cleaned.get(index)
+        same = old is not None and all(_same_array(a, b) for a, b in zip(old[0], arrays, strict=True))
+        c = old[1] if same else _clean(mesh)
+        self.cleaned[index] = (arrays, c)
+        return c
+
+    def bake(self, index: int, c: dict, m: np.ndarray, material: int) -> tuple:
+        """``_bake(c, m, material)``, or the previous build's for the same cleaned mesh, transform and material."""
+        key = (index, m.tobytes(), int(material))
+        old = self.previous_baked.get(key)
+        out = old[1] if old is not None and old[0] is c else _bake(c, m, material)
+        self.baked[key] = (c, out)
+        return out
 
     def _reused(self, role, kind, a: np.ndarray, b: np.ndarray, same_topology):
         old = self.previous.get(role)
@@ -372,6 +394,37 @@ class _Structures:
         return obj
 
 
+def _same_array(a, b) -> bool:
+    if a is b:
+        return True
+    if a is None or b is None:
+        return a is b
+    a, b = np.asarray(a), np.asarray(b)
+    return a.shape == b.shape and a.dtype == b.dtype and np.array_equal(a, b)
+
+
+def _bake(c: dict, m: np.ndarray, mat: int) -> tuple:
+    """One baked placement of cleaned mesh ``c``: world points, triangles (from 0), geometric and corner normals,
+    corner uvs, resolved materials, and the points' box."""
+    a = m[:3, :3]
+    tri = c["tri"]
+    cn = c["cn"].reshape(-1, 3, 3)
+    uv = c["uv"].reshape(-1, 3, 2)
+    ntw = _normal_matrix(a)
+    if np.linalg.det(a) < 0.0:
+        # mirrored: reverse the winding so its normal agrees with the inverse-transposed one
+        tri = tri[:, [0, 2, 1]]
+        cn = cn[:, [0, 2, 1]]
+        uv = uv[:, [0, 2, 1]]
+    pts = _transform_points(m, c["points"])
+    # not renormalized: blending these equals blending in object space, as the instanced path does
+    cn = cn.reshape(-1, 3) @ ntw.T
+    # an affine map turns the winding normal n into det(A) A^-T n; the winding flip above cancels the sign of det(A)
+    gn = _unit_rows(c["gn"] @ ntw.T)
+    materials = np.where(c["mat"] >= 0, c["mat"], mat)
+    return pts, tri, gn, cn, uv.reshape(-1, 2), materials, pts.min(axis=0), pts.max(axis=0)
+
+
 def build_meshes(
     scene: Scene, device=None, instance_threshold: int = 2, previous: MeshGeometry | None = None
 ) -> MeshGeometry:
@@ -387,7 +440,7 @@ def build_meshes(
     """
     device = wp.get_device(device)
     structures = _Structures(previous.structures if previous is not None else None, device)
-    cleaned = [_clean(m) for m in scene.meshes]
+    cleaned = [structures.clean(i, m) for i, m in enumerate(scene.meshes)]
     for c in cleaned:
         c["obj_box"] = _box_corners(c["points"].min(axis=0), c["points"].max(axis=0)) if len(c["tri"]) else None
     left = _LeftOut(scene)
@@ -449,30 +502,16 @@ def build_meshes(
                 lo = np.minimum(lo, blo)
                 hi = np.maximum(hi, bhi)
         for m, mat, _ in bake:
-            a = m[:3, :3]
-            tri = c["tri"]
-            cn = c["cn"].reshape(-1, 3, 3)
-            uv = c["uv"].reshape(-1, 3, 2)
-            ntw = _normal_matrix(a)
-            if np.linalg.det(a) < 0.0:
-                # mirrored: reverse the winding so its normal agrees with the inverse-transposed one
-                tri = tri[:, [0, 2, 1]]
-                cn = cn[:, [0, 2, 1]]
-                uv = uv[:, [0, 2, 1]]
-            pts = _transform_points(m, c["points"])
-            # not renormalized: blending these equals blending in object space, as the instanced path does
-            cn = cn.reshape(-1, 3) @ ntw.T
+            pts, tri, gn, cn, uv, materials, p_lo, p_hi = structures.bake(mi, c, m, mat)
             w_pts.append(pts)
             w_tri.append(tri + base)
-            # an affine map turns the winding normal n into det(A) A^-T n; the winding flip above
-            # cancels the sign of det(A)
-            w_gn.append(_unit_rows(c["gn"] @ ntw.T))
+            w_gn.append(gn)
             w_cn.append(cn)
-            w_uv.append(uv.reshape(-1, 2))
-            w_mat.append(np.where(c["mat"] >= 0, c["mat"], mat))
+            w_uv.append(uv)
+            w_mat.append(materials)
             base += len(pts)
-            lo = np.minimum(lo, pts.min(axis=0))
-            hi = np.maximum(hi, pts.max(axis=0))
+            lo = np.minimum(lo, p_lo)
+            hi = np.maximum(hi, p_hi)
 
     data = MeshesData()
     data.world_mesh = wp.uint64(0)

@@ -76,7 +76,13 @@ _REFUSED_COMPOSITION = frozenset(
 
 
 def load_scene(
-    stage_or_path, *, time=None, camera: str | None = None, variants=(), render_settings: str | None = None
+    stage_or_path,
+    *,
+    time=None,
+    camera: str | None = None,
+    variants=(),
+    render_settings: str | None = None,
+    frame_cache: dict | None = None,
 ) -> Scene:
     """Read a USD stage (a file path or an open ``Usd.Stage``) into a ``Scene``.
 
@@ -85,9 +91,11 @@ def load_scene(
     in traversal order; none -> ``scene.camera`` is None). ``variants``: selections ``set=selection`` or
     ``/Prim{set=selection}`` authored in the stage's session layer first (``render_settings.select_variants``).
     ``render_settings``: the ``UsdRender.Settings`` prim whose camera to use (default: the stage's own, see
-    ``render_settings.settings_prim``). A path is opened with all payloads loaded; a given stage is read as it is
-    composed (its load set). Raises ``SceneError`` (one line naming file, prim and attribute) for bad input,
-    a stage that does not parse, and composition arcs (references, payloads, sublayers) that do not resolve.
+    ``render_settings.settings_prim``). ``frame_cache``: a dict kept between the frames of one stage, in which
+    meshes none of whose attributes can vary in time (transforms aside) are read once. A path is opened with all
+    payloads loaded; a given stage is read as it is composed (its load set). Raises ``SceneError`` (one line
+    naming file, prim and attribute) for bad input, a stage that does not parse, and composition arcs
+    (references, payloads, sublayers) that do not resolve.
     """
     if isinstance(stage_or_path, Usd.Stage):
         stage = stage_or_path
@@ -95,11 +103,11 @@ def load_scene(
         error = _composition_error(stage, source)
         if error is not None:
             raise error
-        return _read(stage, source, time, camera, variants, render_settings)
+        return _read(stage, source, time, camera, variants, render_settings, frame_cache)
     source = str(stage_or_path)
     try:
         stage = _open(Path(stage_or_path), source)
-        return _read(stage, source, time, camera, variants, render_settings)
+        return _read(stage, source, time, camera, variants, render_settings, frame_cache)
     except SceneError as exc:
         stage = None
         raise _forget_stage(exc) from exc.__cause__
@@ -126,12 +134,13 @@ def apply_variants(stage: Usd.Stage, source: str, variants) -> None:
             raise error
 
 
-def _read(stage: Usd.Stage, source: str, time, camera, variants, render_settings) -> Scene:
+def _read(stage: Usd.Stage, source: str, time, camera, variants, render_settings, frame_cache=None) -> Scene:
     apply_variants(stage, source, variants)
     settings = settings_prim(stage, source, render_settings)
     if camera is None and settings is not None:
         camera = read_render_settings(stage, source, str(settings.GetPath())).camera
     loader = _Loader(stage, _time_code(stage, time, source), source)
+    loader.frame_cache = frame_cache
     several = all_render_settings(stage) if settings is None else []
     for prim in several if len(several) > 1 else ():
         loader.warnings.add(warning("render-settings-choice"), str(prim.GetPath()))
@@ -214,8 +223,10 @@ class _Warnings:
 
     def __init__(self):
         self._paths: dict[str, list[str]] = defaultdict(list)
+        self.log: list[tuple[str, str]] = []  # every add in order (a frame cache replays a mesh's)
 
     def add(self, kind: str, path: str) -> None:
+        self.log.append((kind, path))
         paths = self._paths[kind]
         if path not in paths:
             paths.append(path)
@@ -298,6 +309,7 @@ class _Loader:
         self.lights: list[Usd.Prim] = []  # UsdLux lights other than domes (``usd.lights``)
         self.skel = SkelPoser(time)  # UsdSkel skinning (``usd.skel``)
         self.posed_frames: dict[str, np.ndarray] = {}  # skinned mesh path -> its posed frame's world matrix
+        self.frame_cache: dict | None = None  # see load_scene
 
     # ---- driver ---------------------------------------------------------------------------------------------
     def load(self, camera_path: str | None) -> Scene:
@@ -452,7 +464,7 @@ class _Loader:
         material = self.materials.index_for(prim, material_prim)
         key = str(prim.GetPrimInPrototype().GetPath()) if prim.IsInstanceProxy() else str(prim.GetPath())
         if key not in self.mesh_cache:
-            mesh = self._read_mesh(prim, key, self.materials.uv_primvar(material_prim))
+            mesh = self._cached_mesh(prim, key, self.materials.uv_primvar(material_prim))
             if mesh is None:
                 self.mesh_cache[key] = None
             else:
@@ -464,6 +476,23 @@ class _Loader:
         posed = self.posed_frames.get(key)  # a skinned mesh lies in its skeleton's frame
         m = self._matrix(prim, relative_to) if posed is None else posed
         return ("mesh", (index, material, str(prim.GetPath())), m)
+
+    def _cached_mesh(self, prim: Usd.Prim, key: str, uv_name: str | None) -> TriangleMesh | None:
+        """``_read_mesh``, or the mesh an earlier frame read (``frame_cache``) when none of the mesh's own
+        attributes can vary in time, it is not skinned and has no per-face materials; its warnings are replayed."""
+        cache = self.frame_cache
+        if cache is None:
+            return self._read_mesh(prim, key, uv_name)
+        hit = cache.get((key, uv_name))
+        if hit is not None:
+            for kind, path in hit[1]:
+                self.warnings.add(kind, path)
+            return hit[0]
+        start = len(self.warnings.log)
+        mesh = self._read_mesh(prim, key, uv_name)
+        if _static_mesh(prim) and key not in self.posed_frames and (mesh is None or mesh.triangle_materials is None):
+            cache[(key, uv_name)] = (mesh, self.warnings.log[start:])
+        return mesh
 
     def _primvar(self, prim: Usd.Prim, name: str, widths: tuple[int, ...]):
         """(flattened values as numpy, interpolation, attribute) of an authored primvar, else None."""
@@ -845,6 +874,15 @@ class _Loader:
             if pole == "Z" or (pole == "scene" and self.z_up):
                 world = world @ _POLE_Y_TO_Z
         return Environment(image=image, scale=scale, world_from_dome=self._world(world), name=name)
+
+
+def _static_mesh(prim: Usd.Prim) -> bool:
+    """No attribute of the mesh prim but its transform and visibility can vary in time."""
+    return not any(
+        a.ValueMightBeTimeVarying()
+        for a in prim.GetAttributes()
+        if not a.GetName().startswith("xformOp") and a.GetName() != "visibility"
+    )
 
 
 def _ancestors(prim: Usd.Prim):

@@ -195,6 +195,7 @@ class StageShot:
         self.camera = camera
         self.settings_path = render_settings
         self.shot = read_render_settings(self.stage, self.source, render_settings)
+        self.frame_cache: dict = {}  # static meshes read once for every frame (load_scene's frame_cache)
 
     def resolution(self, width: int | None, height: int | None, default: tuple[int, int]) -> tuple[int, int]:
         """The image size: ``width`` / ``height`` where given, else the settings', else ``default``."""
@@ -205,7 +206,9 @@ class StageShot:
         """The ``Scene`` at ``time`` (None: the start time code), its camera seen through the shot's pixels."""
         from .loader import load_scene
 
-        scene = load_scene(self.stage, time=time, camera=self.camera, render_settings=self.settings_path)
+        scene = load_scene(
+            self.stage, time=time, camera=self.camera, render_settings=self.settings_path, frame_cache=self.frame_cache
+        )
         if scene.camera is not None and self.shot.pixel_aspect != 1.0 and width and height:
             scene.camera = with_pixel_aspect(scene.camera, width, height, self.shot.pixel_aspect)
         return scene
