@@ -401,15 +401,17 @@ def _run_frames(args, shot, scene_path: Path, env: Path | None, settings, paths:
     from .images import check_output_path
     from .renderer.frames import frame_label, frame_path, render_frames
     from .runtime import init_warp
+    from .scene.description import Scene
 
     frame_paths = [[frame_path(p, t) for p in paths] for t in times]
     for path in (p for group in frame_paths for p in group):
         check_output_path(path)
     init_warp(args.device)
     printed: set[str] = set()
+    environment = with_environment(Scene(), env).environment  # --env read once for every frame
 
     def scene_at(t: float):
-        return with_environment(shot.scene(t, settings.width, settings.height), env)
+        return with_environment(shot.scene(t, settings.width, settings.height), environment)
 
     def prepared(prep) -> None:
         for w in prep.warnings:
