@@ -9,11 +9,11 @@ convention, written here with NumPy); for the leak test, a plane lit only from b
 import numpy as np
 import pytest
 from material_scenes import add_material, add_texture, place, quad, white_lambert
-from scenes import render_scene
+from scenes import render_scene, translate
 
 from warp_ibl.materials.preview_surface import material_features
 from warp_ibl.renderer.camera import camera_from_fov
-from warp_ibl.scene.description import Environment, Scene
+from warp_ibl.scene.description import Environment, MeshInstance, Scene
 
 W, H = 512, 256
 EYE = np.array([6.0, 6.0, 1.0])  # reflections land near u = 0.75, far from the lat-long seam at -Z
@@ -41,7 +41,7 @@ def _normal_texel(tilt_deg: float, axis: str):
     return (np.array(n) + 1.0) / 2.0
 
 
-def _mirror_scene(tilt_deg: float, axis: str, with_map: bool = True) -> Scene:
+def _mirror_scene(tilt_deg: float, axis: str, with_map: bool = True, instanced: bool = False) -> Scene:
     scene = Scene(camera=camera_from_fov(EYE, (0.0, 0.0, 0.0), 1.0), environment=_direction_env())
     fields = {"diffuse_color": (1.0, 1.0, 1.0), "metallic": 1.0, "roughness": 0.0}
     if with_map:
@@ -49,6 +49,8 @@ def _mirror_scene(tilt_deg: float, axis: str, with_map: bool = True) -> Scene:
         fields["normal_texture"] = add_texture(scene, img, scale=(2, 2, 2, 1), bias=(-1, -1, -1, 0))
     # the floor y = 0, facing +y: u grows along +x, v along -z (so T = +x, B = -z, N = +y)
     place(scene, quad("floor", (-5.0, 0.0, 5.0), (10.0, 0.0, 0.0), (0.0, 0.0, -10.0)), add_material(scene, **fields))
+    if instanced:  # a second placement far below: the mesh goes to the instanced level (object-space tangents)
+        scene.instances.append(MeshInstance(0, world_from_object=translate(0.0, -100.0, 0.0), material=1))
     return scene
 
 
@@ -59,9 +61,13 @@ def _expected_uv(tilt_deg: float, axis: str):
     return _dome_uv(d - 2.0 * np.dot(d, n) * n)
 
 
-@pytest.mark.parametrize(("tilt", "axis"), [(0.0, "u"), (15.0, "u"), (-20.0, "u"), (15.0, "v"), (-10.0, "v")])
-def test_a_constant_tilted_map_reflects_like_a_tilted_mirror(tilt, axis):
-    image = render_scene(_mirror_scene(tilt, axis), spp=1, size=4, max_depth=2).image
+@pytest.mark.parametrize(
+    ("tilt", "axis", "instanced"),
+    [(0.0, "u", False), (15.0, "u", False), (-20.0, "u", False), (15.0, "v", False), (-10.0, "v", False),
+     (15.0, "v", True), (-20.0, "u", True)],
+)  # fmt: skip
+def test_a_constant_tilted_map_reflects_like_a_tilted_mirror(tilt, axis, instanced):
+    image = render_scene(_mirror_scene(tilt, axis, instanced=instanced), spp=1, size=4, max_depth=2).image
     u, v = image[..., 0].mean(), image[..., 1].mean()
     eu, ev = _expected_uv(tilt, axis)
     # a texel is 1/512 in u and 1/256 in v; the 1 degree field of view spans ~1/360
