@@ -54,7 +54,16 @@ def with_environment(scene: Scene, environment) -> Scene:
 
 
 def render(
-    stage_or_path=None, *, environment=None, return_result: bool = False, aovs=(), denoise: bool = False, **settings
+    stage_or_path=None,
+    *,
+    environment=None,
+    return_result: bool = False,
+    aovs=(),
+    denoise: bool = False,
+    scheduler=None,
+    workers: int | None = None,
+    security=None,
+    **settings,
 ):
     """Render a USD stage (path or ``Usd.Stage``), a ``Scene``, or the default scene (None).
 
@@ -72,9 +81,17 @@ def render(
     updated between frames rather than prepared again), ``camera`` (a prim path), ``variants`` (``set=selection``
     strings), ``render_settings`` (a ``UsdRender.Settings`` prim path; the stage's own is used by default, and
     its resolution unless ``width`` / ``height`` are given).
+    ``scheduler`` (a ``tcp://``/``tls://`` address or a ``distributed.Client``) or ``workers`` (a number of local
+    worker processes) renders on a Dask cluster (``pip install 'warp-ibl[cluster]'``, docs/cluster.md): the
+    stage and ``environment`` must be paths, which every worker opens; ``security``: a ``distributed.Security``
+    or (ca, cert, key) PEM paths. The image is the local render's, bit for bit.
     """
     from .renderer.passes import render_scene
 
+    cluster = None if scheduler is None and workers is None else dict(scheduler=scheduler, workers=workers,
+                                                                         security=security)  # fmt: skip
+    if cluster is not None and (aovs or denoise):
+        raise ValueError("aovs and denoise are not available on a cluster (scheduler/workers) yet")
     if not isinstance(aovs, str):  # a string is left for RenderSettings.validate to refuse
         aovs = tuple(aovs)
     if denoise:
@@ -88,11 +105,13 @@ def render(
         settings["aovs"] = aovs
     shot_keys = {k: settings.pop(k) for k in SHOT_KEYWORDS if settings.get(k) not in (None, ())}
     if isinstance(stage_or_path, Scene):
+        if cluster is not None:
+            raise TypeError("a cluster render takes a stage path (every worker opens it), not a Scene")
         if shot_keys:
             raise ValueError(f"{', '.join(shot_keys)}: only for a USD stage, not a Scene")
         results = [render_scene(with_environment(stage_or_path, environment), **settings)]
     else:
-        results = _render_shot(stage_or_path, environment, shot_keys, settings)
+        results = _render_shot(stage_or_path, environment, shot_keys, settings, cluster)
     if denoise:
         from .denoise import denoise_render
 
@@ -106,10 +125,11 @@ def render(
 SHOT_KEYWORDS = ("time", "frames", "camera", "variants", "render_settings")
 
 
-def _render_shot(stage_or_path, environment, shot: dict, settings: dict) -> list:
+def _render_shot(stage_or_path, environment, shot: dict, settings: dict, cluster: dict | None = None) -> list:
     """The RenderResults of a stage at ``time`` (one) or at each of ``frames`` (a ``START:END[:STEP]`` string or
     time codes), through ``camera`` or the render settings' (``variants`` selected first); the stage's
-    ``UsdRender.Settings`` resolution applies unless ``width`` / ``height`` are given."""
+    ``UsdRender.Settings`` resolution applies unless ``width`` / ``height`` are given. ``cluster``: the
+    ``scheduler``, ``workers`` and ``security`` of ``warp_ibl.cluster.connect``, whose workers render it."""
     from .renderer.frames import parse_frames, render_frames
     from .renderer.passes import RenderSettings
     from .usd.render_settings import StageShot
@@ -121,12 +141,17 @@ def _render_shot(stage_or_path, environment, shot: dict, settings: dict) -> list
     stage = StageShot(source, camera=shot.get("camera"), variants=variants, render_settings=shot.get("render_settings"))
     width, height = stage.resolution(settings.get("width"), settings.get("height"), (512, 512))
     settings.update(width=width, height=height)
-    env = with_environment(Scene(), environment).environment  # read once for every frame
+    env = None if cluster else with_environment(Scene(), environment).environment  # read once for every frame
     device = settings.pop("device", "cpu")
     frames = shot.get("frames")
     times = parse_frames(frames) if isinstance(frames, str) else None if frames is None else [float(t) for t in frames]
     render_settings = RenderSettings(**settings)
     render_settings.validate()
+    if cluster is not None:
+        from .cluster.client import render_shot_on_cluster
+
+        return render_shot_on_cluster(source, environment, shot, times or [shot.get("time")], render_settings,
+                                      device=device, **cluster)  # fmt: skip
 
     def scene_at(t):
         scene = stage.scene(t, width, height)

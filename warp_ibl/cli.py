@@ -125,6 +125,7 @@ def add_render_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--denoise", action="store_true",
                    help="also write X.denoised.exr and X.denoised.png, denoised by Open Image Denoise "
                    "(pip install pyoidn) with the albedo and normal AOVs, which it turns on")  # fmt: skip
+    add_cluster_arguments(p)
     add_shot_arguments(p)
 
 
@@ -157,6 +158,18 @@ def frame_range(text: str) -> list[float]:
 
 
 frame_number = float_option(math.isfinite, "a finite time code")
+
+
+def add_cluster_arguments(p: argparse.ArgumentParser) -> None:
+    """--scheduler / --workers and the TLS files: render on a Dask cluster (docs/cluster.md)."""
+    where = p.add_mutually_exclusive_group()
+    where.add_argument("--scheduler", metavar="ADDRESS", help="render on the Dask cluster of this scheduler "
+                       "(tcp://HOST:8786 or tls://HOST:8786); workers read the stage at the same path")  # fmt: skip
+    where.add_argument("--workers", type=int_option(), metavar="N",
+                       help="render on a new cluster of N worker processes on this machine, on 127.0.0.1 "
+                       "only")  # fmt: skip
+    for name, what in (("ca", "the CA certificate"), ("cert", "this client's certificate"), ("key", "its key")):
+        p.add_argument(f"--tls-{name}", metavar="PEM", help=f"with a tls:// --scheduler: {what} (PEM file)")
 
 
 class InputError(Exception):
@@ -344,6 +357,7 @@ def run_render(args: argparse.Namespace) -> int:
         raise InputError(f"--aovs: the AOV layers are written in an EXR, and {display_path(outputs[0])} "
                          "has none beside it (use -o X.exr or X.png)")  # fmt: skip
     denoised = denoised_paths(outputs) if args.denoise else []
+    _check_cluster_options(args)
     times = args.frames or ([args.frame] if args.frame is not None else None)
     if times is not None:
         return _run_frames(args, shot, scene_path, env, settings, outputs + denoised, times)
@@ -424,7 +438,11 @@ def _run_frames(args, shot, scene_path: Path, env: Path | None, settings, paths:
 
     n_out = len(paths) // 2 if args.denoise else len(paths)
     with _Signals() as signals:
-        frames = render_frames(scene_at, times, settings, device=args.device, stop=signals.stop, on_prepared=prepared)
+        if args.scheduler or args.workers:
+            frames = _cluster_frames(args, scene_path, env, settings, signals, times, set())
+        else:
+            frames = render_frames(scene_at, times, settings, device=args.device, stop=signals.stop,
+                                   on_prepared=prepared)  # fmt: skip
         for (t, result, _update), group in zip(frames, frame_paths, strict=False):
             if result.spp == 0:
                 raise _Interrupted(signals.signum or signal.SIGINT, "interrupted before the frame ended: not written")
@@ -437,6 +455,48 @@ def _run_frames(args, shot, scene_path: Path, env: Path | None, settings, paths:
     return 0
 
 
+def _check_cluster_options(args) -> None:
+    """Refuse what a cluster render cannot do, and TLS files that are incomplete or missing, before any work."""
+    tls = (args.tls_ca, args.tls_cert, args.tls_key)
+    if any(tls) and not all(tls):
+        raise InputError("--tls-ca, --tls-cert and --tls-key go together")
+    if any(tls) and not (args.scheduler or "").startswith("tls://"):
+        raise InputError("--tls-ca/--tls-cert/--tls-key need a tls:// --scheduler address")
+    for name, path in zip(("--tls-ca", "--tls-cert", "--tls-key"), tls, strict=True):
+        if path:
+            input_file(path, name)
+    if (args.scheduler or args.workers) and (args.aovs or args.denoise):
+        raise InputError("--aovs and --denoise are not available on a cluster (--scheduler/--workers) yet")
+
+
+def _cluster_frames(args, scene_path: Path, env: Path | None, settings, signals: _Signals, times, printed: set):
+    """Render ``times`` on the cluster of --scheduler or --workers, yielding (time, result, None) per frame; the
+    workers open the stage themselves, with the shot's camera, variants and render settings."""
+    from .cluster import cluster_frames, connect, stage_job
+
+    security = (args.tls_ca, args.tls_cert, args.tls_key) if args.tls_ca else None
+
+    def prepared(warnings):
+        for w in warnings:
+            if w not in printed:
+                print(f"warning: {w}", file=sys.stderr)
+                printed.add(w)
+        signals.defer()
+        _say_started(args, settings)
+
+    shot = dict(device=args.device, camera=args.camera, variants=args.variant, render_settings=args.render_settings)
+    jobs = [stage_job(scene_path, env, time_code=t, size=(settings.width, settings.height), **shot) for t in times]
+    with connect(args.scheduler, args.workers, security) as client:
+        yield from cluster_frames(client, jobs, settings, stop=signals.stop, on_prepared=prepared)
+
+
+def _render_cluster(args, scene_path: Path, env: Path | None, settings, signals: _Signals):
+    """A still on the cluster: its result and how many warnings were printed."""
+    printed: set[str] = set()
+    ((_, result, _),) = list(_cluster_frames(args, scene_path, env, settings, signals, [None], printed))
+    return result, len(printed)
+
+
 def _say_started(args, settings) -> None:
     if not args.quiet and not settings.progress:  # no progress bar (stderr is not a terminal): say it started
         budget = f"{settings.time_limit:g} s" if settings.time_limit else f"{settings.spp} spp"
@@ -446,6 +506,8 @@ def _say_started(args, settings) -> None:
 
 def _render(args, scene_path: Path, env: Path | None, settings, signals: _Signals, shot=None):
     """Load, compile and render under ``signals``; returns the RenderResult and how many warnings were printed."""
+    if args.scheduler or args.workers:
+        return _render_cluster(args, scene_path, env, settings, signals)
     import warp as wp
 
     from .api import as_scene, with_environment
@@ -493,6 +555,7 @@ def _error(message: str, status: int) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     """The ``warp-ibl`` entry point; returns the exit status (argparse's own exits included)."""
+    from .cluster.client import ClusterError
     from .images import ImageWriteError, OutputPathError
     from .scene.errors import SceneError
 
@@ -510,7 +573,7 @@ def main(argv: list[str] | None = None) -> int:
             init_warp("cpu")  # the preview evaluates SDFs on the CPU: no CUDA-driver warning
             return run_preview(args)
         raise AssertionError(args.command)
-    except (SceneError, InputError, OutputPathError, FileNotFoundError) as exc:
+    except (SceneError, InputError, OutputPathError, FileNotFoundError, ClusterError) as exc:
         return _error(str(exc), EXIT_INPUT)
     except ImageWriteError as exc:
         return _error(str(exc), EXIT_FAILED)

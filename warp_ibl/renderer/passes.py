@@ -12,7 +12,7 @@ import os
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import warp as wp
@@ -116,6 +116,7 @@ class RenderResult:
     interrupted: bool = False  # stopped early by ``stop`` (a Ctrl-C): ``spp`` passes were completed
     aovs: dict[str, np.ndarray] = field(default_factory=dict)  # the AOVs asked for (see AOV_NAMES)
     denoised: np.ndarray | None = None  # set by warp_ibl.render(..., denoise=True)
+    cluster: object = None  # a cluster render's warp_ibl.cluster.client.ClusterInfo
 
     @property
     def paths_per_second(self) -> float:
@@ -237,6 +238,125 @@ class PreparedScene:
         return mask.numpy().astype(bool)
 
 
+# The film is summed on the device in float32 over blocks of PASS_BLOCK passes (block k holds the passes
+# k * PASS_BLOCK .. (k + 1) * PASS_BLOCK - 1), and the blocks' sums are added in block order into a float64
+# total on the host. A cluster worker renders whole blocks and returns their float32 sums (render_pass_blocks):
+# added in the same order they give the local render's image bit for bit (warp_ibl.cluster).
+PASS_BLOCK = 16
+BATCH_SECONDS = 0.25  # passes run in batches of about this long, so progress and time checks stay cheap
+
+
+class PassRunner:
+    """One render's device state (the films, the light pools, the kernels' inputs, the thread pool): runs
+    passes into ``accum`` with the seeds of their pass indices, whatever the order or the process."""
+
+    def __init__(self, prepared: PreparedScene, settings: RenderSettings, camera: Camera | None = None):
+        settings.validate()
+        width, height, device = settings.width, settings.height, prepared.device
+        check_film_memory(width, height)
+        prepared.compile(settings)
+        self.settings, self.device = settings, device
+        s = settings
+        self.trace_kernel = prepared.kernels(s.strategy, s.env_sampling, s.sampler, s.aovs)[0]
+        camera = camera or prepared.camera
+        self.accum = wp.zeros((height, width), dtype=wp.vec3, device=device)
+        self.nonfinite = wp.zeros(1, dtype=int, device=device)
+        self.films = AovFilms(settings.aovs, width, height, device)
+        is_cpu = wp.get_device(device).is_cpu
+        self.threads = max(1, min(settings.threads or os.cpu_count() or 1, height)) if is_cpu else 1
+        # NEE draws from a pool of environment samples made afresh each pass (see warp_ibl.lights.envmap).
+        # Each thread fills its own copy with the same draws, so the image does not depend on the thread count;
+        # small images (where filling would cost more than it saves) sample directly, at every thread count.
+        uses_pool = (
+            settings.env_sampling == "importance"
+            and settings.strategy != "bsdf"
+            and prepared.has_environment()
+            and width * height >= POOL_MIN_PIXELS
+        )
+        self.pools = [
+            wp.empty(2 * LIGHT_POOL_SIZE, dtype=wp.vec4, device=device) if uses_pool else None
+            for _ in range(self.threads)
+        ]
+        self.env = prepared.lights(settings.env_sampling).data.environment.env
+        self.inputs = [prepared.inputs(camera, width, height, settings.env_sampling, pool) for pool in self.pools]
+        self.executor = ThreadPoolExecutor(max_workers=self.threads) if self.threads > 1 else None
+
+    def _launch_rows(self, row_start: int, pass_index: int) -> None:
+        s, device, threads = self.settings, self.device, self.threads
+        pool = self.pools[row_start]
+        if pool is not None:
+            pool_seed = _hash32(s.seed, pass_index, POOL_STREAM)
+            wp.launch(fill_light_pool, dim=LIGHT_POOL_SIZE, inputs=[self.env, pool_seed, pool], device=device)
+        frame = PassInputs()
+        frame.width, frame.height, frame.row_start, frame.row_step = s.width, s.height, row_start, threads
+        frame.seed, frame.pass_seed, frame.sample_index = s.seed, _hash32(s.seed, pass_index), pass_index
+        frame.max_depth, frame.accum, frame.nonfinite = s.max_depth, self.accum, self.nonfinite
+        self.films.attach(frame)
+        rows = (s.height - row_start + threads - 1) // threads
+        wp.launch(self.trace_kernel, dim=(rows, s.width), inputs=[self.inputs[row_start], frame], device=device)
+
+    @quiet_warp()
+    def run(self, first: int, count: int) -> None:
+        """Add passes ``first`` .. ``first + count - 1`` to ``accum`` (each thread its interleaved rows)."""
+        if self.executor is None:
+            for s in range(first, first + count):
+                self._launch_rows(0, s)
+            wp.synchronize_device(self.device)
+            return
+
+        def rows(row_start):
+            for s in range(first, first + count):
+                self._launch_rows(row_start, s)
+
+        list(self.executor.map(rows, range(self.threads)))
+
+    def take_block(self) -> np.ndarray:
+        """The float32 sum of the passes run since the last call, and a zeroed ``accum`` for the next ones."""
+        block = self.accum.numpy().copy()
+        self.accum.zero_()
+        return block
+
+    def nonfinite_count(self) -> int:
+        return int(self.nonfinite.numpy()[0])
+
+    def close(self) -> None:
+        if self.executor is not None:
+            self.executor.shutdown()
+
+    def run_blocks(self, first: int, count: int | None, *, deadline=None, pass_seconds=None, stop=None,
+                   on_batch=None, on_block=None) -> int:  # fmt: skip
+        """Run passes from ``first`` until ``count`` are done (None: no count), the next would end after
+        ``deadline`` (a ``time.perf_counter()`` value; ``pass_seconds`` is the first pass's estimate, without
+        which one pass always runs) or ``stop`` is set. Each finished block, or the part of one done at the end,
+        goes to ``on_block(first pass, passes, float32 sum)``; ``on_batch(done, seconds)`` after every batch.
+        Returns the passes done."""
+        done, block_start, batch, per_pass = 0, first, 1, pass_seconds
+        start = time.perf_counter()
+        while (count is None or done < count) and not (stop is not None and stop.is_set()):
+            now = time.perf_counter()
+            if deadline is not None and per_pass is not None:
+                remaining = deadline - now
+                if remaining < per_pass:
+                    break
+                batch = max(1, min(int(remaining / per_pass), int(BATCH_SECONDS / max(per_pass, 1e-6)) or 1))
+            at = first + done
+            batch = min(batch, PASS_BLOCK - at % PASS_BLOCK, batch if count is None else count - done)
+            self.run(at, batch)
+            done += batch
+            elapsed = time.perf_counter() - now
+            per_pass = elapsed / batch
+            batch = max(1, int(BATCH_SECONDS / max(per_pass, 1e-6)))
+            if (first + done) % PASS_BLOCK == 0:
+                on_block(block_start, first + done - block_start, self.take_block())
+                block_start = first + done
+            if on_batch is not None:
+                on_batch(done, time.perf_counter() - start)
+        if first + done > block_start:
+            on_block(block_start, first + done - block_start, self.take_block())
+        self.pass_seconds = per_pass
+        return done
+
+
 @quiet_warp()
 def render_prepared(
     prepared: PreparedScene,
@@ -249,98 +369,85 @@ def render_prepared(
     ``stop``: when it is set (a signal handler does that on Ctrl-C) the passes in flight finish and the
     image of the passes done so far is returned with ``interrupted`` True.
     """
-    settings.validate()
-    width, height, device = settings.width, settings.height, prepared.device
-    check_film_memory(width, height)
-    prepared.compile(settings)
-    trace_kernel = prepared.kernels(settings.strategy, settings.env_sampling, settings.sampler, settings.aovs)[0]
-    camera = camera or prepared.camera
-    accum = wp.zeros((height, width), dtype=wp.vec3, device=device)
-    nonfinite = wp.zeros(1, dtype=int, device=device)
-    films = AovFilms(settings.aovs, width, height, device)
+    runner = PassRunner(prepared, settings, camera)
+    total = np.zeros((settings.height, settings.width, 3), dtype=np.float64)
 
-    is_cpu = wp.get_device(device).is_cpu
-    threads = max(1, min(settings.threads or os.cpu_count() or 1, height)) if is_cpu else 1
-
-    # NEE draws from a pool of environment samples made afresh each pass (see warp_ibl.lights.envmap).
-    # Each thread fills its own copy with the same draws, so the image does not depend on the thread count;
-    # small images (where filling would cost more than it saves) sample directly, at every thread count.
-    uses_pool = (
-        settings.env_sampling == "importance"
-        and settings.strategy != "bsdf"
-        and prepared.has_environment()
-        and width * height >= POOL_MIN_PIXELS
-    )
-    pools = [wp.empty(2 * LIGHT_POOL_SIZE, dtype=wp.vec4, device=device) if uses_pool else None for _ in range(threads)]
-    env = prepared.lights(settings.env_sampling).data.environment.env
-    inputs = [prepared.inputs(camera, width, height, settings.env_sampling, pool) for pool in pools]
-    seed = settings.seed  # validated: 0 .. SEED_MAX, the range of Warp's rand_init seeds
-
-    def launch_rows(row_start: int, pass_index: int):
-        pool = pools[row_start]
-        if pool is not None:
-            pool_seed = _hash32(settings.seed, pass_index, POOL_STREAM)
-            wp.launch(fill_light_pool, dim=LIGHT_POOL_SIZE, inputs=[env, pool_seed, pool], device=device)
-        frame = PassInputs()
-        frame.width, frame.height, frame.row_start, frame.row_step = width, height, row_start, threads
-        frame.seed, frame.pass_seed, frame.sample_index = seed, _hash32(settings.seed, pass_index), pass_index
-        frame.max_depth, frame.accum, frame.nonfinite = settings.max_depth, accum, nonfinite
-        films.attach(frame)
-        rows = (height - row_start + threads - 1) // threads
-        wp.launch(trace_kernel, dim=(rows, width), inputs=[inputs[row_start], frame], device=device)
-
-    def run_passes(first: int, count: int):
-        if threads == 1:
-            for s in range(first, first + count):
-                launch_rows(0, s)
-            wp.synchronize_device(device)
-            return
-
-        def worker(row_start):
-            for s in range(first, first + count):
-                launch_rows(row_start, s)
-
-        list(pool.map(worker, range(threads)))
+    def add_block(first: int, passes: int, block: np.ndarray) -> None:
+        total[...] += block  # in block order, as the cluster client adds its workers' blocks
 
     target = settings.spp
+    width, height = settings.width, settings.height
     progress = Progress(target, enabled=settings.progress, unit_scale=width * height, time_limit=settings.time_limit)
-    pool = ThreadPoolExecutor(max_workers=threads) if threads > 1 else None
-    done = 0
     start = time.perf_counter()
+    deadline = None if settings.time_limit is None else start + settings.time_limit
     try:
-        # Passes are grouped into batches of ~0.25 s so progress updates and time checks stay cheap.
-        batch = 1
-        while (target is None or done < target) and not (stop is not None and stop.is_set()):
-            if target is not None:
-                batch = min(batch, target - done)
-            t0 = time.perf_counter()
-            run_passes(done, batch)
-            done += batch
-            dt = time.perf_counter() - t0
-            progress.update(done, time.perf_counter() - start)
-            per_pass = dt / batch
-            elapsed = time.perf_counter() - start
-            if settings.time_limit is not None:
-                remaining = settings.time_limit - elapsed
-                if remaining < per_pass:
-                    break
-                batch = max(1, min(int(remaining / per_pass), int(0.25 / max(per_pass, 1e-6)) or 1))
-            else:
-                batch = max(1, int(0.25 / max(per_pass, 1e-6)))
+        done = runner.run_blocks(0, target, deadline=deadline, stop=stop, on_batch=progress.update, on_block=add_block)
     finally:
-        if pool is not None:
-            pool.shutdown()
+        runner.close()
         progress.close()
     seconds = time.perf_counter() - start
-    image = accum.numpy() / max(done, 1)
-    bad = int(nonfinite.numpy()[0])
+    image = mean_image(total, done)
+    bad = runner.nonfinite_count()
     warnings = list(prepared.warnings)
     if bad:
-        warnings.append(f"{bad} path samples were not finite and were dropped (a bug: please report it)")
+        warnings.append(nonfinite_warning(bad))
     interrupted = stop is not None and stop.is_set() and (target is None or done < target)
-    result = RenderResult(image.astype(np.float32), done, seconds, threads, device, bad, warnings, interrupted)
-    result.aovs = films.finish(done, image, accum)
+    result = RenderResult(image, done, seconds, runner.threads, prepared.device, bad, warnings, interrupted)
+    result.aovs = runner.films.finish(done, image, runner.accum)
     return result
+
+
+def mean_image(total: np.ndarray, passes: int) -> np.ndarray:
+    """The float32 image of a float64 sum of ``passes`` passes (the local render's and the cluster's)."""
+    return (total / max(passes, 1)).astype(np.float32)
+
+
+def nonfinite_warning(count: int) -> str:
+    return f"{count} path samples were not finite and were dropped (a bug: please report it)"
+
+
+@dataclass
+class PassBlocks:
+    """What ``render_pass_blocks`` returns: the float32 sum of each block of passes it rendered."""
+
+    blocks: list[tuple[int, int, np.ndarray]]  # (first pass, passes, (H, W, 3) float32 sum), in pass order
+    nonfinite_samples: int
+    seconds: float
+    pass_seconds: float | None  # the last batch's seconds per pass (an estimate for the next call)
+    threads: int
+
+    @property
+    def passes(self) -> int:
+        return sum(n for _, n, _ in self.blocks)
+
+
+@quiet_warp()
+def render_pass_blocks(
+    prepared: PreparedScene,
+    settings: RenderSettings,
+    first: int,
+    count: int,
+    *,
+    camera: Camera | None = None,
+    deadline: float | None = None,
+    pass_seconds: float | None = None,
+) -> PassBlocks:
+    """Render passes ``first`` .. ``first + count - 1`` with the seeds a local render gives them, and return
+    each block's raw float32 sum (``first`` starts a block: a multiple of PASS_BLOCK). ``deadline`` (a
+    ``time.perf_counter()`` value) ends the range early, before a pass that would not fit (none at all when
+    ``pass_seconds``, the estimate of one pass, does not fit). ``settings.spp``/``time_limit`` are ignored."""
+    if first < 0 or first % PASS_BLOCK or count < 1:
+        raise ValueError(f"a pass range starts at a multiple of {PASS_BLOCK} and is not empty, got {first}, {count}")
+    runner = PassRunner(prepared, replace(settings, spp=count, time_limit=None, progress=False), camera)
+    blocks: list[tuple[int, int, np.ndarray]] = []
+    start = time.perf_counter()
+    try:
+        runner.run_blocks(first, count, deadline=deadline, pass_seconds=pass_seconds,
+                          on_block=lambda *block: blocks.append(block))  # fmt: skip
+    finally:
+        runner.close()
+    seconds = time.perf_counter() - start
+    return PassBlocks(blocks, runner.nonfinite_count(), seconds, runner.pass_seconds, runner.threads)
 
 
 # Arbitrary output variables: the first visible surface's base colour, camera-facing shading normal and depth
