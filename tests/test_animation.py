@@ -45,8 +45,9 @@ def test_frame_paths_number_before_the_extension_or_fill_the_hash_run():
 
 # ---- a synthetic animated stage ---------------------------------------------------------------------------------
 def _animated_stage(path: Path) -> Path:
-    """Frames 1..3: a grid whose points move and a triangle whose transform moves (both baked), two placements of one instanced mesh whose
-    transforms move (the instance level), a sphere that moves, a camera that turns, a sphere light that dims."""
+    """Frames 1..3: a grid whose points move and a triangle whose transform moves (both baked), two placements
+    of one instanced mesh whose transforms move (the instance level), a sphere that moves, a camera that turns,
+    a sphere light that dims."""
     stage = Usd.Stage.CreateNew(str(path))
     stage.SetStartTimeCode(1)
     stage.SetEndTimeCode(3)
@@ -185,6 +186,21 @@ def test_frames_update_only_what_changed_and_match_stills_without_recompiling(tm
         still = render_prepared(PreparedScene(load_scene(stage_path, time=t)), TINY)
         assert np.array_equal(result.image, still.image), f"frame {t} differs from its still"
     assert not np.array_equal(out[0][1].image, out[2][1].image)
+
+
+def test_a_frame_whose_structure_changes_loads_its_kernel_once(tmp_path, monkeypatch):
+    """A cone that becomes visible at frame 3 is a new scene structure: that frame loads a Warp module (the
+    counter sees loads), the frames before it none after the first."""
+    stage = Usd.Stage.Open(str(_animated_stage(tmp_path / "anim.usda")))
+    visibility = UsdGeom.Cone.Define(stage, "/Cone").CreateVisibilityAttr()
+    visibility.Set(UsdGeom.Tokens.invisible, 1.0)
+    visibility.Set(UsdGeom.Tokens.inherited, 3.0)
+    loads = _ModuleLoads(monkeypatch)
+    counts = []
+    for _t, _result, update in render_frames(lambda t: load_scene(stage, time=t), [1.0, 2.0, 3.0], TINY):
+        counts.append((loads.count, update.structure_changed))
+    assert counts[1] == (counts[0][0], False)
+    assert counts[2][1] and counts[2][0] > counts[1][0]
 
 
 def test_an_unchanged_frame_uploads_nothing(tmp_path):
