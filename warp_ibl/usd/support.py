@@ -259,9 +259,11 @@ FEATURES: tuple[Feature, ...] = (
     _f("texture-wrap", S, "`UsdUVTexture` `wrapS`, `wrapT` `useMetadata` (the fallback) or an unknown token",
        APPROXIMATED, "`repeat` (the file's wrap metadata is not read); an unknown token is reported",
        "texture wrap mode {mode!r} unknown (repeat used)"),
-    _f("texture-missing", S, "`UsdUVTexture` `file` that does not resolve or cannot be read (a corrupt or truncated "
-       "image)", SKIPPED, "the `fallback` value is used; the warning names the texture prim, the file, the reason and "
-       "the layer that authored `inputs:file`", "texture file {problem} (UsdUVTexture fallback used)"),
+    _f("texture-missing", S, "`UsdUVTexture` `file` that does not resolve or cannot be read (missing, empty, corrupt, "
+       "truncated or unsupported; an unknown `colorSpace`)", SKIPPED,
+       "the `fallback` value is used and the render goes on; the warning names the texture prim, the surface input it "
+       "feeds, the file, the reason and the layer that authored `inputs:file`",
+       "texture file {problem} (UsdUVTexture fallback used)"),
     _f("udim", S, "UDIM textures (`<UDIM>` in `file`)", SKIPPED, "the `fallback` value is used",
        "UDIM textures unsupported (UsdUVTexture fallback used)"),
     _f("texture-on-input", S, "a texture on `specularColor`, `ior`, `useSpecularWorkflow`, `opacityThreshold`, "
