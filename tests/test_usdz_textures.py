@@ -13,7 +13,7 @@ from warp_ibl import cli
 from warp_ibl.usd import load_scene
 from warp_ibl.usd.support import kind_of
 
-from pxr import Sdf, UsdUtils  # isort: skip
+from pxr import Sdf, UsdShade, UsdUtils  # isort: skip
 
 TINY = ["--spp", "1", "--width", "8", "--height", "8"]
 
@@ -68,3 +68,30 @@ def test_real_usdz_assets_render_without_texture_warnings(shared_dir, tmp_path, 
     capsys.readouterr()
     assert cli.main(["render", str(path), *TINY, "-o", str(tmp_path / "out.exr")]) == 0
     assert "texture" not in capsys.readouterr().err
+
+
+def test_the_loader_maps_opacity_threshold_normal_and_emissive_textures(tmp_path):
+    """UsdPreviewSurface inputs:opacity (a texture's a) with opacityThreshold, inputs:normal (rgb, with the spec's
+    scale 2 and bias -1) and inputs:emissiveColor land in the Material's texture fields, with no warning."""
+    write_image(tmp_path / "rgba.png", np.full((2, 2, 4), 200, np.uint8), oiio.UINT8)
+    stage, tex, _mesh = textured_stage(tmp_path / "s.usda", "rgba.png", quad_uvs=[(0, 0), (1, 0), (1, 1), (0, 1)])
+    surf = UsdShade.Shader(stage.GetPrimAtPath("/Root/M/surface"))
+    surf.CreateInput("opacity", Sdf.ValueTypeNames.Float).ConnectToSource(tex.ConnectableAPI(), "a")
+    surf.CreateInput("opacityThreshold", Sdf.ValueTypeNames.Float).Set(0.4)
+    surf.CreateInput("emissiveColor", Sdf.ValueTypeNames.Color3f).ConnectToSource(tex.ConnectableAPI(), "rgb")
+    normal = UsdShade.Shader.Define(stage, "/Root/M/normal")
+    normal.CreateIdAttr("UsdUVTexture")
+    normal.CreateInput("file", Sdf.ValueTypeNames.Asset).Set("rgba.png")
+    normal.CreateInput("sourceColorSpace", Sdf.ValueTypeNames.Token).Set("raw")
+    normal.CreateInput("scale", Sdf.ValueTypeNames.Float4).Set((2, 2, 2, 1))
+    normal.CreateInput("bias", Sdf.ValueTypeNames.Float4).Set((-1, -1, -1, 0))
+    surf.CreateInput("normal", Sdf.ValueTypeNames.Normal3f).ConnectToSource(normal.ConnectableAPI(), "rgb")
+    stage.Save()
+    scene = load_scene(tmp_path / "s.usda")
+    assert not scene.warnings
+    m = scene.materials[scene.instances[0].material]
+    assert m.opacity_texture >= 0 and m.opacity_channel == 3 and m.opacity_threshold == pytest.approx(0.4)
+    assert m.emissive_texture == m.diffuse_texture  # the same node: one texture
+    n = scene.textures[m.normal_texture]
+    assert n.scale == (2.0, 2.0, 2.0, 1.0) and n.bias == (-1.0, -1.0, -1.0, 0.0)
+    np.testing.assert_allclose(n.image[..., :3], 200 / 255.0, atol=1e-6)  # raw: not sRGB-decoded
