@@ -7,6 +7,15 @@ one mirror bounce), compile time cold (empty temporary Warp kernel cache, in a f
 end, central-difference normals; it calls the same generated field code.
 
     python scripts/bench_sdf.py [--width 320 --height 240 --repeats 5] [scenes...]
+
+``--throughput``: M paths/s of full renders (``render_prepared``, all threads) of race and the SDF scenes,
+plus two synthetic ones (``grid1000``: 1000 small CSG solids; ``curve10k``: a tube through 10,000 control
+points), in alternating rounds, medians, and each scene's ratio to race in the same rounds.
+``--start``: cold (empty temporary Warp kernel cache) and warm (same cache) start to the end of the first
+pass of each scene, each in a fresh process: load, upload, compile or load kernels, one 1-spp pass at 64x64.
+
+    python scripts/bench_sdf.py --throughput [--size 256 --spp 4 --rounds 3] [scenes...]
+    python scripts/bench_sdf.py --start [scenes...]
 """
 
 import argparse
@@ -22,6 +31,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENES = ["seed_csg", "seed_curve", "sdf_primitives"]
+SYNTHETIC = ["grid1000", "curve10k"]  # built by synthetic_scene (no fixed-128 baseline: far too slow on them)
 
 
 def camera_rays(camera, width, height):
@@ -127,11 +137,10 @@ def compile_probe(scene: str) -> None:
     import warp as wp
 
     wp.config.quiet = True
-    from warp_ibl import load_scene
     from warp_ibl.geometry.sdf import make_sdf_geometry
 
     wp.init()
-    s = load_scene(str(ROOT / "usd_scenes" / f"{scene}.usda"))
+    s = scene_by_name(scene)
     t0 = time.perf_counter()
     geom = make_sdf_geometry(s.sdf_solids, "cpu")
     ours, _ = build_kernels(geom)
@@ -150,13 +159,14 @@ def compile_times(scene: str) -> tuple[float, float]:
     return out[0], out[1]
 
 
-def bench_scene(scene: str, width: int, height: int, repeats: int) -> dict:
+def bench_scene(
+    scene: str, width: int, height: int, repeats: int, compile_too: bool = True, fixed_too: bool = True
+) -> dict:
     import warp as wp
 
-    from warp_ibl import load_scene
     from warp_ibl.geometry.sdf import make_sdf_geometry
 
-    s = load_scene(str(ROOT / "usd_scenes" / f"{scene}.usda"))
+    s = scene_by_name(scene)
     geom = make_sdf_geometry(s.sdf_solids, "cpu")
     ours, fixed = build_kernels(geom)
     o, d, cone = camera_rays(s.camera, width, height)
@@ -178,7 +188,7 @@ def bench_scene(scene: str, width: int, height: int, repeats: int) -> dict:
 
     # alternate rounds between the two tracers (machine noise)
     t_ours = run(ours, [geom.data, ro, rd, cone, 0, steps, evals, depth])
-    t_fixed = run(fixed, [geom.data, ro, rd, depth_b, normals_b])
+    t_fixed = run(fixed, [geom.data, ro, rd, depth_b, normals_b]) if fixed_too else float("nan")
     t_ours = min(t_ours, run(ours, [geom.data, ro, rd, cone, 0, steps, evals, depth]))
     st, ev_primary, z = steps.numpy().copy(), evals.numpy().copy(), depth.numpy().copy()
     wp.launch(ours, n, inputs=[geom.data, ro, rd, cone, 1, steps, evals, depth])
@@ -186,7 +196,7 @@ def bench_scene(scene: str, width: int, height: int, repeats: int) -> dict:
     zb = depth_b.numpy()
     hit, hit_b = z < 1e29, zb < 1e29
     both = hit & hit_b
-    cold, warm = compile_times(scene)
+    cold, warm = compile_times(scene) if compile_too else (float("nan"), float("nan"))
     return {
         "scene": scene,
         "rays": n,
@@ -205,9 +215,105 @@ def bench_scene(scene: str, width: int, height: int, repeats: int) -> dict:
     }
 
 
+def synthetic_scene(name: str):
+    """grid1000: a 10 x 10 x 10 grid of rounded boxes minus spheres (1000 solids, one structure) on a floor;
+    curve10k: one tube curve through 10,000 control points (a spiral), on a floor."""
+    from warp_ibl.renderer.framing import default_camera
+    from warp_ibl.scene.description import Material, Scene, SdfNode, SdfSolid
+
+    def placed(x, y, z):
+        m = np.eye(4)
+        m[:3, 3] = (x, y, z)
+        return m
+
+    floor = SdfSolid(SdfNode("box", params={"size": (60.0, 0.5, 60.0), "rounding": 0.0}), placed(0, -0.75, 0), 1)
+    solids = [floor]
+    if name == "grid1000":
+        for i in range(1000):
+            x, y, z = i % 10, (i // 10) % 10, i // 100
+            box = SdfNode("box", params={"size": (0.6, 0.6, 0.6), "rounding": 0.05})
+            ball = SdfNode("sphere", params={"radius": 0.38}, parent_from_local=placed(0.15, 0.15, 0.15))
+            root = SdfNode("subtraction", children=[box, ball])
+            solids.append(SdfSolid(root, placed(x - 4.5, y * 0.9, z - 4.5), i % 2))
+    elif name == "curve10k":
+        t = np.linspace(0.0, 1.0, 10000)
+        pts = np.stack([(1 + 3 * t) * np.cos(60 * t), 4 * t, (1 + 3 * t) * np.sin(60 * t)], axis=1)
+        params = {"points": pts, "basis": "bspline", "degree": 2, "wrap": "nonperiodic", "mode": "tube"}
+        params.update(curve_vertex_counts=np.array([len(pts)]), radii=np.full(len(pts), 0.05))
+        solids.append(SdfSolid(SdfNode("curve", params=params), np.eye(4), 0))
+    else:
+        raise ValueError(name)
+    mats = [Material(name="a", diffuse_color=(0.7, 0.3, 0.2), roughness=0.3), Material(name="b")]
+    scene = Scene(materials=mats, sdf_solids=solids)
+    scene.camera = default_camera(scene)
+    return scene
+
+
+def scene_by_name(name: str):
+    from warp_ibl import load_scene
+
+    if name in SYNTHETIC:
+        return synthetic_scene(name)
+    return load_scene(str(ROOT / "usd_scenes" / f"{name}.usda"))
+
+
+def throughput(names: list[str], size: int, spp: int, rounds: int) -> None:
+    from warp_ibl.renderer.passes import PreparedScene, RenderSettings, render_prepared
+
+    prepared = {}
+    for name in names:
+        t0 = time.perf_counter()
+        prepared[name] = PreparedScene(scene_by_name(name), "cpu")
+        prepared[name].compile()
+        print(f"{name}: prepared and compiled in {time.perf_counter() - t0:.1f} s", flush=True)
+    rates = {n: [] for n in names}
+    for r in range(rounds):
+        for name in names:
+            res = render_prepared(prepared[name], RenderSettings(width=size, height=size, spp=spp, seed=r))
+            rates[name].append(res.paths_per_second / 1e6)
+    race = rates.get("race")
+    print(f"\n{size}x{size}, {spp} spp, max depth 8, {rounds} rounds, all threads (median; ratio to race per round)")
+    print("| scene | M paths/s | of race |\n|---|---|---|")
+    for name in names:
+        ratio = np.median(np.array(rates[name]) / np.array(race)) if race else float("nan")
+        print(f"| {name} | {np.median(rates[name]):.2f} | {100 * ratio:.0f}% |")
+
+
+def start_probe(scene: str) -> None:
+    """Child process: load + prepare + compile + first 1-spp pass at 64x64, timed from after the imports."""
+    t_import = time.perf_counter()
+    import warp as wp
+
+    from warp_ibl.renderer.passes import PreparedScene, RenderSettings, render_prepared
+
+    wp.config.quiet = True
+    t0 = time.perf_counter()
+    prepared = PreparedScene(scene_by_name(scene), "cpu")
+    render_prepared(prepared, RenderSettings(width=64, height=64, spp=1))
+    print(json.dumps({"start_s": time.perf_counter() - t0, "import_s": t0 - t_import}))
+
+
+def start_times(scene: str) -> tuple[float, float, float]:
+    with tempfile.TemporaryDirectory() as cache:
+        env = dict(os.environ, WARP_CACHE_PATH=cache)
+        out = []
+        for _ in range(2):  # first run: empty cache (cold), second: same cache (warm)
+            cmd = [sys.executable, __file__, "--start-probe", scene]
+            p = subprocess.run(cmd, env=env, capture_output=True, text=True, check=True)
+            out.append(json.loads(p.stdout.strip().splitlines()[-1]))
+    return out[0]["start_s"], out[1]["start_s"], out[1]["import_s"]
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("scenes", nargs="*", default=SCENES)
+    p.add_argument("--throughput", action="store_true")
+    p.add_argument("--start", action="store_true")
+    p.add_argument("--size", type=int, default=256)
+    p.add_argument("--spp", type=int, default=4)
+    p.add_argument("--rounds", type=int, default=3)
+    p.add_argument("--no-compile", action="store_true", help="skip the cold/warm compile columns")
+    p.add_argument("--start-probe", metavar="SCENE", help=argparse.SUPPRESS)
     p.add_argument("--width", type=int, default=320)
     p.add_argument("--height", type=int, default=240)
     p.add_argument("--repeats", type=int, default=5)
@@ -216,10 +322,26 @@ def main(argv=None) -> int:
     if args.compile_probe:
         compile_probe(args.compile_probe)
         return 0
+    if args.start_probe:
+        start_probe(args.start_probe)
+        return 0
+    if args.throughput:
+        names = ["race"] + [n for n in (args.scenes if args.scenes != SCENES else SCENES + SYNTHETIC)]
+        throughput([n for i, n in enumerate(names) if n not in names[:i]], args.size, args.spp, args.rounds)
+        return 0
+    if args.start:
+        print("| scene | cold start s | warm start s | (imports s) |\n|---|---|---|---|")
+        for name in args.scenes if args.scenes != SCENES else ["race", "default", *SCENES]:
+            cold, warm, imp = start_times(name)
+            print(f"| {name} | {cold:.1f} | {warm:.2f} | {imp:.1f} |", flush=True)
+        return 0
     import warp as wp
 
     wp.config.quiet = True
-    rows = [bench_scene(s, args.width, args.height, args.repeats) for s in args.scenes]
+    rows = [
+        bench_scene(s, args.width, args.height, args.repeats, not args.no_compile, s not in SYNTHETIC)
+        for s in args.scenes
+    ]
     print(f"SDF sphere tracing, {args.width}x{args.height} primary rays, one CPU thread (Warp {wp.__version__})")
     head = (
         "| scene | coverage | steps/ray mean | p99 | evals/primary | evals/path (1 bounce) | M rays/s | "

@@ -80,6 +80,9 @@ class TraceResult:
     hit: Hit
     steps: int  # sphere-tracing iterations and probes, over all solids whose box the ray entered
     evals: int  # field evaluations including start-side tests, hit refinement and normal taps
+    point: wp.vec3  # the hit in the solid's object frame, the normal's finite-difference step, the block
+    h: float
+    block: int
 
 
 @wp.func
@@ -110,8 +113,46 @@ def _max_abs(v: wp.vec3) -> float:
     return wp.max(wp.abs(v[0]), wp.max(wp.abs(v[1]), wp.abs(v[2])))
 
 
-def make_march(field):
-    """The march of any solid: ``field(data, c, b, class, base, p)`` is the scene's generated field dispatch."""
+def make_normal(field):
+    """Fill in a hit's normals: the tetrahedron technique at its object-space point, step ``h``."""
+
+    def with_normal(data: SdfData, res: TraceResult, rd_w: wp.vec3) -> TraceResult:
+        P = data.params
+        so = res.block * SOLID_BLOCK
+        c = int(P[so + BLOCK_CLASS])
+        b = int(P[so + BLOCK_BASE])
+        p = res.point
+        h = res.h
+        k0 = wp.vec3(1.0, -1.0, -1.0)
+        k1 = wp.vec3(-1.0, -1.0, 1.0)
+        k2 = wp.vec3(-1.0, 1.0, -1.0)
+        k3 = wp.vec3(1.0, 1.0, 1.0)
+        g = (
+            k0 * field(data, c, b, p + k0 * h)
+            + k1 * field(data, c, b, p + k1 * h)
+            + k2 * field(data, c, b, p + k2 * h)
+            + k3 * field(data, c, b, p + k3 * h)
+        )
+        out = res
+        out.evals = res.evals + 4
+        nw = affine_transpose_vector(P, so + BLOCK_XFORM, g)
+        ln = wp.length(nw)
+        n = -rd_w
+        if ln > 1.0e-30:
+            n = nw / ln
+        else:
+            ld = wp.length(rd_w)
+            if ld > 0.0:
+                n = n / ld
+        out.hit.normal = n
+        out.hit.geo_normal = n
+        return out
+
+    return with_normal
+
+
+def make_march(field, with_normal):
+    """The march of any solid: ``field(data, class, base, p)`` is the scene's generated field dispatch."""
 
     def march(
         data: SdfData, solid: int, ro_w: wp.vec3, rd_w: wp.vec3, t_max: float, cone: float, want_normal: int
@@ -200,6 +241,19 @@ def make_march(field):
             band_step = float(BAND_STEP) * eps_floor
             s_safe = s
             r_safe = r
+            if r < cone * (t_start + s):
+                # Within a fraction of the pixel footprint: look just past the surface for the crossing (a
+                # bracket for the refinement) instead of converging on it step by step. No crossing there
+                # (a ray passing by): march on. A hit still needs the sign change.
+                sp = wp.min(s + 2.0 * r + cone * (t_start + s), s_end)
+                fp = sgn * field(data, c, b, base + rd * sp)
+                res.evals += 1
+                if fp < -skin:
+                    s = sp
+                    r = fp
+                    bracketed = 1
+                    capped = 0
+                    break
             prev_r = r
             step = r * omega
             s = s + step
@@ -256,31 +310,11 @@ def make_march(field):
         t_obj = t_start + s
         res.hit.t = t_obj / rd_len
         res.hit.material = int(P[so + BLOCK_MATERIAL])
+        res.point = base + rd * s
+        res.h = wp.max(eps, NORMAL_REL * wp.max(scale, s))
+        res.block = solid
         if want_normal != 0:
-            p = base + rd * s
-            h = wp.max(eps, NORMAL_REL * wp.max(scale, s))
-            k0 = wp.vec3(1.0, -1.0, -1.0)
-            k1 = wp.vec3(-1.0, -1.0, 1.0)
-            k2 = wp.vec3(-1.0, 1.0, -1.0)
-            k3 = wp.vec3(1.0, 1.0, 1.0)
-            g = (
-                k0 * field(data, c, b, p + k0 * h)
-                + k1 * field(data, c, b, p + k1 * h)
-                + k2 * field(data, c, b, p + k2 * h)
-                + k3 * field(data, c, b, p + k3 * h)
-            )
-            res.evals += 4
-            nw = affine_transpose_vector(P, so + BLOCK_XFORM, g)
-            ln = wp.length(nw)
-            n = -rd_w
-            if ln > 1.0e-30:
-                n = nw / ln
-            else:
-                ld = wp.length(rd_w)
-                if ld > 0.0:
-                    n = n / ld
-            res.hit.normal = n
-            res.hit.geo_normal = n
+            res = with_normal(data, res, rd_w)
         return res
 
     return march
@@ -292,6 +326,9 @@ def _start() -> TraceResult:
     r.hit = miss()
     r.steps = 0
     r.evals = 0
+    r.point = wp.vec3(0.0)
+    r.h = 0.0
+    r.block = 0
     return r
 
 
@@ -316,7 +353,8 @@ def _tracers(classes: tuple, use_bvh: bool, split: bool = False):
     of its spans' (the tube is their union); a ray starting inside the tube (``split``: found by a point query
     on the BVH) marches the whole curve instead, and skips its spans."""
     field_any, module = field_dispatch(classes)
-    march = wp.func(make_march(field_any), name="sdf_march", module=module)
+    with_normal = wp.func(make_normal(field_any), name="sdf_normal", module=module)
+    march = wp.func(make_march(field_any, with_normal), name="sdf_march", module=module)
 
     @wp.func
     def inside_split(data: SdfData, ro: wp.vec3) -> wp.vec2i:
@@ -347,15 +385,18 @@ def _tracers(classes: tuple, use_bvh: bool, split: bool = False):
             inside = start[0]
             best.evals = start[1]
             if inside >= 0:
-                best = _nearer(best, march(data, inside, ro, rd, t_max, cone, 1))
+                best = _nearer(best, march(data, inside, ro, rd, t_max, cone, 0))
             query = wp.bvh_query_ray(data.bvh, ro, rd)
             i = int(0)
             while wp.bvh_query_next(query, i, best.hit.t):
                 blk = data.items[i]
                 if inside < 0 or int(data.params[blk * SOLID_BLOCK + BLOCK_PARENT]) != inside:
-                    best = _nearer(best, march(data, blk, ro, rd, best.hit.t, cone, 1))
+                    # the items come in no particular order: normals only for the nearest, at the end
+                    best = _nearer(best, march(data, blk, ro, rd, best.hit.t, cone, 0))
             if best.hit.t >= t_max:
                 best.hit = miss()
+            else:
+                best = with_normal(data, best, rd)
             return best
 
         def occluded(data: SdfData, ro: wp.vec3, rd: wp.vec3, t_max: float, cone: float) -> bool:
