@@ -200,6 +200,18 @@ def test_deadline_holds_for_every_worker(client, capsys):
     assert f"{result.spp} spp" in bar and "M paths/s" in bar  # the cluster's samples per second
 
 
+def test_stop_ends_a_cluster_render_with_the_passes_returned(client):
+    """A stop (the command line's Ctrl-C, here as the passes start) returns at once, interrupted, with the passes
+    of the tasks that came back; the tasks not started are cancelled."""
+    stop = threading.Event()
+    settings = RenderSettings(width=32, height=24, spp=16 * 200)  # 8 tasks of ~0.3 s
+    t0 = time.perf_counter()
+    result = render_cluster(client, stage_job(STAGE), settings, stop=stop, on_prepared=lambda _: stop.set())
+    assert time.perf_counter() - t0 < 2.0
+    assert result.interrupted and result.spp < settings.spp
+    assert np.isfinite(result.image).all()
+
+
 def test_stage_a_worker_cannot_open_is_one_line_naming_worker_and_file(client, tmp_path, capsys):
     """The client reads the stage's render settings itself (a broken stage is its own one-line error); the
     environment image only the workers open."""

@@ -160,7 +160,7 @@ class ClusterInfo:
 
     workers: list  # the addresses that prepared the stage
     threads: int  # Warp threads over all those workers
-    load_seconds: float  # the slowest worker's stage load and upload
+    load_seconds: float  # the slowest worker's stage open, read and upload (~0 where it had the job prepared)
     compile_seconds: float  # the slowest worker's kernel compile or load
     opened: int  # workers that opened the stage for this render (the others had it prepared)
     tasks: int

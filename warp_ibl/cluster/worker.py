@@ -77,7 +77,6 @@ class OpenShot:
     stage: object
     environment: object  # the loaded Environment, or None
     stamp: tuple  # (mtime_ns, size) of each file when it was opened
-    load_seconds: float
     prepared: list  # Prepared
 
 
@@ -135,7 +134,6 @@ def _open(job: StageJob) -> OpenShot:
     if job.version and job.version != __version__:
         raise StageOpenError(f"worker {where} runs warp_ibl {__version__}, the client {job.version}")
     path = job.path or str(default_scene_path())
-    t0 = time.perf_counter()
     stage = _opened(
         lambda: StageShot(path, camera=job.camera, variants=job.variants, render_settings=job.render_settings),
         where, "stage", path,
@@ -145,7 +143,7 @@ def _open(job: StageJob) -> OpenShot:
         env = _opened(
             lambda: with_environment(Scene(), job.environment).environment, where, "environment", job.environment
         )
-    return OpenShot(stage, env, _stamp(job), time.perf_counter() - t0, [])
+    return OpenShot(stage, env, _stamp(job), [])
 
 
 def _scene_at(job: StageJob, shot: OpenShot):
@@ -231,7 +229,7 @@ def _evict() -> None:
 class PrepareReport:
     worker: str
     warnings: list
-    load_seconds: float  # the stage's load and upload (when it was opened, now or for an earlier render)
+    load_seconds: float  # opening, reading and uploading the stage (or updating a prepared scene) for this job
     compile_seconds: float
     threads: int
     opened: bool  # whether this render opened the stage (False: it was in the worker's cache)
@@ -239,7 +237,9 @@ class PrepareReport:
 
 def prepare_task(job: StageJob, settings, host_slots: dict | None = None) -> PrepareReport:
     """Open the job's stage and compile its kernels on this worker, before the passes start (Dask task)."""
+    t0 = time.perf_counter()
     entry, shot, opened = acquire(job)
+    load_seconds = time.perf_counter() - t0
     try:
         settings = replace(settings, threads=render_threads(settings, host_slots))
         with _lock:  # kernels are compiled outside the pass threads, once
@@ -247,7 +247,7 @@ def prepare_task(job: StageJob, settings, host_slots: dict | None = None) -> Pre
         warnings = list(entry.scene.warnings)
     finally:
         release(entry)
-    return PrepareReport(worker_address(), warnings, shot.load_seconds, seconds, settings.threads, opened)
+    return PrepareReport(worker_address(), warnings, load_seconds, seconds, settings.threads, opened)
 
 
 def render_task(
