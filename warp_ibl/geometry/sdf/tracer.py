@@ -354,7 +354,9 @@ def _tracers(classes: tuple, use_bvh: bool, split: bool = False):
     on the BVH) marches the whole curve instead, and skips its spans."""
     field_any, module = field_dispatch(classes)
     with_normal = wp.func(make_normal(field_any), name="sdf_normal", module=module)
-    march = wp.func(make_march(field_any, with_normal), name="sdf_march", module=module)
+    # Out of line: the integrator calls intersect and occluded from several places, and each would otherwise
+    # inline its own copies of the march (compile time; a call per solid visited costs nothing measurable).
+    march = wp.func(make_march(field_any, with_normal), name="sdf_march", module=module, inline=False)
 
     @wp.func
     def inside_split(data: SdfData, ro: wp.vec3) -> wp.vec2i:
