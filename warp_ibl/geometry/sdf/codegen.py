@@ -275,7 +275,7 @@ def node_size(structure: tuple) -> int:
     kind, has_xf, kids = structure
     n = XFORM_SIZE if has_xf else 0
     n += {"sphere": 1, "box": 4, "torus": 2, "plane": 4, "cone": 3, "capsule": 2, "cylinder": 2}.get(kind, 0)
-    n += {"curve": 2, "chain": 3, "span": 1}.get(kind, 0)
+    n += {"curve": 2, "chain": 3, "span": 2}.get(kind, 0)
     if kind in OPERATIONS:
         n += 1 + sum(node_size(k) for k in kids)
         if kind in SKIPPING:
@@ -752,7 +752,14 @@ def _primitive(kind: str):  # noqa: C901 - one branch per node kind
     elif kind == "span":
 
         def f(data: SdfData, b: int, p: wp.vec3) -> float:
-            return _span_distance(data, 4 * int(data.params[b]), p)
+            start = int(data.params[b])
+            d = float(1.0e30)
+            for i in range(int(data.params[b + 1])):
+                j = 4 * (start + i)
+                bs = data.curves[j + 3]  # the span's bounding sphere: skip it when it cannot be nearer
+                if wp.length(p - wp.vec3(bs[0], bs[1], bs[2])) - bs[3] < d:
+                    d = wp.min(d, _span_distance(data, j, p))
+            return d
 
     elif kind == "chain":
         f = _chain_field

@@ -471,18 +471,35 @@ class SdfGeometry:
     bvh: object  # the wp.Bvh over the solids' world boxes (None without)
 
 
-#: The structure of one span of a split tube curve (its field is that span's tube).
+#: The structure of a group of spans of a split tube curve (its field is those spans' tube).
 SPAN = ("span", False, ())
 CURVE_ROOT = ("curve", False, ())
 
 
-def _span_boxes(solid: SdfSolid) -> tuple[np.ndarray, np.ndarray]:
-    """Object-space boxes (S, 3) of each span's tube of a root curve, padded like ``object_box``."""
+#: Most consecutive spans in one BVH item of a split curve (spans much shorter than the tube is thick are
+#: grouped so that a ray crossing the tube meets a few items, not a dozen overlapping ones).
+MAX_GROUP = 8
+
+
+def _span_groups(solid: SdfSolid) -> tuple[list[tuple[int, int]], np.ndarray, np.ndarray]:
+    """Groups (first span, count) of a root curve's spans, about a tube diameter long, and their object-space
+    boxes (G, 3), padded like ``object_box``."""
     spans, radii, _ = curve_spans(solid.root.params)
     lo = spans.min(axis=1) - radii[:, None]
     hi = spans.max(axis=1) + radii[:, None]
-    pad = 1e-4 * np.maximum(1.0, np.max(np.abs(np.concatenate([lo, hi], axis=1)), axis=1, keepdims=True))
-    return lo - pad, hi + pad
+    length = np.linalg.norm(spans[:, 2] - spans[:, 0], axis=1)
+    groups, j = [], 0
+    while j < len(spans):
+        n, size = 1, length[j]
+        while j + n < len(spans) and n < MAX_GROUP and size + length[j + n] <= 2.0 * radii[j]:
+            size += length[j + n]
+            n += 1
+        groups.append((j, n))
+        j += n
+    glo = np.array([lo[a : a + n].min(axis=0) for a, n in groups])
+    ghi = np.array([hi[a : a + n].max(axis=0) for a, n in groups])
+    pad = 1e-4 * np.maximum(1.0, np.max(np.abs(np.concatenate([glo, ghi], axis=1)), axis=1, keepdims=True))
+    return groups, glo - pad, ghi + pad
 
 
 def _pack(solids: list[SdfSolid], split: bool = False) -> tuple[tuple, tuple, list[float], list, list]:
@@ -493,14 +510,14 @@ def _pack(solids: list[SdfSolid], split: bool = False) -> tuple[tuple, tuple, li
     curves: list = []
     planned = [plan_solid(solid, curves) for solid in solids]
     structures = tuple(p[0] for p in planned)
-    spans = []  # (solid index, first span record, object boxes)
+    spans = []  # (solid index, first span record, (span groups, object boxes lo, hi))
     if split:
         for i, (solid, (structure, params)) in enumerate(zip(solids, planned, strict=True)):
             if structure == CURVE_ROOT and params[1] > 0:
-                spans.append((i, int(params[0]), _span_boxes(solid)))
+                spans.append((i, int(params[0]), _span_groups(solid)))
     classes = structure_classes(structures + ((SPAN,) if spans else ()))
     index = {c: i for i, c in enumerate(classes)}
-    n_blocks = len(solids) + sum(len(sp[2][0]) for sp in spans)
+    n_blocks = len(solids) + sum(len(sp[2][0]) for sp in spans)  # a block per span group
     blocks: list[float] = []
     base = SOLID_BLOCK * n_blocks
     for i, (solid, (structure, params)) in enumerate(zip(solids, planned, strict=True)):
@@ -511,12 +528,12 @@ def _pack(solids: list[SdfSolid], split: bool = False) -> tuple[tuple, tuple, li
     split_solids = {sp[0] for sp in spans}
     items = [it for it in items if it[0] not in split_solids]
     span_params: list[float] = []
-    for i, first, (los, his) in spans:
+    for i, first, (groups, los, his) in spans:
         m = root_matrix(solids[i])
-        for j, (lo, hi) in enumerate(zip(los, his, strict=True)):
+        for (j, n), lo, hi in zip(groups, los, his, strict=True):
             items.append((len(blocks) // SOLID_BLOCK, *transform_box(m, lo, hi)))
             blocks.extend(solid_block(solids[i], lo, hi, index[SPAN], base + len(span_params), i))
-            span_params.append(float(first + j))
+            span_params.extend([float(first + j), float(n)])
     values = blocks + [v for _, params in planned for v in params] + span_params
     if len(values) >= 2**24:
         raise ValueError("SDF geometry: over 16M parameters (indices are stored as float32)")
