@@ -255,10 +255,6 @@ def render_cluster(
                 finished = distributed.wait(list(in_flight), timeout=BATCH_SECONDS, return_when="FIRST_COMPLETED")[0]
             except TimeoutError:
                 finished = ()
-            if stop is not None and stop.is_set():
-                for future in in_flight:
-                    future.cancel()
-                break
             for future in finished:
                 in_flight.pop(future)
                 result = _result(future)
@@ -266,6 +262,10 @@ def render_cluster(
                 task_workers[result.first] = result.worker
                 nonfinite += result.nonfinite_samples
                 progress.update(merged.passes, time.perf_counter() - start)
+            if stop is not None and stop.is_set():
+                for future in in_flight:
+                    future.cancel()
+                break
             submit_more()
     finally:
         progress.close()
