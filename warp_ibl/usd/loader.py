@@ -231,6 +231,11 @@ class _Warnings:
         if path not in paths:
             paths.append(path)
 
+    def replay(self, entries) -> None:
+        """Add again (kind, path) entries of ``log`` (a frame cache's mesh: its warnings come with it)."""
+        for kind, path in entries:
+            self.add(kind, path)
+
     def lines(self) -> list[str]:
         out = []
         for kind, paths in self._paths.items():
@@ -485,8 +490,7 @@ class _Loader:
             return self._read_mesh(prim, key, uv_name)
         hit = cache.get((key, uv_name))
         if hit is not None:
-            for kind, path in hit[1]:
-                self.warnings.add(kind, path)
+            self.warnings.replay(hit[1])
             return hit[0]
         start = len(self.warnings.log)
         mesh = self._read_mesh(prim, key, uv_name)
