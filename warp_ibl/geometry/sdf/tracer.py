@@ -69,6 +69,7 @@ SKIN_REL = 1.0e-6  # a crossing needs the field below -SKIN_REL * scale (beyond 
 BAND_STEP = 2.0  # first stride through the noise band, in noise-band widths (doubling while in the band)
 NORMAL_REL = 1.0e-4  # tetrahedron step floor relative to the coordinate magnitude (float32 noise: ~0.03 deg)
 PROBES = 24  # doubling probes after the step cap (strides up to 2^24 times the last distance)
+ANY_HIT = wp.constant(2)  # march mode (the want_normal argument) for shadow rays: any crossing, unrefined
 REFINE_STEPS = 12
 OMEGA = 1.6
 
@@ -283,6 +284,11 @@ def make_march(field, with_normal):
                 stride = 2.0 * stride
         if bracketed == 0:
             return res
+        if want_normal == ANY_HIT:
+            # A shadow ray needs only that a crossing lies before t_max: the bracket proves it.
+            res.hit.t = (t_start + sa) / rd_len
+            res.hit.material = int(P[so + BLOCK_MATERIAL])
+            return res
         # Regula falsi, Illinois variant, on [sa, sb] with fa > 0 > fb: lands on the surface to float precision.
         side = int(0)
         for _j in range(REFINE_STEPS):
@@ -404,14 +410,14 @@ def _tracers(classes: tuple, use_bvh: bool, split: bool = False):
         def occluded(data: SdfData, ro: wp.vec3, rd: wp.vec3, t_max: float, cone: float) -> bool:
             inside = inside_split(data, ro)[0]
             if inside >= 0:
-                if march(data, inside, ro, rd, t_max, cone, 0).hit.t < t_max:
+                if march(data, inside, ro, rd, t_max, cone, ANY_HIT).hit.t < t_max:
                     return True
             query = wp.bvh_query_ray(data.bvh, ro, rd)
             i = int(0)
             while wp.bvh_query_next(query, i, t_max):
                 blk = data.items[i]
                 if inside < 0 or int(data.params[blk * SOLID_BLOCK + BLOCK_PARENT]) != inside:
-                    if march(data, blk, ro, rd, t_max, cone, 0).hit.t < t_max:
+                    if march(data, blk, ro, rd, t_max, cone, ANY_HIT).hit.t < t_max:
                         return True
             return False
 
@@ -428,7 +434,7 @@ def _tracers(classes: tuple, use_bvh: bool, split: bool = False):
 
         def occluded(data: SdfData, ro: wp.vec3, rd: wp.vec3, t_max: float, cone: float) -> bool:
             for i in range(data.count):
-                if march(data, i, ro, rd, t_max, cone, 0).hit.t < t_max:
+                if march(data, i, ro, rd, t_max, cone, ANY_HIT).hit.t < t_max:
                     return True
             return False
 
