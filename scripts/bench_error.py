@@ -75,12 +75,12 @@ MODES = {
     ),
 }
 
-DEFAULT_CONFIG = {"strategy": "mis", "env_sampling": "importance", "sampler": "independent"}
+DEFAULT_CONFIG = {"strategy": "mis", "env_sampling": "importance", "sampler": "sobol"}
 EXTRA_CONFIGS = [
     {"strategy": "nee"},
     {"strategy": "bsdf"},
     {"env_sampling": "uniform"},
-    {"sampler": "lowdiscrepancy"},
+    {"sampler": "independent"},
 ]
 
 
@@ -108,7 +108,7 @@ def config_name(cfg: dict) -> str:
     parts = [full["strategy"]]
     if full["env_sampling"] != "importance":
         parts.append("env-" + full["env_sampling"])
-    if full["sampler"] != "independent":
+    if full["sampler"] != DEFAULT_CONFIG["sampler"]:
         parts.append(full["sampler"])
     return "warp_ibl " + "+".join(parts)
 

@@ -153,7 +153,7 @@ def test_diffuse_plane_matches_summed_irradiance(light_pool, monkeypatch):
         {"strategy": "nee"},
         {"strategy": "bsdf"},
         {"strategy": "mis", "env_sampling": "uniform"},
-        {"strategy": "mis", "sampler": "lowdiscrepancy"},
+        {"strategy": "mis", "sampler": "sobol"},
     ],
     ids=lambda f: "-".join(f.values()),
 )

@@ -11,8 +11,9 @@ from warp_ibl.scene.description import Camera, Scene, Shape
 ALL = AOV_NAMES
 
 
-def _render(scene, size=32, spp=8, seed=0, aovs=ALL, max_depth=4):
-    settings = RenderSettings(width=size, height=size, spp=spp, seed=seed, aovs=tuple(aovs), max_depth=max_depth)
+def _render(scene, size=32, spp=8, seed=0, aovs=ALL, max_depth=4, sampler="sobol"):
+    settings = RenderSettings(width=size, height=size, spp=spp, seed=seed, aovs=tuple(aovs), max_depth=max_depth,
+                              sampler=sampler)  # fmt: skip
     return render_prepared(PreparedScene(scene, "cpu"), settings)
 
 
@@ -59,19 +60,25 @@ def test_samples_layer_counts_the_passes():
     assert np.all(r.aovs["samples"] == 5.0)
 
 
-def test_variance_layer_matches_the_variance_of_independent_renders():
+@pytest.mark.parametrize("sampler", ["independent", "sobol"])
+def test_variance_layer_matches_the_variance_of_independent_renders(sampler):
     """The layer estimates Var(pixel mean); the spread of K independent renders of the same pixel measures it.
-    Over the image, their means agree within the estimators' own error."""
+    With independent samples, their means agree within the estimators' own error. Sobol points are
+    stratified, not independent: the layer (which assumes independence) is then an upper bound, and here the
+    true variance is well below it (measured 0.18 of it: the sampler's gain)."""
     scene = sphere_scene(constant_env(1.0), albedo=(0.7, 0.7, 0.7),
                          camera=camera_from_fov((0, 0, 4), (0, 0, 0), 30.0))  # fmt: skip
     scene.environment.image[:4] = 20.0  # a bright band: noisy direct light
-    renders = [_render(scene, size=24, spp=16, seed=s, aovs=("variance",)) for s in range(12)]
+    renders = [_render(scene, size=24, spp=16, seed=s, aovs=("variance",), sampler=sampler) for s in range(12)]
     means = np.stack([r.image for r in renders])
     measured = means.var(axis=0, ddof=1)  # per pixel and channel, over the renders
     predicted = np.mean([r.aovs["variance"] for r in renders], axis=0)
     lit = predicted > 1e-6
     ratio = measured[lit].mean() / predicted[lit].mean()
-    assert 0.8 < ratio < 1.25, ratio
+    if sampler == "independent":
+        assert 0.8 < ratio < 1.25, ratio
+    else:
+        assert ratio < 0.5, ratio
 
 
 def test_same_seed_same_aovs_and_the_beauty_does_not_change():

@@ -380,7 +380,7 @@ FUZZ_VALUES = {
     "--env": ["missing.exr", ".", "bad.usda", "env.exr"],
     "--device": ["cpu", "cpu", "nonsense", "", "cuda:99"],
     "--strategy": ["mis", "bsdf", "bogus"],
-    "--sampler": ["independent", "lowdiscrepancy", "???"],
+    "--sampler": ["independent", "sobol", "???"],
 }  # fmt: skip
 
 

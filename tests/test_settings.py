@@ -67,7 +67,7 @@ def test_the_pool_rule_does_not_depend_on_threads(scene, monkeypatch):
         ({"width": 100_000, "height": 100_000}, "pixels; at most"),
         ({"strategy": "best"}, "strategy must be one of"),
         ({"env_sampling": "cdf"}, "env_sampling must be one of"),
-        ({"sampler": "sobol"}, "sampler must be one of"),
+        ({"sampler": "lowdiscrepancy"}, "sampler must be one of"),
     ],
 )
 def test_bad_settings_are_refused_before_any_work(scene, kwargs, message):

@@ -75,7 +75,7 @@ def render(
     ``environment`` (an ``Environment`` or an image path) replaces the stage's dome light. The other
     keywords are those of ``warp_ibl.renderer.render_scene``: ``spp=64, time_limit=None, width=512,
     height=512, max_depth=8, seed=0, device="cpu", threads=None, progress=False, strategy="mis",
-    env_sampling="importance", sampler="independent"``.
+    env_sampling="importance", sampler="sobol"``.
     A USD stage's shot (docs/animation.md): ``time`` (a time code; default the stage's start), or ``frames`` (a
     ``"START:END[:STEP]"`` string or time codes: a list of images, or of results, one per frame, the scene
     updated between frames rather than prepared again), ``camera`` (a prim path), ``variants`` (``set=selection``

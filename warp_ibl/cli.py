@@ -117,8 +117,8 @@ def add_render_arguments(p: argparse.ArgumentParser) -> None:
                    help="light sampling: NEE + BSDF with MIS (default), NEE only, or BSDF sampling only")  # fmt: skip
     p.add_argument("--env-sampling", choices=["importance", "uniform"], default="importance",
                    help="how NEE picks environment directions (default: importance, from the map's CDFs)")  # fmt: skip
-    p.add_argument("--sampler", choices=["independent", "lowdiscrepancy"], default="independent",
-                   help="random numbers: independent PCG, or R2 low-discrepancy (pixel and first bounce)")  # fmt: skip
+    p.add_argument("--sampler", choices=["independent", "sobol"], default="sobol",
+                   help="random numbers: Owen-scrambled Sobol points (default), or independent PCG")  # fmt: skip
     p.add_argument("--aovs", type=aov_list, default=(), metavar="LIST",
                    help="AOV layers of the EXR, comma-separated: albedo, normal, depth, samples, variance, "
                    "or all")  # fmt: skip

@@ -27,7 +27,7 @@ from ..runtime import init_warp, quiet_warp
 from ..scene.description import Camera, Scene
 from .camera_rays import camera_data
 from .framing import frame_bounds
-from .integrator import SAMPLERS, STRATEGIES, Features, make_trace_kernel
+from .integrator import DEFAULT_SAMPLER, SAMPLERS, STRATEGIES, Features, make_trace_kernel
 from .launch import PassInputs, scene_inputs
 from .progress import Progress
 
@@ -59,7 +59,7 @@ class RenderSettings:
     progress: bool = False
     strategy: str = "mis"  # light-transport variant, see warp_ibl.renderer.integrator.Features
     env_sampling: str = "importance"
-    sampler: str = "independent"
+    sampler: str = DEFAULT_SAMPLER
     aovs: tuple[str, ...] = ()  # arbitrary output variables to fill besides the beauty (AOV_NAMES)
 
     def validate(self) -> None:
@@ -187,7 +187,7 @@ class PreparedScene:
         """Drop the uploaded light sets (an animation frame changed the lights): ``lights()`` uploads them again."""
         self._lights.clear()
 
-    def features(self, strategy: str = "mis", env_sampling: str = "importance", sampler: str = "independent", aovs=()):
+    def features(self, strategy: str = "mis", env_sampling: str = "importance", sampler=DEFAULT_SAMPLER, aovs=()):
         return Features(
             geometry_key=self.geometry.key,
             light_key=self.lights(env_sampling).key,
@@ -198,7 +198,7 @@ class PreparedScene:
             aovs=tuple(sorted(set(aovs) & KERNEL_AOVS)),
         )
 
-    def kernels(self, strategy: str = "mis", env_sampling: str = "importance", sampler: str = "independent", aovs=()):
+    def kernels(self, strategy: str = "mis", env_sampling: str = "importance", sampler=DEFAULT_SAMPLER, aovs=()):
         """(trace, coverage) kernels for this scene and these integrator options (built once, then cached)."""
         features = self.features(strategy, env_sampling, sampler, aovs)
         return make_trace_kernel(features, make_scene_queries(self.geometry), light_set_funcs(features.light_key))
@@ -516,13 +516,13 @@ def render_scene(
     progress: bool = False,
     strategy: str = "mis",
     env_sampling: str = "importance",
-    sampler: str = "independent",
+    sampler: str = DEFAULT_SAMPLER,
     aovs: tuple[str, ...] = (),
 ) -> RenderResult:
     """Render a ``Scene`` once (upload, compile, passes); ``warp_ibl.render`` is the USD-facing wrapper.
 
     ``strategy`` ("mis", "nee", "bsdf"), ``env_sampling`` ("importance", "uniform") and ``sampler``
-    ("independent", "lowdiscrepancy") pick the integrator variant (see warp_ibl.renderer.integrator).
+    ("independent", "sobol") pick the integrator variant (see warp_ibl.renderer.integrator).
     """
     if not isinstance(scene, Scene):
         raise TypeError(f"render_scene takes a warp_ibl.scene.Scene, got {type(scene).__name__}")

@@ -35,7 +35,6 @@ HASH_M2 = wp.constant(wp.uint32(0x846CA68B))
 SEED_SHUFFLE = wp.constant(wp.uint32(0x9E3779B9))
 SEED_DIM0 = wp.constant(wp.uint32(0x85EBCA6B))
 SEED_DIM1 = wp.constant(wp.uint32(0xC2B2AE35))
-SOBOL_V0 = wp.constant(wp.uint32(0x80000000))  # dimension 1's first direction number, 2^31
 
 
 @wp.func
@@ -58,38 +57,37 @@ def reverse_bits(x: wp.uint32) -> wp.uint32:
 
 
 @wp.func
-def owen_scramble(x: wp.uint32, seed: wp.uint32) -> wp.uint32:
-    """Nested uniform scramble of a 32-bit fraction: each bit flips with a hash of the bits above it.
-
-    The Laine-Karras permutation only propagates information from low to high bits, so it runs on the
-    bit-reversed value (the fraction's leading bit becomes the lowest)."""
-    x = reverse_bits(x)
+def laine_karras(x: wp.uint32, seed: wp.uint32) -> wp.uint32:
+    """A random permutation of 32-bit words in which each bit depends only on itself and lower bits (Laine
+    and Karras 2011). On a bit-reversed fraction it is a nested uniform (Owen) scramble: each bit of the
+    fraction flips with a hash of the bits above it."""
     x = x + seed
     x = x ^ (x * LK_1)
     x = x ^ (x * LK_2)
     x = x ^ (x * LK_3)
     x = x ^ (x * LK_4)
-    return reverse_bits(x)
+    return x
 
 
 @wp.func
-def sobol_dim1(index: wp.uint32) -> wp.uint32:
-    """Dimension 1 of the Sobol sequence as a 32-bit fraction (XOR of the direction numbers of set bits)."""
+def sobol_dim1_reversed(index: wp.uint32) -> wp.uint32:
+    """Dimension 1 of the Sobol sequence, bit-reversed: the XOR of the reversed direction numbers of the set
+    bits of ``index`` (v_0 = 1, v_k = v_{k-1} ^ (v_{k-1} << 1): Pascal's triangle mod 2)."""
     result = wp.uint32(0)
-    v = SOBOL_V0
+    v = wp.uint32(1)
     i = index
     while i != wp.uint32(0):
         if (i & wp.uint32(1)) != wp.uint32(0):
             result = result ^ v
         i = i >> wp.uint32(1)
-        v = v ^ (v >> wp.uint32(1))
+        v = v ^ (v << wp.uint32(1))
     return result
 
 
 @wp.func
-def pair_seed(pixel_seed: wp.uint32, pair: int) -> wp.uint32:
-    """The scrambling seed of one dimension pair of one pixel."""
-    return hash_u32(pixel_seed ^ hash_u32(wp.uint32(pair) * SEED_SHUFFLE + wp.uint32(1)))
+def combine_seed(seed: wp.uint32, k: wp.uint32) -> wp.uint32:
+    """A cheap seed derivation (boost's hash_combine, as Burley 2020 uses it between dimensions)."""
+    return seed ^ (k + SEED_SHUFFLE + (seed << wp.uint32(6)) + (seed >> wp.uint32(2)))
 
 
 @wp.func
@@ -101,9 +99,13 @@ def pixel_seed(seed: int, pixel: int) -> wp.uint32:
 @wp.func
 def sobol_2d(pixel_seed: wp.uint32, pair: int, index: int) -> wp.vec2:
     """Point ``index`` of dimension pair ``pair`` of a pixel: uniform in [0, 1)^2 over seeds, and the first
-    2^m indices of one (pixel, pair) form a (0, m, 2)-net."""
-    seed = pair_seed(pixel_seed, pair)
-    shuffled = owen_scramble(wp.uint32(index), hash_u32(seed ^ SEED_SHUFFLE))
-    x = owen_scramble(reverse_bits(shuffled), hash_u32(seed ^ SEED_DIM0))
-    y = owen_scramble(sobol_dim1(shuffled), hash_u32(seed ^ SEED_DIM1))
+    2^m indices of one (pixel, pair) form a (0, m, 2)-net.
+
+    Written in the bit-reversed domain, where the Owen scrambles are plain Laine-Karras permutations: the
+    shuffled index's reversal is dimension 0's fraction, so four bit reversals do the work of seven."""
+    seed = hash_u32(pixel_seed + wp.uint32(pair) * SEED_SHUFFLE)
+    dim0 = laine_karras(reverse_bits(wp.uint32(index)), seed)  # = reverse(shuffled index): dimension 0
+    shuffled = reverse_bits(dim0)
+    x = reverse_bits(laine_karras(shuffled, combine_seed(seed, SEED_DIM0)))  # owen_scramble(dim0)
+    y = reverse_bits(laine_karras(sobol_dim1_reversed(shuffled), combine_seed(seed, SEED_DIM1)))
     return wp.vec2(float(x >> wp.uint32(8)) * TO_UNIT_24, float(y >> wp.uint32(8)) * TO_UNIT_24)
