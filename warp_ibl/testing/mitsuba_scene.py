@@ -516,6 +516,7 @@ def scene_dict(
     max_depth: int = 8,
     env_upsample: int = 2,
     environment: Environment | None = None,
+    sampler: str = "independent",
 ) -> tuple[dict, list[str]]:
     """The Mitsuba scene dict (meshes as ready Mitsuba objects), the names of what was skipped and notes on
     what was approximated."""
@@ -523,7 +524,7 @@ def scene_dict(
         "type": "scene",
         # Mitsuba's max_depth counts path segments like warp_ibl's; rr_depth 4 ~ warp_ibl's RR after 3 bounces.
         "integrator": {"type": "path", "max_depth": int(max_depth), "rr_depth": 4, "hide_emitters": False},
-        "sensor": sensor_dict(camera, width, height),
+        "sensor": sensor_dict(camera, width, height, sampler=sampler),
     }
     env = environment or scene.environment
     if env is None and not scene.lights:  # warp_ibl's rule: the built-in sky lights a scene without lights
@@ -565,11 +566,13 @@ def scene_to_mitsuba(
     max_depth: int = 8,
     env_upsample: int = 2,
     environment: Environment | None = None,
+    sampler: str = "independent",
 ) -> Conversion:
-    """Build the Mitsuba scene (camera: the one warp_ibl renders with, e.g. ``PreparedScene.camera``)."""
+    """Build the Mitsuba scene (camera: the one warp_ibl renders with, e.g. ``PreparedScene.camera``;
+    ``sampler``: a Mitsuba sampler plugin, e.g. independent, stratified, multijitter, orthogonal, ldsampler)."""
     mi, variant = setup_mitsuba()
     t0 = time.perf_counter()
-    d, skipped, approximated = scene_dict(scene, camera, width, height, max_depth, env_upsample, environment)
+    d, skipped, approximated = scene_dict(scene, camera, width, height, max_depth, env_upsample, environment, sampler)
     ms = mi.load_dict(d)
     kinds = {m.name: material_kind(m) for m in scene.materials}
     return Conversion(ms, variant, width, height, skipped, kinds, approximated, time.perf_counter() - t0)

@@ -1,0 +1,141 @@
+"""Equal-time error, warp_ibl against Mitsuba 3, as medians of alternated pairs in one process.
+
+    python scripts/bench_equal_time.py [--scenes race teapot_studio ...] [--times 5 20] [--pairs 3]
+                                       [--mitsuba-samplers independent stratified ...] [--size 256] [--doc]
+
+For each scene of ``scripts/bench_error.py``'s suite that Mitsuba can express, warm (kernels and JIT compiled
+before timing), each pair renders warp_ibl (its default settings) and then Mitsuba (each sampler asked for) for
+every budget in ``--times``; each renderer is compared with its own converged reference (the cached ones of
+bench_error.py: two independent halves of 2048 spp). Reported per scene, renderer and budget, as medians over
+the pairs: spp, seconds, M paths/s, relMSE and relMSE without the worst 0.1% of pixels, relMSE x seconds, and
+the ratio warp_ibl / Mitsuba of relMSE x seconds computed per pair (below 1: warp_ibl has the lower error at
+equal time). These machines drift by up to 2x within minutes: only the per-pair ratios are meaningful.
+``--doc`` writes the table to docs/bench/equal_time.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # the sibling bench_error module
+
+import bench_error as be  # noqa: E402
+
+from warp_ibl.renderer.passes import PreparedScene  # noqa: E402
+
+MITSUBA_SAMPLERS = ("independent", "stratified", "multijitter", "orthogonal", "ldsampler")
+MITSUBA_SCENES = ("race", "default", "teapot_studio", "teapot_city", "furnace", "lights_100", "race_sun")
+
+
+def references(bs, prepared, scene, conv, variant, size):
+    """(warp_ibl reference, Mitsuba reference), rendered once and cached as bench_error.py does."""
+    mode = be.MODES["full"]
+    cap = bs.ref_cap_s or mode["ref_cap_s"]
+    if bs.analytic is not None:
+        ref = be.analytic_reference(bs.analytic, size)
+        return ref, ref
+    key = be.reference_key(bs.name, bs.files, "warp_ibl", size, mode["ref_spp"], cap)
+    wref = be.cached_reference(
+        key, lambda n, seed: be.warp_half(prepared, size, n, seed, cap), mode["ref_spp"], refresh=False
+    )
+    key = be.reference_key(bs.name, bs.files, f"mitsuba_{variant}", size, mode["ref_spp"], cap)
+    mref = be.cached_reference(key, lambda n, seed: be.mitsuba_half(conv, n, seed, cap), mode["ref_spp"], refresh=False)
+    return wref, mref
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--scenes", nargs="*", default=list(MITSUBA_SCENES))
+    ap.add_argument("--times", nargs="*", type=float, default=[5.0, 20.0])
+    ap.add_argument("--pairs", type=int, default=3)
+    ap.add_argument("--size", type=int, default=be.MODES["full"]["size"])
+    ap.add_argument("--mitsuba-samplers", nargs="*", default=["independent"], choices=MITSUBA_SAMPLERS)
+    ap.add_argument("--doc", action="store_true", help="write docs/bench/equal_time.md")
+    args = ap.parse_args()
+
+    from warp_ibl.testing.mitsuba_scene import scene_to_mitsuba, setup_mitsuba
+
+    _, variant = setup_mitsuba()
+    rows = []
+    for bs in be.suite():
+        if bs.name not in args.scenes or not bs.mitsuba:
+            continue
+        if any(not Path(p).is_file() for p in bs.files):
+            be.log(f"{bs.name}: skipped (missing files)")
+            continue
+        scene = bs.build()
+        prepared = PreparedScene(scene, "cpu")
+        convs = {
+            s: scene_to_mitsuba(scene, prepared.camera, args.size, args.size, max_depth=be.MAX_DEPTH, sampler=s)
+            for s in args.mitsuba_samplers
+        }
+        be.log(f"{bs.name}: references")
+        wref, mref = references(bs, prepared, scene, convs[args.mitsuba_samplers[0]], variant, args.size)
+        lines = {"warp_ibl": []} | {f"mitsuba {s}": [] for s in args.mitsuba_samplers}
+        for pair in range(args.pairs):
+            seed = 1000 + 17 * pair
+            lines["warp_ibl"].append(be.run_warp_line(prepared, args.size, args.times, wref, {}, seed_base=seed))
+            for s, conv in convs.items():
+                lines[f"mitsuba {s}"].append(be.run_mitsuba_line(conv, args.size, args.times, mref, seed_base=seed))
+            be.log(f"{bs.name}: pair {pair + 1}/{args.pairs} done")
+        for k, budget in enumerate(args.times):
+            warp_steps = [p[k] for p in lines["warp_ibl"]]
+            for name, pairs in lines.items():
+                steps = [p[k] for p in pairs]
+                ratio = None
+                if name != "warp_ibl":
+                    ratio = statistics.median(
+                        (w["relmse"] * w["seconds"]) / max(m["relmse"] * m["seconds"], 1e-30)
+                        for w, m in zip(warp_steps, steps, strict=True)
+                    )
+                rows.append((bs.name, name, budget, steps, ratio))
+                med = lambda key, st=steps: statistics.median(s[key] for s in st)  # noqa: E731
+                be.log(
+                    f"{bs.name} {name} {budget:g} s: {med('spp'):.0f} spp, {med('mpaths_per_s'):.2f} M paths/s, "
+                    f"relMSE {med('relmse'):.3g} (trimmed {med('relmse_trimmed'):.3g})"
+                    + (f", warp_ibl/this relMSE x s ratio {ratio:.2f}" if ratio is not None else "")
+                )
+    table = markdown(rows, args)
+    print(table)
+    if args.doc:
+        out = ROOT / "docs" / "bench" / "equal_time.md"
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(table)
+        be.log(f"wrote {out}")
+    return 0
+
+
+def markdown(rows, args) -> str:
+    cmd = "python scripts/bench_equal_time.py " + " ".join(sys.argv[1:])
+    out = [
+        "# Equal-time error: warp_ibl against Mitsuba 3",
+        "",
+        f"`{cmd}` ({time.strftime('%Y-%m-%d')}; {args.size}x{args.size}, depth {be.MAX_DEPTH}, medians of "
+        f"{args.pairs} alternated pairs; each renderer against its own converged reference). Ratio: warp_ibl's "
+        "relMSE x seconds over this line's, per pair, median (below 1: warp_ibl has the lower error at equal time).",
+        "",
+        "| scene | renderer | budget s | seconds | spp | M paths/s | relMSE | relMSE trimmed | relMSE x s | ratio |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for scene, name, budget, steps, ratio in rows:
+
+        def med(key, st=steps):
+            return statistics.median(s[key] for s in st)
+
+        eff = statistics.median(s["relmse"] * s["seconds"] for s in steps)
+        out.append(
+            f"| {scene} | {name} | {budget:g} | {med('seconds'):.2f} | {med('spp'):.0f} | {med('mpaths_per_s'):.2f} | "
+            f"{med('relmse'):.3g} | {med('relmse_trimmed'):.3g} | {eff:.3g} | "
+            + (f"{ratio:.2f}" if ratio is not None else "")
+            + " |"
+        )
+    return "\n".join(out) + "\n"
+
+
+if __name__ == "__main__":
+    sys.exit(main())
