@@ -71,6 +71,8 @@ NORMAL_REL = 1.0e-4  # tetrahedron step floor relative to the coordinate magnitu
 PROBES = 24  # doubling probes after the step cap (strides up to 2^24 times the last distance)
 ANY_HIT = wp.constant(2)  # march mode (the want_normal argument) for shadow rays: any crossing, unrefined
 REFINE_STEPS = 12
+PROBE_PAST = 1.25  # a near-surface probe looks this far past the crossing the field's slope predicts
+CREEP = 0.25  # the field falling by less than this per unit of march is a grazing approach (probe ahead)
 OMEGA = 1.6
 
 
@@ -196,6 +198,7 @@ def make_march(field, with_normal):
         prev_r = float(0.0)
         step = float(0.0)
         band_step = float(BAND_STEP) * eps_floor
+        r_probe = float(1.0e30)
         bracketed = int(0)
         capped = int(1)
         r = float(0.0)
@@ -242,11 +245,18 @@ def make_march(field, with_normal):
             band_step = float(BAND_STEP) * eps_floor
             s_safe = s
             r_safe = r
-            if r < cone * (t_start + s):
+            creeping = step > 0.0 and prev_r - r < CREEP * step  # the field falls slowly: a grazing approach
+            if (r < cone * (t_start + s) or creeping) and r < 0.5 * r_probe:
                 # Within a fraction of the pixel footprint: look just past the surface for the crossing (a
-                # bracket for the refinement) instead of converging on it step by step. No crossing there
-                # (a ray passing by): march on. A hit still needs the sign change.
-                sp = wp.min(s + 2.0 * r + cone * (t_start + s), s_end)
+                # bracket for the refinement) instead of converging on it step by step: at twice the distance
+                # or, creeping towards a face at a grazing angle, past where the field's fall along the ray
+                # predicts it. No crossing there (a ray passing by): march on, and probe again only once
+                # the field has halved. A hit still needs the sign change.
+                ahead = 2.0 * r
+                if step > 0.0 and prev_r > r:
+                    ahead = wp.max(ahead, PROBE_PAST * r * step / (prev_r - r))
+                r_probe = r
+                sp = wp.min(s + ahead + cone * (t_start + s), s_end)
                 fp = sgn * field(data, c, b, base + rd * sp)
                 res.evals += 1
                 if fp < -skin:
