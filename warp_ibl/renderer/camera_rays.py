@@ -12,7 +12,7 @@ from ..scene.description import Camera
 from ..scene.errors import SceneError
 from .camera import film_window
 
-SDF_CONE_FRACTION = 0.25  # sphere-tracing hit epsilon, as a fraction of the pixel footprint
+SDF_CONE_FRACTION = 0.25  # where the SDF march probes for a crossing, in pixel footprints (docs/sdf.md)
 FLOAT32_MAX = wp.constant(3.4028234e38)  # an infinite far plane, as a float32 distance
 
 
@@ -55,8 +55,8 @@ def camera_data(camera: Camera, width: int, height: int) -> CameraData:
     cam.world_from_camera = wp.mat33(*rot.astype(np.float32).ravel())
     cam.window_min = wp.vec2(win.left, win.bottom)
     cam.window_size = wp.vec2(win.right - win.left, win.top - win.bottom)
-    # SDF hit tolerance per unit distance: a quarter of a pixel's footprint (a full pixel would fatten
-    # silhouettes by up to a pixel), scaled by the camera's scale (if any).
+    # The pixel footprint per unit distance that the SDF march probes with (a quarter of a pixel), scaled by
+    # the camera's scale (if any); it never makes a hit (docs/sdf.md).
     scale = float(np.cbrt(abs(det))) or 1.0
     cam.pixel_cone = float(SDF_CONE_FRACTION * (win.top - win.bottom) / height / scale)
     cam.near = near
