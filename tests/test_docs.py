@@ -166,7 +166,7 @@ def _every_warning_stage(tmp_path: Path) -> Usd.Stage:
     grey = UsdShade.Shader(stage.GetPrimAtPath("/Looks/Textures/Grey"))
     grey.CreateInput("wrapS", Sdf.ValueTypeNames.Token).Set("bogus")  # an unknown wrap mode
     shader.CreateInput("metallic", f1).ConnectToSource(_shader(stage, "/Looks/Textures/Mx", "ND_image_float", "out"))
-    shader.CreateInput("clearcoat", f1).Set(1.0)
+    shader.CreateInput("displacement", f1).Set(1.0)  # clearcoat is modelled now
     _bound(stage, "/Textured", material)
     material, shader = _surface(stage, "/Looks/Clamped")
     shader.CreateInput("roughness", f1).Set(2.0)

@@ -21,6 +21,14 @@ specular colour in the specular workflow (where metallic is ignored). Diffuse: t
 coupled diffuse, base * (1 - F0) * 28/(23 pi) * (1 - (1 - cos_o/2)^5) (1 - (1 - cos_i/2)^5), blended
 to Lambert as the coat's F90 = saturate(50 max F0) goes to 0: symmetric in (wo, wi), and with the
 Schlick coat its albedo never pushes the total past 1. ``bsdf_eval_pdf`` gives f and pdf in one pass.
+
+Clear coat (UsdPreviewSurface clearcoat / clearcoatRoughness), only in kernels built with ``bsdf_funcs(True)``:
+a white GGX lobe with IOR 1.5 (F0 = 0.04, Schlick, F90 = 1) over the opaque model, weight c = clearcoat:
+f = c F_c(cos_o) D G2 / (4 cos_o cos_i) + (1 - c F_c(cos_o)) f_base, F_c(x) = 0.04 + 0.96 (1 - x)^5.
+The coat's Fresnel is taken at the viewing angle (not at the half vector), so with G2 <= G1 the coat reflects
+at most c F_c(cos_o) and the total albedo is at most c F_c + (1 - c F_c) * 1 <= 1. The usual one-bounce
+approximation, not a layered simulation: no inter-reflection between coat and base, no refraction of the
+base's lobes through the coat, no absorption. Glass ignores the coat.
 """
 
 import warp as wp
@@ -69,6 +77,8 @@ class SurfaceParams:
     use_specular_workflow: int
     dielectric: int  # 1: glass (clear: reflection and transmission untinted)
     emission: wp.vec3
+    coat: float  # clear-coat weight in [0, 1] (read only by the bsdf_funcs(True) variants)
+    coat_alpha: float  # the coat's GGX alpha; < ALPHA_DELTA: a smooth (delta) coat
 
 
 @wp.struct
@@ -92,6 +102,19 @@ def invalid_sample() -> BsdfSample:
     r.pdf = 0.0
     r.delta = 0
     r.valid = 0
+    return r
+
+
+@wp.func
+def smooth_sample(wi: wp.vec3, f: wp.vec3, pdf: float) -> BsdfSample:
+    """The sample of a non-delta lobe from its (f |cos|, pdf); invalid where pdf = 0."""
+    r = invalid_sample()
+    if pdf <= 0.0:
+        return r
+    r.wi = wi
+    r.weight = f / pdf
+    r.pdf = pdf
+    r.valid = 1
     return r
 
 
@@ -226,13 +249,7 @@ def opaque_sample_local(s: SurfaceParams, wo: wp.vec3, u: wp.vec3) -> BsdfSample
     if wi[2] <= 0.0:
         return r
     f, pdf = opaque_eval_pdf_local(s, wo, wi)
-    if pdf <= 0.0:
-        return r
-    r.wi = wi
-    r.weight = f / pdf
-    r.pdf = pdf
-    r.valid = 1
-    return r
+    return smooth_sample(wi, f, pdf)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -435,6 +452,137 @@ def bsdf_has_smooth_lobe(s: SurfaceParams) -> int:
 
 
 # ---------------------------------------------------------------------------------------------
+# Clear coat over the opaque model (local frame, wo.z > 0); see the module docstring
+# ---------------------------------------------------------------------------------------------
+
+# Normal-incidence reflectance of the coat: ((1.5 - 1) / (1.5 + 1))^2 (UsdPreviewSurface: clearcoat has IOR 1.5).
+COAT_F0 = wp.constant(0.04)
+
+
+@wp.func
+def coat_reflectance(s: SurfaceParams, cos_o: float) -> float:
+    """c F_c(cos_o): the most the coat reflects at this wo, and what the layers under it lose."""
+    return wp.clamp(s.coat, 0.0, 1.0) * fresnel_schlick(wp.vec3(COAT_F0), cos_o)[0]
+
+
+@wp.func
+def opaque_albedo_estimate(s: SurfaceParams, cos_o: float) -> float:
+    """Luminance of the opaque model's specular reflectance plus its (angle-shaped) diffuse albedo at wo."""
+    t = coat_f90(coat_f0(s))
+    w_diff = luminance(opaque_diffuse_albedo(s)) * (t * as_diffuse_factor(cos_o) + (1.0 - t))
+    return luminance(opaque_specular_reflectance(s, cos_o)) + w_diff
+
+
+@wp.func
+def coat_probability(s: SurfaceParams, cos_o: float) -> float:
+    """Probability of sampling the coat lobe: its weight c F_c against the attenuated base's; depends on wo only."""
+    cf = coat_reflectance(s, cos_o)
+    w_base = (1.0 - cf) * opaque_albedo_estimate(s, cos_o)
+    if w_base <= 0.0:
+        return 1.0
+    return wp.clamp(cf / wp.max(cf + w_base, 1.0e-12), P_MIN, 1.0 - P_MIN)
+
+
+@wp.func
+def coated_eval_pdf_local(s: SurfaceParams, wo: wp.vec3, wi: wp.vec3):
+    """(f |cos_i|, pdf) of the coated opaque model's non-delta lobes: coat lobe + attenuated base."""
+    if wo[2] <= 0.0 or wi[2] <= 0.0:
+        return wp.vec3(0.0), 0.0
+    cf = coat_reflectance(s, wo[2])
+    p_coat = coat_probability(s, wo[2])
+    f_base, pdf_base = opaque_eval_pdf_local(s, wo, wi)
+    f = (1.0 - cf) * f_base
+    pdf = (1.0 - p_coat) * pdf_base
+    if s.coat_alpha >= ALPHA_DELTA:
+        a = s.coat_alpha
+        h = wp.normalize(wo + wi)
+        d = ggx_d(h, a)
+        f = f + wp.vec3(cf * 0.25 * d * ggx_g2_over_cos(wo, wi, a) * wi[2])
+        pdf = pdf + p_coat * d / wp.max(2.0 * (wo[2] + ggx_lambda_root(wo, a)), 1.0e-30)
+    return f, pdf
+
+
+@wp.func
+def coated_sample_local(s: SurfaceParams, wo: wp.vec3, u: wp.vec3) -> BsdfSample:
+    """u.x < p_coat: the coat lobe; else u.x, rescaled to [0, 1), picks the base's own lobe."""
+    r = invalid_sample()
+    cf = coat_reflectance(s, wo[2])
+    p_coat = coat_probability(s, wo[2])
+    wi = wp.vec3(0.0)
+    if u[0] < p_coat:
+        if s.coat_alpha < ALPHA_DELTA:
+            r.wi = reflect_local(wo)
+            r.weight = wp.vec3(cf / p_coat)
+            r.pdf = p_coat
+            r.delta = 1
+            r.valid = 1
+            return r
+        wi = reflect_about(wo, sample_ggx_vndf(wo, s.coat_alpha, wp.vec2(u[1], u[2])))
+    else:
+        u_base = wp.min((u[0] - p_coat) / (1.0 - p_coat), 0.99999994)
+        b = opaque_sample_local(s, wo, wp.vec3(u_base, u[1], u[2]))
+        if b.valid == 0:
+            return b
+        if b.delta != 0:
+            b.weight = b.weight * ((1.0 - cf) / (1.0 - p_coat))
+            b.pdf = b.pdf * (1.0 - p_coat)
+            return b
+        wi = b.wi
+    if wi[2] <= 0.0:
+        return r
+    f, pdf = coated_eval_pdf_local(s, wo, wi)
+    return smooth_sample(wi, f, pdf)
+
+
+@wp.func
+def has_coat(s: SurfaceParams) -> int:
+    """1 where the coat applies: an opaque surface with clearcoat > 0."""
+    if s.coat > 0.0 and s.dielectric == 0:
+        return 1
+    return 0
+
+
+@wp.func
+def coated_bsdf_eval_pdf(s: SurfaceParams, n: wp.vec3, wo: wp.vec3, wi: wp.vec3):
+    """bsdf_eval_pdf with the clear coat."""
+    cos_o = wp.dot(wo, n)
+    if has_coat(s) == 0 or cos_o == 0.0:
+        f, pdf = bsdf_eval_pdf(s, n, wo, wi)
+        return f, pdf
+    frame = make_frame(side_normal(n, cos_o))
+    return coated_eval_pdf_local(s, to_local(frame, wo), to_local(frame, wi))
+
+
+@wp.func
+def coated_bsdf_sample(s: SurfaceParams, n: wp.vec3, wo: wp.vec3, u: wp.vec3) -> BsdfSample:
+    """bsdf_sample with the clear coat."""
+    cos_o = wp.dot(wo, n)
+    if has_coat(s) == 0 or cos_o == 0.0:
+        return bsdf_sample(s, n, wo, u)
+    frame = make_frame(side_normal(n, cos_o))
+    r = coated_sample_local(s, to_local(frame, wo), u)
+    if r.valid != 0:
+        r.wi = safe_normalize(to_world(frame, r.wi), side_normal(n, cos_o))
+    return r
+
+
+@wp.func
+def coated_bsdf_has_smooth_lobe(s: SurfaceParams) -> int:
+    """bsdf_has_smooth_lobe with the clear coat (a rough coat is a smooth lobe)."""
+    if has_coat(s) != 0 and s.coat_alpha >= ALPHA_DELTA:
+        return 1
+    return bsdf_has_smooth_lobe(s)
+
+
+def bsdf_funcs(coat: bool):
+    """(bsdf_eval_pdf, bsdf_sample, bsdf_has_smooth_lobe) for a kernel: the clear-coat variants when ``coat``,
+    else the plain ones (a scene without a coat compiles no coat code)."""
+    if coat:
+        return coated_bsdf_eval_pdf, coated_bsdf_sample, coated_bsdf_has_smooth_lobe
+    return bsdf_eval_pdf, bsdf_sample, bsdf_has_smooth_lobe
+
+
+# ---------------------------------------------------------------------------------------------
 # Host-side constructor (tests, tools); the batch launchers are in warp_ibl.testing.bsdf_batch
 # ---------------------------------------------------------------------------------------------
 
@@ -448,8 +596,10 @@ def make_surface_params(
     use_specular_workflow: bool = False,
     dielectric: bool = False,
     emission=(0.0, 0.0, 0.0),
+    coat: float = 0.0,
+    coat_alpha: float = 0.0,
 ) -> SurfaceParams:
-    """A SurfaceParams from Python numbers (alpha is GGX alpha, not roughness)."""
+    """A SurfaceParams from Python numbers (alpha and coat_alpha are GGX alphas, not roughness)."""
     s = SurfaceParams()
     s.base_color = wp.vec3(*base_color)
     s.metallic = float(metallic)
@@ -459,6 +609,8 @@ def make_surface_params(
     s.use_specular_workflow = int(bool(use_specular_workflow))
     s.dielectric = int(bool(dielectric))
     s.emission = wp.vec3(*emission)
+    s.coat = float(coat)
+    s.coat_alpha = float(coat_alpha)
     return s
 
 
@@ -468,6 +620,7 @@ __all__ = [
     "SurfaceParams",
     "bsdf_eval",
     "bsdf_eval_pdf",
+    "bsdf_funcs",
     "bsdf_has_smooth_lobe",
     "bsdf_pdf",
     "bsdf_sample",

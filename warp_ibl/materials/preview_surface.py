@@ -11,6 +11,8 @@ Mapping (docs/usd_support.md lists which USD inputs are read):
 - useSpecularWorkflow: the coat's F0 is specularColor and metallic is ignored; otherwise the coat's
   F0 is ((ior - 1) / (ior + 1))^2 and metallic blends in a conductor with F0 = diffuseColor.
 - emissiveColor is emitted radiance.
+- clearcoat / clearcoatRoughness: a white GGX coat (IOR 1.5) of that weight and alpha = clearcoatRoughness^2
+  over the opaque model (bsdf.py); only kernels of scenes with some clearcoat > 0 compile it.
 """
 
 from __future__ import annotations
@@ -53,6 +55,8 @@ class MaterialRecord:
     opacity_channel: int
     normal_texture: int
     transmission: float  # probability of the glass lobe where 0 < transmission < 1 (else ``dielectric`` says)
+    coat: float  # clear-coat weight (0: none)
+    coat_alpha: float  # the coat's GGX alpha
 
 
 # How a material covers its surface (MaterialRecord.alpha_mode).
@@ -67,13 +71,15 @@ class MaterialFeatures:
 
     ``texture_inputs``: the surface_at inputs some material reads from a texture (textures.TEXTURE_INPUTS);
     ``alpha``: some material is cut out or partly transparent (every ray query runs the alpha test);
-    ``normal_maps``: some material has a normal map; ``mixed_transmission``: some 0 < transmission < 1.
+    ``normal_maps``: some material has a normal map; ``mixed_transmission``: some 0 < transmission < 1;
+    ``coat``: some material has a clear coat (the kernel uses ``bsdf.bsdf_funcs(True)``).
     """
 
     texture_inputs: tuple[str, ...] = ()
     alpha: bool = False
     normal_maps: bool = False
     mixed_transmission: bool = False
+    coat: bool = False
 
 
 def _textured(index: int, textures=None) -> bool:
@@ -99,6 +105,7 @@ def material_features(materials: list[Material], textures) -> MaterialFeatures:
         alpha=any(alpha_mode(m, textures) != int(ALPHA_OPAQUE) for m in materials),
         normal_maps=any(_textured(m.normal_texture, textures) for m in materials),
         mixed_transmission=any(0.0 < float(m.transmission) < 1.0 for m in materials),
+        coat=any(_clamp01(m.coat) > 0.0 for m in materials),
     )
 
 
@@ -131,6 +138,8 @@ def record_to_params(m: MaterialRecord) -> SurfaceParams:
     s.use_specular_workflow = m.use_specular_workflow
     s.dielectric = m.dielectric
     s.emission = m.emission
+    s.coat = m.coat
+    s.coat_alpha = m.coat_alpha
     return s
 
 
@@ -169,6 +178,8 @@ def material_to_record(mat: Material) -> MaterialRecord:
     r.opacity_texture = int(mat.opacity_texture)
     r.opacity_channel = min(max(int(mat.opacity_channel), 0), 3)
     r.normal_texture = int(mat.normal_texture)
+    r.coat = _clamp01(mat.coat)
+    r.coat_alpha = roughness_to_alpha_host(mat.coat_roughness)
     return r
 
 

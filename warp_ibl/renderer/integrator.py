@@ -26,7 +26,7 @@ from ..geometry.hit import T_MISS, Hit, spawn_origin
 from ..lights.light_set import SHADOW_T_SCALE
 from ..lights.records import AREA_KINDS, KIND_DISTANT
 from ..materials.alpha import make_alpha_queries
-from ..materials.bsdf import bsdf_eval_pdf, bsdf_has_smooth_lobe, bsdf_sample
+from ..materials.bsdf import bsdf_funcs
 from ..materials.normal_map import consistent_sides, mapped_normal, pick_transmission
 from ..materials.preview_surface import MaterialFeatures
 from ..materials.textures import make_surface_at
@@ -129,6 +129,7 @@ def _path_kernels(features: Features, queries, light_funcs):
     has_alpha = mf.alpha
     has_normal_maps = mf.normal_maps
     mixed_transmission = mf.mixed_transmission
+    bsdf_eval_pdf, bsdf_sample, bsdf_has_smooth_lobe = bsdf_funcs(mf.coat)  # the clear coat only where present
     alpha_intersect, alpha_occluded = make_alpha_queries(scene_intersect)
 
     @wp.func

@@ -2,13 +2,16 @@
 
 For tests, chi-square checks and benchmarks; the renderer never calls these. Each helper launches one kernel
 on ``device`` (the CPU by default) and returns NumPy arrays. Build the material with
-``bsdf.make_surface_params``.
+``bsdf.make_surface_params``. A material with a clear coat (``coat > 0``) runs the ``bsdf_funcs(True)``
+variants, as a render of a scene with a coat does; ``coat=True`` forces them for any material.
 """
+
+import functools
 
 import numpy as np
 import warp as wp
 
-from ..materials.bsdf import SurfaceParams, bsdf_eval_pdf, bsdf_sample
+from ..materials.bsdf import SurfaceParams, bsdf_funcs
 from ..materials.sampling import cosine_hemisphere_pdf, ggx_vndf_pdf, sample_cosine_hemisphere, sample_ggx_vndf
 
 # ---------------------------------------------------------------------------------------------
@@ -16,38 +19,48 @@ from ..materials.sampling import cosine_hemisphere_pdf, ggx_vndf_pdf, sample_cos
 # ---------------------------------------------------------------------------------------------
 
 
-@wp.kernel(enable_backward=False)
-def _sample_kernel(
-    s: SurfaceParams,
-    n: wp.array(dtype=wp.vec3),
-    wo: wp.array(dtype=wp.vec3),
-    u: wp.array(dtype=wp.vec3),
-    wi_out: wp.array(dtype=wp.vec3),
-    weight_out: wp.array(dtype=wp.vec3),
-    pdf_out: wp.array(dtype=float),
-    flags_out: wp.array(dtype=wp.vec2i),
-):
-    i = wp.tid()
-    r = bsdf_sample(s, n[i], wo[i], u[i])
-    wi_out[i] = r.wi
-    weight_out[i] = r.weight
-    pdf_out[i] = r.pdf
-    flags_out[i] = wp.vec2i(r.valid, r.delta)
+@functools.cache
+def _bsdf_kernels(coat: bool):
+    """(sample kernel, eval/pdf kernel) over the plain or the clear-coat BSDF functions."""
+    bsdf_eval_pdf, bsdf_sample, _ = bsdf_funcs(coat)
+
+    @wp.kernel(enable_backward=False, module="unique")
+    def sample_kernel(
+        s: SurfaceParams,
+        n: wp.array(dtype=wp.vec3),
+        wo: wp.array(dtype=wp.vec3),
+        u: wp.array(dtype=wp.vec3),
+        wi_out: wp.array(dtype=wp.vec3),
+        weight_out: wp.array(dtype=wp.vec3),
+        pdf_out: wp.array(dtype=float),
+        flags_out: wp.array(dtype=wp.vec2i),
+    ):
+        i = wp.tid()
+        r = bsdf_sample(s, n[i], wo[i], u[i])
+        wi_out[i] = r.wi
+        weight_out[i] = r.weight
+        pdf_out[i] = r.pdf
+        flags_out[i] = wp.vec2i(r.valid, r.delta)
+
+    @wp.kernel(enable_backward=False, module="unique")
+    def eval_pdf_kernel(
+        s: SurfaceParams,
+        n: wp.array(dtype=wp.vec3),
+        wo: wp.array(dtype=wp.vec3),
+        wi: wp.array(dtype=wp.vec3),
+        f_out: wp.array(dtype=wp.vec3),
+        pdf_out: wp.array(dtype=float),
+    ):
+        i = wp.tid()
+        f, pdf = bsdf_eval_pdf(s, n[i], wo[i], wi[i])
+        f_out[i] = f
+        pdf_out[i] = pdf
+
+    return sample_kernel, eval_pdf_kernel
 
 
-@wp.kernel(enable_backward=False)
-def _eval_pdf_kernel(
-    s: SurfaceParams,
-    n: wp.array(dtype=wp.vec3),
-    wo: wp.array(dtype=wp.vec3),
-    wi: wp.array(dtype=wp.vec3),
-    f_out: wp.array(dtype=wp.vec3),
-    pdf_out: wp.array(dtype=float),
-):
-    i = wp.tid()
-    f, pdf = bsdf_eval_pdf(s, n[i], wo[i], wi[i])
-    f_out[i] = f
-    pdf_out[i] = pdf
+def _kernels_for(s: SurfaceParams, coat) -> tuple:
+    return _bsdf_kernels(bool(s.coat > 0.0) if coat is None else bool(coat))
 
 
 def _broadcast_vec3(count: int, *arrays) -> list[np.ndarray]:
@@ -58,7 +71,7 @@ def _broadcast_vec3(count: int, *arrays) -> list[np.ndarray]:
     return out
 
 
-def sample_batch(s: SurfaceParams, n, wo, u, device="cpu") -> dict:
+def sample_batch(s: SurfaceParams, n, wo, u, device="cpu", coat=None) -> dict:
     """bsdf_sample for each row of u (m, 3); n and wo broadcast to (m, 3).
 
     Returns a dict of NumPy arrays: wi (m, 3), weight (m, 3), pdf (m,), valid (m,) bool, delta (m,) bool.
@@ -71,7 +84,7 @@ def sample_batch(s: SurfaceParams, n, wo, u, device="cpu") -> dict:
     weight_out = wp.empty(m, dtype=wp.vec3, device=device)
     pdf_out = wp.empty(m, dtype=float, device=device)
     flags_out = wp.empty(m, dtype=wp.vec2i, device=device)
-    wp.launch(_sample_kernel, dim=m, inputs=[s, *args, wi_out, weight_out, pdf_out, flags_out], device=device)
+    wp.launch(_kernels_for(s, coat)[0], dim=m, inputs=[s, *args, wi_out, weight_out, pdf_out, flags_out], device=device)
     flags = flags_out.numpy()
     return {
         "wi": wi_out.numpy(),
@@ -82,7 +95,7 @@ def sample_batch(s: SurfaceParams, n, wo, u, device="cpu") -> dict:
     }
 
 
-def eval_pdf_batch(s: SurfaceParams, n, wo, wi, device="cpu") -> tuple[np.ndarray, np.ndarray]:
+def eval_pdf_batch(s: SurfaceParams, n, wo, wi, device="cpu", coat=None) -> tuple[np.ndarray, np.ndarray]:
     """bsdf_eval (m, 3) and bsdf_pdf (m,) for each row of wi (m, 3); n and wo broadcast to (m, 3)."""
     wi = np.asarray(wi, dtype=np.float32).reshape(-1, 3)
     m = len(wi)
@@ -90,7 +103,7 @@ def eval_pdf_batch(s: SurfaceParams, n, wo, wi, device="cpu") -> tuple[np.ndarra
     args = [wp.array(a, dtype=wp.vec3, device=device) for a in (n, wo, wi)]
     f_out = wp.empty(m, dtype=wp.vec3, device=device)
     pdf_out = wp.empty(m, dtype=float, device=device)
-    wp.launch(_eval_pdf_kernel, dim=m, inputs=[s, *args, f_out, pdf_out], device=device)
+    wp.launch(_kernels_for(s, coat)[1], dim=m, inputs=[s, *args, f_out, pdf_out], device=device)
     return f_out.numpy(), pdf_out.numpy()
 
 

@@ -48,6 +48,10 @@ The conversion starts from the ``Scene`` (not from USD again). What maps exactly
   differ by Schlick's grazing brightening, and warp_ibl's diffuse lobe is not Lambert (see the notes
   in docs/benchmarks.md). Opaque BSDFs are wrapped in ``twosided`` (warp_ibl's opaque BSDF is
   two-sided).
+  The clear coat (``Material.coat``) is not mapped: Mitsuba's ``principled`` coat is Disney's (GTR1 with
+  ``clearcoat_gloss``, a 0.25 weight), not a GGX lobe with IOR 1.5, and a ``blendbsdf`` weight cannot
+  follow warp_ibl's angle-dependent attenuation 1 - coat F(cos_o) of the base; coated materials convert
+  without their coat.
 """
 
 from __future__ import annotations

@@ -32,7 +32,7 @@ FAMILIES = ("UsdGeom", "UsdLux", "UsdShade", "UsdRender", "custom")
 
 # UsdPreviewSurface inputs the Material cannot express: reported (once per kind) when authored away from their
 # defaults or connected, and ignored.
-IGNORED_SURFACE_INPUTS = ("displacement", "clearcoat", "clearcoatRoughness")
+IGNORED_SURFACE_INPUTS = ("displacement",)
 
 # Link targets the notes use (Markdown reference links, defined in docs/usd_support.md).
 PREVIEW_SPEC = "[UsdPreviewSurface spec][preview-spec]"
@@ -229,6 +229,10 @@ FEATURES: tuple[Feature, ...] = (
        f"one `Material` per USD material; unauthored inputs take the Sdr node definition's defaults, as the "
        f"{PREVIEW_SPEC} gives them; `diffuseColor`, `roughness` and `metallic` may be textured; an `ior` <= 0 "
        f"raises `SceneError` (see [design.md](design.md#materials) for the BSDFs)"),
+    _f("clearcoat", S, "`UsdPreviewSurface` `clearcoat`, `clearcoatRoughness`", APPROXIMATED,
+       "a white GGX coat lobe (IOR 1.5: F0 = 0.04, Schlick Fresnel) of weight `clearcoat` and roughness "
+       "`clearcoatRoughness` over the base, which is attenuated by 1 - clearcoat F(cos): energy-bounded, one "
+       "bounce, not a layered simulation ([materials.md](materials.md#clear-coat)); glass ignores it"),
     _f("opacity", S, "`UsdPreviewSurface` `opacity`, `opacityThreshold`", SUPPORTED,
        "coverage, in every ray query (shadow rays too): with `opacityThreshold` > 0 an alpha-tested cut-out "
        "(opacity < threshold: no surface, else opaque, as the spec says), else stochastic transparency (a surface "
