@@ -7,9 +7,11 @@ For each scene of ``scripts/bench_error.py``'s suite that Mitsuba can express, w
 before timing), each pair renders warp_ibl (its default settings) and then Mitsuba (each sampler asked for) for
 every budget in ``--times``; each renderer is compared with its own converged reference (the cached ones of
 bench_error.py: two independent halves of 2048 spp). Reported per scene, renderer and budget, as medians over
-the pairs: spp, seconds, M paths/s, relMSE and relMSE without the worst 0.1% of pixels, relMSE x seconds, and
-the ratio warp_ibl / Mitsuba of relMSE x seconds computed per pair (below 1: warp_ibl has the lower error at
-equal time). These machines drift by up to 2x within minutes: only the per-pair ratios are meaningful.
+the pairs: spp, seconds, M paths/s, relMSE, relMSE without the worst 0.1% of pixels, relMSE less the
+reference's own noise (the "floor", estimated from the difference of its two halves: without it, a budget
+that reaches the reference's spp measures the reference), and the ratio warp_ibl / Mitsuba of (relMSE -
+floor) x seconds computed per pair (below 1: warp_ibl has the lower error at equal time). These machines
+drift by up to 2x within minutes: only the per-pair ratios are meaningful.
 ``--doc`` writes the table to docs/bench/equal_time.md.
 """
 
@@ -46,6 +48,11 @@ def references(bs, prepared, scene, conv, variant, size):
     key = be.reference_key(bs.name, bs.files, f"mitsuba_{variant}", size, mode["ref_spp"], cap)
     mref = be.cached_reference(key, lambda n, seed: be.mitsuba_half(conv, n, seed, cap), mode["ref_spp"], refresh=False)
     return wref, mref
+
+
+def floored(step: dict) -> float:
+    """relMSE less the reference's noise floor, kept positive (a tenth of the raw value at least)."""
+    return max(step["relmse_minus_floor"], 0.1 * step["relmse"], 1e-30)
 
 
 def main() -> int:
@@ -90,14 +97,15 @@ def main() -> int:
                 ratio = None
                 if name != "warp_ibl":
                     ratio = statistics.median(
-                        (w["relmse"] * w["seconds"]) / max(m["relmse"] * m["seconds"], 1e-30)
+                        (floored(w) * w["seconds"]) / (floored(m) * m["seconds"])
                         for w, m in zip(warp_steps, steps, strict=True)
                     )
                 rows.append((bs.name, name, budget, steps, ratio))
                 med = lambda key, st=steps: statistics.median(s[key] for s in st)  # noqa: E731
                 be.log(
                     f"{bs.name} {name} {budget:g} s: {med('spp'):.0f} spp, {med('mpaths_per_s'):.2f} M paths/s, "
-                    f"relMSE {med('relmse'):.3g} (trimmed {med('relmse_trimmed'):.3g})"
+                    f"relMSE {med('relmse'):.3g} (trimmed {med('relmse_trimmed'):.3g}, - floor "
+                    f"{med('relmse_minus_floor'):.3g})"
                     + (f", warp_ibl/this relMSE x s ratio {ratio:.2f}" if ratio is not None else "")
                 )
     table = markdown(rows, args)
@@ -117,20 +125,22 @@ def markdown(rows, args) -> str:
         "",
         f"`{cmd}` ({time.strftime('%Y-%m-%d')}; {args.size}x{args.size}, depth {be.MAX_DEPTH}, medians of "
         f"{args.pairs} alternated pairs; each renderer against its own converged reference). Ratio: warp_ibl's "
-        "relMSE x seconds over this line's, per pair, median (below 1: warp_ibl has the lower error at equal time).",
+        "(relMSE - floor) x seconds over this line's, per pair, median (below 1: warp_ibl has the lower error at "
+        "equal time).",
         "",
-        "| scene | renderer | budget s | seconds | spp | M paths/s | relMSE | relMSE trimmed | relMSE x s | ratio |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| scene | renderer | budget s | seconds | spp | M paths/s | relMSE | trimmed | relMSE - floor | "
+        "(relMSE - floor) x s | ratio |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for scene, name, budget, steps, ratio in rows:
 
         def med(key, st=steps):
             return statistics.median(s[key] for s in st)
 
-        eff = statistics.median(s["relmse"] * s["seconds"] for s in steps)
+        eff = statistics.median(floored(s) * s["seconds"] for s in steps)
         out.append(
             f"| {scene} | {name} | {budget:g} | {med('seconds'):.2f} | {med('spp'):.0f} | {med('mpaths_per_s'):.2f} | "
-            f"{med('relmse'):.3g} | {med('relmse_trimmed'):.3g} | {eff:.3g} | "
+            f"{med('relmse'):.3g} | {med('relmse_trimmed'):.3g} | {med('relmse_minus_floor'):.3g} | {eff:.3g} | "
             + (f"{ratio:.2f}" if ratio is not None else "")
             + " |"
         )
