@@ -241,8 +241,11 @@ def test_a_far_camera_sees_a_small_surface_at_its_true_brightness(distance):
     cam = camera_from_fov(eye, (0, 0, 0), math.degrees(2 * math.atan(0.5 / distance)))  # the view: 1 unit wide
     kinds = {
         "mesh": {"meshes": [quad], "instances": [MeshInstance(mesh=0, world_from_object=rotate_y(20))]},
-        "plane": {"shapes": [Shape(kind="plane", width=2, length=2, axis="Y",
-                                   world_from_object=rotate_x(0.001) @ rotate_y(20))]},  # fmt: skip
+        "plane": {
+            "shapes": [
+                Shape(kind="plane", width=2, length=2, axis="Y", world_from_object=rotate_x(0.001) @ rotate_y(20))
+            ]
+        },  # fmt: skip
     }
     for kind, geometry in kinds.items():
         scene = Scene(camera=cam, environment=constant_env(1.0), materials=[lambert((0.5,) * 3)], **geometry)

@@ -165,8 +165,9 @@ def test_a_scene_with_lights_has_no_default_sky_and_no_light_is_warned():
     "light",
     [
         Light(kind="sphere", world_from_light=translate(0, 0, 0), radius=50.0, radiance=(1.0,) * 3),  # encloses all
-        Light(kind="rect", world_from_light=translate(0, 1, 0) @ EMIT_DOWN, width=1e-4, height=1e-4,
-              radiance=(1e8,) * 3),  # fmt: skip
+        Light(
+            kind="rect", world_from_light=translate(0, 1, 0) @ EMIT_DOWN, width=1e-4, height=1e-4, radiance=(1e8,) * 3
+        ),  # fmt: skip
         Light(kind="rect", world_from_light=translate(0, 1, 0), width=2.0, height=2.0, radiance=(5.0,) * 3),  # edge on
         Light(kind="sphere", world_from_light=translate(1e5, 1e5, 0), radius=1e3, radiance=(1e4,) * 3),  # far away
         Light(kind="disk", world_from_light=translate(0, 1, 0) @ EMIT_DOWN, radius=0.3, radiance=(-4.0, 1.0, 1.0)),

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-pytest.importorskip("mitsuba", reason="Mitsuba 3 is in the test extra: pip install -e \".[test]\"")
+pytest.importorskip("mitsuba", reason='Mitsuba 3 is in the test extra: pip install -e ".[test]"')
 
 ROOT = Path(__file__).resolve().parents[1]
 
