@@ -381,8 +381,8 @@ def test_widest_supported_map_samples_its_last_column_and_wider_is_refused():
 
 @pytest.mark.parametrize("name", POOL_CASES)
 def test_chi2_light_pool(name):
-    """The renderer's per-pass light pool holds independent env_sample draws: the entries of pools with
-    different seeds, together, pass the chi-square test against the pdf (under a rotated dome), and each
+    """The renderer's per-pass light pool holds env_sample draws at the points of a scrambled net: the entries of
+    pools with different seeds, together, pass the chi-square test against the pdf (under a rotated dome), and each
     entry's pdf and radiance are what env_eval gives for its direction."""
     env = Environment(SYNTHETIC[name](), world_from_dome=random_rotation(17), name=name)
     tables = em.build_env_tables(env)
@@ -399,19 +399,45 @@ def test_chi2_light_pool(name):
     assert np.mean(pdf2 != pdf) < 1e-4 and np.mean(np.any(rad2 != radiance, axis=1)) < 1e-4
 
 
-def test_pooled_sample_picks_the_entry_at_u():
-    """pooled_sample(u) returns entry floor(u K) unchanged, for every u in [0, 1) including the ends, so a
-    uniform u picks each entry with probability 1 / K."""
+def test_pooled_sample_picks_the_entry_of_the_cell_at_u():
+    """pooled_sample(u) returns the entry of the grid cell holding u unchanged, for u at cell centres and at the
+    square's corners, so a uniform u picks each entry with probability 1 / K."""
     tables = em.build_env_tables(Environment(smooth_random_map(), name="smooth"))
-    size = 64
+    size = 256
+    ny = em.POOL_CELLS_Y
+    nx = size // ny
     pool = eb.light_pool(tables, seed=3, size=size)
     entries = eb.light_pool_numpy(pool)
-    u = np.concatenate([(np.arange(size) + 0.5) / size, [0.0, np.nextafter(np.float32(1.0), np.float32(0.0))]])
+    gx, gy = np.meshgrid((np.arange(nx) + 0.5) / nx, (np.arange(ny) + 0.5) / ny, indexing="ij")
+    top = np.nextafter(np.float32(1.0), np.float32(0.0))
+    u = np.concatenate([np.stack([gx.ravel(), gy.ravel()], axis=1), [[0.0, 0.0], [top, top], [0.0, top]]])
     got = eb.pooled_sample_numpy(pool, u)
-    k = np.minimum((u.astype(np.float32) * size).astype(int), size - 1)
+    uf = u.astype(np.float32)
+    k = np.minimum((uf[:, 0] * nx).astype(int), nx - 1) * ny + np.minimum((uf[:, 1] * ny).astype(int), ny - 1)
     for g, e in zip(got, entries, strict=True):
         np.testing.assert_array_equal(g, e[k])
     assert len(set(map(tuple, entries[0]))) == size  # the draws differ
+
+
+@pytest.mark.parametrize("size", [64, 1024, em.LIGHT_POOL_SIZE])
+def test_light_pool_holds_one_net_point_per_cell(size):
+    """Each pool entry is env_sample at the one point of the pass's scrambled Sobol net in its cell: the net's
+    points fall one per cell (none missing, none written twice), and the entries equal env_sample there."""
+    from warp_ibl.testing.sampler_batch import sobol_batch
+
+    tables = em.build_env_tables(Environment(smooth_random_map(), name="smooth"))
+    seed = 11
+    points = sobol_batch(seed, 0, 0, np.arange(size))
+    ny = em.POOL_CELLS_Y
+    nx = size // ny
+    cells = np.minimum((points[:, 0] * nx).astype(int), nx - 1) * ny + np.minimum(
+        (points[:, 1] * ny).astype(int), ny - 1
+    )
+    assert np.array_equal(np.sort(cells), np.arange(size))
+    dirs, radiance, pdf = eb.sample_env(tables, points)
+    got = eb.light_pool_numpy(eb.light_pool(tables, seed=seed, size=size))
+    np.testing.assert_array_equal(got[0][cells], dirs)
+    np.testing.assert_array_equal(got[2][cells], pdf)
 
 
 def test_sanitizes_bad_texels():

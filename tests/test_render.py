@@ -162,7 +162,7 @@ def test_same_seed_same_image_and_threads_do_not_matter(light_pool, monkeypatch)
     c = render_scene(scene, spp=4, size=24, seed=8, threads=2).image
     assert np.array_equal(a, b)
     assert not np.array_equal(a, c)
-    # The pool only serves independent numbers (Sobol points at the first bounces invert the CDF exactly).
+    # The same with independent numbers, and pool and direct NEE differ for them too.
     a = render_scene(scene, spp=4, size=24, seed=7, threads=1, sampler="independent").image
     assert np.array_equal(a, render_scene(scene, spp=4, size=24, seed=7, threads=2, sampler="independent").image)
     monkeypatch.setattr(renderer, "POOL_MIN_PIXELS", 1 << 40 if light_pool else 0)

@@ -31,6 +31,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import warp as wp
 
+from ..renderer.sobol import pixel_seed, sobol_2d
 from ..scene.description import Environment
 from .latlong import INV_PI, TWO_PI, latlong_cos_theta, latlong_direction, latlong_u, texel_of
 
@@ -410,36 +411,55 @@ def env_sample(env: EnvData, u: wp.vec2) -> EnvSample:
 # --------------------------------------------------------------------------------------------
 #
 # Inverting the CDFs costs two cache misses on a map larger than L2 (the guide entry, then the texel/CDF
-# line), and NEE does it at every bounce. The renderer instead fills a pool of LIGHT_POOL_SIZE independent
-# env_sample draws at the start of each pass and NEE picks an entry uniformly at random. Each pick is
-# distributed exactly as env_sample (an entry is a fresh draw, and a uniform index picks it), with the same
-# pdf, so every pixel's estimate is unbiased with unchanged variance; pools of different passes are
+# line), and NEE does it at every bounce. The renderer instead fills a pool of LIGHT_POOL_SIZE env_sample
+# draws at the start of each pass and NEE picks the entry of the cell its uniform 2D number falls in. Each
+# pick is distributed exactly as env_sample (an entry is a draw uniform over the square, and a uniform number
+# picks it), with the same pdf, so every pixel's estimate is unbiased; pools of different passes are
 # independent. Paths of one pass share the pool, but two given NEE picks coincide with probability
 # 1 / LIGHT_POOL_SIZE, so their correlation is negligible. (Light tiles in Wyman and Panteleev 2021 do the
-# same for the same reason.) The low-discrepancy first bounce still inverts the CDFs at its point, and
-# renders too small to repay the fill do not use a pool (renderer.passes.POOL_MIN_PIXELS).
+# same for the same reason.) Renders too small to repay the fill do not use a pool
+# (renderer.passes.POOL_MIN_PIXELS). The entries sit at net points, one per cell (POOL_CELLS_Y below), so
+# the cell that NEE's 2D number picks keeps the Sobol sampler's stratification: on Teapot under studio.exr
+# (256 px, 32 spp) relMSE 0.22x independent numbers at 0.89x the throughput, where a pool indexed by one
+# uniform number lost all of the gain (0.98x) and exact inversion cost 0.82x the throughput.
 
 # Entries of a pool (two vec4 each: 32 bytes): 256 KB, which stays in a core's L2 cache while the map does not.
 # (Each thread fills its own copy every pass: 8192 draws at ~140 ns are ~1.2 ms, about 1.5% of a 512 x 512 pass
 # on 2 threads; 16384 entries measured slower, 4096 no faster.)
 LIGHT_POOL_SIZE = 8192
+# The pool is a grid of (n / POOL_CELLS_Y) x POOL_CELLS_Y cells over the unit square of env_sample's u (n a
+# power of two, at least POOL_CELLS_Y): entry (ix, iy) holds env_sample at the one point of the pass's
+# Owen-scrambled (0, m, 2)-net (n = 2^m Sobol points, renderer.sobol) that lies in that cell. Each point is
+# uniform over the square and alone in its cell, so the entry of the cell holding a uniform u is distributed
+# exactly as env_sample(u), and a stratified u (the Sobol sampler's) keeps its stratification down to a cell.
+POOL_CELLS_Y = 64
+
+
+@wp.func
+def pool_cell(u: wp.vec2, n: int) -> int:
+    """The pool entry of the cell holding u (row-major over x, then y)."""
+    nx = n // POOL_CELLS_Y
+    ix = wp.clamp(int(u[0] * float(nx)), 0, nx - 1)
+    iy = wp.clamp(int(u[1] * float(POOL_CELLS_Y)), 0, POOL_CELLS_Y - 1)
+    return ix * POOL_CELLS_Y + iy
 
 
 @wp.kernel(enable_backward=False)
 def fill_light_pool(env: EnvData, seed: int, pool: wp.array(dtype=wp.vec4)):
-    """pool[2k] = (direction, pdf), pool[2k + 1] = (radiance, 0) of an independent env_sample draw."""
+    """Net point k of the pass (seed): pool[2c] = (direction, pdf), pool[2c + 1] = (radiance, 0) of its
+    env_sample, c its cell (each cell receives exactly one point)."""
     k = wp.tid()
-    rng = wp.rand_init(seed, k)
-    s = env_sample(env, wp.vec2(wp.randf(rng), wp.randf(rng)))
-    pool[2 * k] = wp.vec4(s.direction[0], s.direction[1], s.direction[2], s.pdf)
-    pool[2 * k + 1] = wp.vec4(s.radiance[0], s.radiance[1], s.radiance[2], 0.0)
+    u = sobol_2d(pixel_seed(seed, 0), 0, k)
+    c = pool_cell(u, pool.shape[0] // 2)
+    s = env_sample(env, u)
+    pool[2 * c] = wp.vec4(s.direction[0], s.direction[1], s.direction[2], s.pdf)
+    pool[2 * c + 1] = wp.vec4(s.radiance[0], s.radiance[1], s.radiance[2], 0.0)
 
 
 @wp.func
-def pooled_sample(pool: wp.array(dtype=wp.vec4), u: float) -> EnvSample:
-    """A uniformly chosen pool entry (u in [0, 1)): distributed exactly as env_sample, with its pdf."""
-    n = pool.shape[0] // 2
-    k = wp.clamp(int(u * float(n)), 0, n - 1)
+def pooled_sample(pool: wp.array(dtype=wp.vec4), u: wp.vec2) -> EnvSample:
+    """The entry of the cell holding u (u uniform in [0, 1)^2): distributed exactly as env_sample, with its pdf."""
+    k = pool_cell(u, pool.shape[0] // 2)
     a = pool[2 * k]
     b = pool[2 * k + 1]
     s = EnvSample()

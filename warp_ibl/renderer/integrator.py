@@ -245,7 +245,6 @@ def _path_kernels(features: Features, queries, light_funcs):
             u_select = float(0.0)
             if wp.static(multiple_lights):
                 u_select = wp.randf(rng)
-            exact_u = int(0)
             if wp.static(use_sobol):
                 if depth < SOBOL_DEPTH:
                     pair = 1 + SOBOL_PAIRS_PER_BOUNCE * depth
@@ -255,11 +254,10 @@ def _path_kernels(features: Features, queries, light_funcs):
                     # bsdf_sample picks the lobe with u.x and the direction with (u.y, u.z).
                     u_bsdf = wp.vec3(lobe_select[0], direction[0], direction[1])
                     u_select = lobe_select[1]
-                    exact_u = 1  # a pool entry chosen by a stratified u would lose the stratification
 
             # Next-event estimation towards the light.
             if wp.static(use_nee) and bsdf_has_smooth_lobe(surface) != 0:
-                light = light_sample(scene.lights, scene.textures, p, u_select, u_light, exact_u)
+                light = light_sample(scene.lights, scene.textures, p, u_select, u_light, 0)
                 if light.pdf > 0.0:
                     f, light_bsdf_pdf = bsdf_eval_pdf(surface, n, wo, light.direction)
                     if wp.static(has_normal_maps):

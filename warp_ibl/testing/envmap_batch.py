@@ -46,7 +46,7 @@ def _sampler_kernel(source_type, u_type, sample):
 
 
 _sample_kernel = _sampler_kernel(EnvData, wp.vec2, env_sample)
-_pooled_kernel = _sampler_kernel(wp.array(dtype=wp.vec4), float, pooled_sample)
+_pooled_kernel = _sampler_kernel(wp.array(dtype=wp.vec4), wp.vec2, pooled_sample)
 
 
 @wp.kernel(enable_backward=False)
@@ -144,6 +144,6 @@ def light_pool_numpy(pool: wp.array) -> tuple[np.ndarray, np.ndarray, np.ndarray
 
 
 def pooled_sample_numpy(pool: wp.array, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``pooled_sample`` for each u in [0, 1): (dirs, radiance, pdf)."""
-    u = np.ascontiguousarray(u, dtype=np.float32).ravel()
-    return _run_sampler(_pooled_kernel, pool, wp.array(u, dtype=float, device=pool.device))
+    """``pooled_sample`` for each row u of (m, 2) in [0, 1)^2: (dirs, radiance, pdf)."""
+    u = np.ascontiguousarray(u, dtype=np.float32).reshape(-1, 2)
+    return _run_sampler(_pooled_kernel, pool, wp.array(u, dtype=wp.vec2, device=pool.device))
