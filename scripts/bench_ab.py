@@ -32,8 +32,13 @@ def rel_mse(image: np.ndarray, reference: np.ndarray) -> float:
 
 
 def export_baseline(rev: str, dest: Path) -> None:
-    """Unpack ``warp_ibl`` at ``rev`` into dest/warp_ibl_base, with its absolute imports renamed."""
-    archive = subprocess.run(["git", "-C", str(ROOT), "archive", rev, "warp_ibl"], check=True, capture_output=True)
+    """Unpack ``warp_ibl`` and ``usd_scenes`` at ``rev`` into dest/warp_ibl_base and dest/usd_scenes, with the
+    package's absolute imports renamed. Each side renders its own revision's scene file: a scene re-authored
+    for a new feature (the glass as a MaterialX surface) would otherwise render as something else on the old
+    side."""
+    archive = subprocess.run(
+        ["git", "-C", str(ROOT), "archive", rev, "warp_ibl", "usd_scenes"], check=True, capture_output=True
+    )
     subprocess.run(["tar", "-x", "-C", str(dest)], input=archive.stdout, check=True)
     (dest / "warp_ibl").rename(dest / BASE_NAME)
     for path in (dest / BASE_NAME).rglob("*.py"):
@@ -82,12 +87,20 @@ def main() -> int:
         new_renderer, new_loader = import_side("warp_ibl")
         base_renderer, base_loader = import_side(BASE_NAME)
 
-        path = ROOT / "usd_scenes" / args.scene
+        paths = {"base": ROOT / "usd_scenes" / args.scene, "new": ROOT / "usd_scenes" / args.scene}
+        base_copy = Path(tmp) / "usd_scenes" / args.scene
+        if base_copy.is_file():  # beside the working tree's, so its relative asset paths resolve alike
+            paths["base"] = ROOT / "usd_scenes" / f".bench_ab_base_{args.scene}"
+            paths["base"].write_bytes(base_copy.read_bytes())
         sides = {}
-        for name, renderer, loader in (("base", base_renderer, base_loader), ("new", new_renderer, new_loader)):
-            prepared = renderer.PreparedScene(loader.load_scene(path), "cpu")
-            prepared.compile()
-            sides[name] = (renderer, prepared)
+        try:
+            for name, renderer, loader in (("base", base_renderer, base_loader), ("new", new_renderer, new_loader)):
+                prepared = renderer.PreparedScene(loader.load_scene(paths[name]), "cpu")
+                prepared.compile()
+                sides[name] = (renderer, prepared)
+        finally:
+            if paths["base"] != paths["new"]:
+                paths["base"].unlink()
 
         def settings_for(renderer, spp, seed):
             return make_settings(
