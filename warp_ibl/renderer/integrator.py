@@ -26,7 +26,7 @@ from ..geometry.hit import T_MISS, Hit, spawn_origin
 from ..lights.light_set import SHADOW_T_SCALE
 from ..lights.records import AREA_KINDS, KIND_DISTANT
 from ..materials.alpha import make_alpha_queries
-from ..materials.bsdf import bsdf_funcs
+from ..materials.bsdf import bsdf_funcs, is_lambertian
 from ..materials.normal_map import consistent_sides, mapped_normal, pick_transmission
 from ..materials.preview_surface import MaterialFeatures
 from ..materials.textures import make_surface_at
@@ -250,10 +250,17 @@ def _path_kernels(features: Features, queries, light_funcs):
                     pair = 1 + SOBOL_PAIRS_PER_BOUNCE * depth
                     u_light = sobol_2d(sobol_seed, pair, frame.sample_index)
                     direction = sobol_2d(sobol_seed, pair + 1, frame.sample_index)
-                    lobe_select = sobol_2d(sobol_seed, pair + 2, frame.sample_index)
                     # bsdf_sample picks the lobe with u.x and the direction with (u.y, u.z).
-                    u_bsdf = wp.vec3(lobe_select[0], direction[0], direction[1])
-                    u_select = lobe_select[1]
+                    u_bsdf = wp.vec3(u_bsdf[0], direction[0], direction[1])
+                    # The third pair (lobe choice, light choice) only where something is chosen: a Lambertian
+                    # surface has one lobe, and one light needs no choice (the PCG numbers stand in).
+                    chooses = int(wp.static(int(multiple_lights)))
+                    if chooses == 0 and is_lambertian(surface) == 0:
+                        chooses = 1
+                    if chooses != 0:
+                        lobe_select = sobol_2d(sobol_seed, pair + 2, frame.sample_index)
+                        u_bsdf = wp.vec3(lobe_select[0], direction[0], direction[1])
+                        u_select = lobe_select[1]
 
             # Next-event estimation towards the light.
             if wp.static(use_nee) and bsdf_has_smooth_lobe(surface) != 0:
