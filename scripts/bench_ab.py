@@ -1,6 +1,7 @@
 """Paired A/B throughput: the working tree against a git revision, alternating in one process.
 
     python scripts/bench_ab.py [--baseline REV] [--scene race.usda] [--pairs 20] [--spp 2] [--threads 1]
+                               [--error REF_SPP] [--sampler sobol --base-sampler independent]
 
 These machines drift by up to 2x within minutes, so two benchmark runs minutes apart cannot tell a 5%
 change. Here the baseline's package (``git archive REV warp_ibl``, renamed to ``warp_ibl_base``) and the
@@ -74,6 +75,8 @@ def main() -> int:
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--size", type=int, default=512)
     ap.add_argument("--max-depth", type=int, default=8)
+    ap.add_argument("--sampler", default=None, help="the working tree's sampler (default: its default)")
+    ap.add_argument("--base-sampler", default=None, help="the baseline's sampler (default: its default)")
     ap.add_argument(
         "--error", type=int, default=0, metavar="REF_SPP",
         help="also compare error: relMSE against one reference of REF_SPP rendered by the working tree, and "
@@ -102,10 +105,13 @@ def main() -> int:
             if paths["base"] != paths["new"]:
                 paths["base"].unlink()
 
+        samplers = {id(base_renderer): args.base_sampler, id(new_renderer): args.sampler}
+
         def settings_for(renderer, spp, seed):
+            sampler = samplers[id(renderer)]
             return make_settings(
                 renderer, width=args.size, height=args.size, spp=spp, max_depth=args.max_depth, seed=seed,
-                device="cpu", threads=args.threads,
+                device="cpu", threads=args.threads, **({"sampler": sampler} if sampler else {}),
             )  # fmt: skip
 
         reference = None

@@ -9,7 +9,7 @@ Options (``EnvironmentOptions``):
 With importance sampling, NEE may read its draws from a per-pass *light pool* (``envmap.fill_light_pool``):
 ``EnvironmentData.pool`` holds the pass's draws and ``use_pool`` says whether it is filled. A uniformly
 chosen entry (the cell of the 2D number u) is distributed exactly as a fresh ``env_sample`` with the same
-pdf, so the estimate is unbiased; the pool stays in L2 where the CDFs do not. ``exact_u`` bypasses it.
+pdf, so the estimate is unbiased; the pool stays in L2 where the CDFs do not.
 """
 
 from __future__ import annotations
@@ -58,9 +58,9 @@ def environment_funcs(options: EnvironmentOptions):
     importance = options.sampling == "importance"
 
     @wp.func
-    def sample(data: EnvironmentData, p: wp.vec3, u: wp.vec2, exact_u: int) -> LightSample:
+    def sample(data: EnvironmentData, p: wp.vec3, u: wp.vec2) -> LightSample:
         if wp.static(importance):
-            if data.use_pool != 0 and exact_u == 0:
+            if data.use_pool != 0:
                 s = pooled_sample(data.pool, u)
                 return at_infinity(s.direction, s.radiance, s.pdf)
             s = env_sample(data.env, u)

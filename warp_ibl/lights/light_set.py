@@ -175,7 +175,7 @@ def with_environment_options(upload: LightSetUpload, options: EnvironmentOptions
 def light_set_funcs(key: LightSetKey):
     """``(sample, escaped, hit, occluded)`` for this light set (see the module docstring):
 
-    - ``sample(ls, tex, p, u_select, u, exact_u) -> LightSample``: NEE; pdf includes the selection pmf;
+    - ``sample(ls, tex, p, u_select, u) -> LightSample``: NEE; pdf includes the selection pmf;
     - ``escaped(ls, j, d) -> LightSample``: j-th light at infinity seen along escaping d, for
       j < ``escaped_count(ls)`` (the environment first, then the distant lights with an extent);
     - ``hit(ls, tex, ro, rd, t_max) -> LightSample``: the nearest area light before t_max, ``distance`` its
@@ -193,13 +193,13 @@ def light_set_funcs(key: LightSetKey):
     env_only = kinds == {KIND_ENVIRONMENT}
 
     @wp.func
-    def sample_one(ls: LightsData, tex: TextureData, i: int, p: wp.vec3, u: wp.vec2, exact_u: int) -> LightSample:
+    def sample_one(ls: LightsData, tex: TextureData, i: int, p: wp.vec3, u: wp.vec2) -> LightSample:
         if wp.static(env_only):  # the common case keeps its old cost: no record to read
-            return env_sample(ls.environment, p, u, exact_u)
+            return env_sample(ls.environment, p, u)
         rec = ls.records[i]
         if wp.static(has_env):
             if rec.kind == KIND_ENVIRONMENT:
-                return env_sample(ls.environment, p, u, exact_u)
+                return env_sample(ls.environment, p, u)
         if wp.static(KIND_SPHERE in kinds):
             if rec.kind == KIND_SPHERE:
                 return sphere_sample(rec, p, u)
@@ -221,13 +221,13 @@ def light_set_funcs(key: LightSetKey):
         return no_light()
 
     @wp.func
-    def sample(ls: LightsData, tex: TextureData, p: wp.vec3, u_select: float, u: wp.vec2, exact_u: int) -> LightSample:
+    def sample(ls: LightsData, tex: TextureData, p: wp.vec3, u_select: float, u: wp.vec2) -> LightSample:
         if wp.static(not multiple):
-            s = sample_one(ls, tex, 0, p, u, exact_u)
+            s = sample_one(ls, tex, 0, p, u)
             s.light = 0
             return s
         i = alias_pick(ls.alias_prob, ls.alias_index, u_select)
-        s = sample_one(ls, tex, i, p, u, exact_u)
+        s = sample_one(ls, tex, i, p, u)
         s.pdf = s.pdf * ls.pmf[i]
         s.light = i
         return s

@@ -264,7 +264,7 @@ def _path_kernels(features: Features, queries, light_funcs):
 
             # Next-event estimation towards the light.
             if wp.static(use_nee) and bsdf_has_smooth_lobe(surface) != 0:
-                light = light_sample(scene.lights, scene.textures, p, u_select, u_light, 0)
+                light = light_sample(scene.lights, scene.textures, p, u_select, u_light)
                 if light.pdf > 0.0:
                     f, light_bsdf_pdf = bsdf_eval_pdf(surface, n, wo, light.direction)
                     if wp.static(has_normal_maps):

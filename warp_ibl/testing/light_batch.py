@@ -209,7 +209,7 @@ def _set_kernels(key):
         light: wp.array(dtype=wp.int32),
     ):
         k = wp.tid()
-        s = sample(ls, tex, p, u_select[k], u[k], 1)
+        s = sample(ls, tex, p, u_select[k], u[k])
         store_sample(s, k, dirs, radiance, pdf, distance, delta)
         light[k] = s.light
 
