@@ -31,6 +31,8 @@ approximation, not a layered simulation: no inter-reflection between coat and ba
 base's lobes through the coat, no absorption. Glass ignores the coat.
 """
 
+import functools
+
 import warp as wp
 
 from .sampling import (
@@ -79,6 +81,7 @@ class SurfaceParams:
     emission: wp.vec3
     coat: float  # clear-coat weight in [0, 1] (read only by the bsdf_funcs(True) variants)
     coat_alpha: float  # the coat's GGX alpha; < ALPHA_DELTA: a smooth (delta) coat
+    thin_walled: int  # 1: the glass lobe is a thin slab (read only by the thin_walled.py variants)
 
 
 @wp.struct
@@ -542,28 +545,38 @@ def has_coat(s: SurfaceParams) -> int:
     return 0
 
 
-@wp.func
-def coated_bsdf_eval_pdf(s: SurfaceParams, n: wp.vec3, wo: wp.vec3, wi: wp.vec3):
-    """bsdf_eval_pdf with the clear coat."""
-    cos_o = wp.dot(wo, n)
-    if has_coat(s) == 0 or cos_o == 0.0:
-        f, pdf = bsdf_eval_pdf(s, n, wo, wi)
-        return f, pdf
-    frame = make_frame(side_normal(n, cos_o))
-    return coated_eval_pdf_local(s, to_local(frame, wo), to_local(frame, wi))
+@functools.cache
+def lobe_override(applies, eval_pdf_local, sample_local, inner_eval_pdf, inner_sample):
+    """(bsdf_eval_pdf, bsdf_sample) that run the local-frame model (eval_pdf_local, sample_local: wo.z > 0) where
+    ``applies(s) != 0`` and the inner world-space functions elsewhere (the clear coat, the thin-walled slab)."""
+
+    @wp.func
+    def override_eval_pdf(s: SurfaceParams, n: wp.vec3, wo: wp.vec3, wi: wp.vec3):
+        cos_o = wp.dot(wo, n)
+        if applies(s) == 0 or cos_o == 0.0:
+            f, pdf = inner_eval_pdf(s, n, wo, wi)
+            return f, pdf
+        frame = make_frame(side_normal(n, cos_o))
+        return eval_pdf_local(s, to_local(frame, wo), to_local(frame, wi))
+
+    @wp.func
+    def override_sample(s: SurfaceParams, n: wp.vec3, wo: wp.vec3, u: wp.vec3) -> BsdfSample:
+        cos_o = wp.dot(wo, n)
+        if applies(s) == 0 or cos_o == 0.0:
+            return inner_sample(s, n, wo, u)
+        frame = make_frame(side_normal(n, cos_o))
+        r = sample_local(s, to_local(frame, wo), u)
+        if r.valid != 0:
+            r.wi = safe_normalize(to_world(frame, r.wi), side_normal(n, cos_o))
+        return r
+
+    return override_eval_pdf, override_sample
 
 
-@wp.func
-def coated_bsdf_sample(s: SurfaceParams, n: wp.vec3, wo: wp.vec3, u: wp.vec3) -> BsdfSample:
-    """bsdf_sample with the clear coat."""
-    cos_o = wp.dot(wo, n)
-    if has_coat(s) == 0 or cos_o == 0.0:
-        return bsdf_sample(s, n, wo, u)
-    frame = make_frame(side_normal(n, cos_o))
-    r = coated_sample_local(s, to_local(frame, wo), u)
-    if r.valid != 0:
-        r.wi = safe_normalize(to_world(frame, r.wi), side_normal(n, cos_o))
-    return r
+# bsdf_eval_pdf and bsdf_sample with the clear coat.
+coated_bsdf_eval_pdf, coated_bsdf_sample = lobe_override(
+    has_coat, coated_eval_pdf_local, coated_sample_local, bsdf_eval_pdf, bsdf_sample
+)
 
 
 @wp.func
@@ -574,12 +587,18 @@ def coated_bsdf_has_smooth_lobe(s: SurfaceParams) -> int:
     return bsdf_has_smooth_lobe(s)
 
 
-def bsdf_funcs(coat: bool):
+def bsdf_funcs(coat: bool, thin_walled: bool = False):
     """(bsdf_eval_pdf, bsdf_sample, bsdf_has_smooth_lobe) for a kernel: the clear-coat variants when ``coat``,
-    else the plain ones (a scene without a coat compiles no coat code)."""
+    else the plain ones (a scene without a coat compiles no coat code); wrapped by the thin-walled slab
+    (thin_walled.py) when ``thin_walled``."""
+    funcs = (bsdf_eval_pdf, bsdf_sample, bsdf_has_smooth_lobe)
     if coat:
-        return coated_bsdf_eval_pdf, coated_bsdf_sample, coated_bsdf_has_smooth_lobe
-    return bsdf_eval_pdf, bsdf_sample, bsdf_has_smooth_lobe
+        funcs = (coated_bsdf_eval_pdf, coated_bsdf_sample, coated_bsdf_has_smooth_lobe)
+    if thin_walled:
+        from .thin_walled import thin_walled_funcs  # imports this module
+
+        funcs = thin_walled_funcs(*funcs)
+    return funcs
 
 
 # ---------------------------------------------------------------------------------------------
@@ -598,6 +617,7 @@ def make_surface_params(
     emission=(0.0, 0.0, 0.0),
     coat: float = 0.0,
     coat_alpha: float = 0.0,
+    thin_walled: bool = False,
 ) -> SurfaceParams:
     """A SurfaceParams from Python numbers (alpha and coat_alpha are GGX alphas, not roughness)."""
     s = SurfaceParams()
@@ -611,6 +631,7 @@ def make_surface_params(
     s.emission = wp.vec3(*emission)
     s.coat = float(coat)
     s.coat_alpha = float(coat_alpha)
+    s.thin_walled = int(bool(thin_walled))
     return s
 
 

@@ -13,6 +13,8 @@ Mapping (docs/usd_support.md lists which USD inputs are read):
 - emissiveColor is emitted radiance.
 - clearcoat / clearcoatRoughness: a white GGX coat (IOR 1.5) of that weight and alpha = clearcoatRoughness^2
   over the opaque model (bsdf.py); only kernels of scenes with some clearcoat > 0 compile it.
+- thin_walled (MaterialX): the glass lobe is a thin slab (thin_walled.py: reflection 2F / (1 + F), the rest passes
+  straight through unbent); only kernels of scenes with a thin-walled transmissive material compile it.
 """
 
 from __future__ import annotations
@@ -57,6 +59,7 @@ class MaterialRecord:
     transmission: float  # probability of the glass lobe where 0 < transmission < 1 (else ``dielectric`` says)
     coat: float  # clear-coat weight (0: none)
     coat_alpha: float  # the coat's GGX alpha
+    thin_walled: int  # 1: the glass lobe is a thin slab (thin_walled.py)
 
 
 # How a material covers its surface (MaterialRecord.alpha_mode).
@@ -72,7 +75,8 @@ class MaterialFeatures:
     ``texture_inputs``: the surface_at inputs some material reads from a texture (textures.TEXTURE_INPUTS);
     ``alpha``: some material is cut out or partly transparent (every ray query runs the alpha test);
     ``normal_maps``: some material has a normal map; ``mixed_transmission``: some 0 < transmission < 1;
-    ``coat``: some material has a clear coat (the kernel uses ``bsdf.bsdf_funcs(True)``).
+    ``coat``: some material has a clear coat (the kernel uses ``bsdf.bsdf_funcs(True)``); ``thin_walled``: some
+    transmissive material is thin-walled (the kernel wraps its BSDF in ``thin_walled.thin_walled_funcs``).
     """
 
     texture_inputs: tuple[str, ...] = ()
@@ -80,6 +84,7 @@ class MaterialFeatures:
     normal_maps: bool = False
     mixed_transmission: bool = False
     coat: bool = False
+    thin_walled: bool = False
 
 
 def _textured(index: int, textures=None) -> bool:
@@ -106,7 +111,13 @@ def material_features(materials: list[Material], textures) -> MaterialFeatures:
         normal_maps=any(_textured(m.normal_texture, textures) for m in materials),
         mixed_transmission=any(0.0 < float(m.transmission) < 1.0 for m in materials),
         coat=any(_clamp01(m.coat) > 0.0 for m in materials),
+        thin_walled=any(_thin(m) for m in materials),
     )
+
+
+def _thin(mat: Material) -> bool:
+    """Whether a material's glass lobe is a thin slab: thin-walled with some transmission."""
+    return bool(mat.thin_walled) and _clamp01(mat.transmission) > 0.0
 
 
 @wp.func
@@ -140,6 +151,7 @@ def record_to_params(m: MaterialRecord) -> SurfaceParams:
     s.emission = m.emission
     s.coat = m.coat
     s.coat_alpha = m.coat_alpha
+    s.thin_walled = m.thin_walled
     return s
 
 
@@ -180,6 +192,7 @@ def material_to_record(mat: Material) -> MaterialRecord:
     r.normal_texture = int(mat.normal_texture)
     r.coat = _clamp01(mat.coat)
     r.coat_alpha = roughness_to_alpha_host(mat.coat_roughness)
+    r.thin_walled = int(_thin(mat))
     return r
 
 

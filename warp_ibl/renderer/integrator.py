@@ -129,7 +129,8 @@ def _path_kernels(features: Features, queries, light_funcs):
     has_alpha = mf.alpha
     has_normal_maps = mf.normal_maps
     mixed_transmission = mf.mixed_transmission
-    bsdf_eval_pdf, bsdf_sample, bsdf_has_smooth_lobe = bsdf_funcs(mf.coat)  # the clear coat only where present
+    # The clear coat and the thin-walled slab only where present.
+    bsdf_eval_pdf, bsdf_sample, bsdf_has_smooth_lobe = bsdf_funcs(mf.coat, mf.thin_walled)
     alpha_intersect, alpha_occluded = make_alpha_queries(scene_intersect)
 
     @wp.func

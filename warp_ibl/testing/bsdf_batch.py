@@ -3,7 +3,8 @@
 For tests, chi-square checks and benchmarks; the renderer never calls these. Each helper launches one kernel
 on ``device`` (the CPU by default) and returns NumPy arrays. Build the material with
 ``bsdf.make_surface_params``. A material with a clear coat (``coat > 0``) runs the ``bsdf_funcs(True)``
-variants, as a render of a scene with a coat does; ``coat=True`` forces them for any material.
+variants, as a render of a scene with a coat does; ``coat=True`` forces them for any material. A thin-walled
+material (``thin_walled=True``) runs the thin-slab wrappers (``materials.thin_walled``), as its render does.
 """
 
 import functools
@@ -20,9 +21,9 @@ from ..materials.sampling import cosine_hemisphere_pdf, ggx_vndf_pdf, sample_cos
 
 
 @functools.cache
-def _bsdf_kernels(coat: bool):
-    """(sample kernel, eval/pdf kernel) over the plain or the clear-coat BSDF functions."""
-    bsdf_eval_pdf, bsdf_sample, _ = bsdf_funcs(coat)
+def _bsdf_kernels(coat: bool, thin_walled: bool = False):
+    """(sample kernel, eval/pdf kernel) over the plain or the clear-coat (and thin-walled) BSDF functions."""
+    bsdf_eval_pdf, bsdf_sample, _ = bsdf_funcs(coat, thin_walled)
 
     @wp.kernel(enable_backward=False, module="unique")
     def sample_kernel(
@@ -60,7 +61,7 @@ def _bsdf_kernels(coat: bool):
 
 
 def _kernels_for(s: SurfaceParams, coat) -> tuple:
-    return _bsdf_kernels(bool(s.coat > 0.0) if coat is None else bool(coat))
+    return _bsdf_kernels(bool(s.coat > 0.0) if coat is None else bool(coat), bool(s.thin_walled))
 
 
 def _broadcast_vec3(count: int, *arrays) -> list[np.ndarray]:
