@@ -228,3 +228,64 @@ def test_only_scenes_with_a_coat_compile_it():
     plain, coated_funcs = B.bsdf_funcs(False), B.bsdf_funcs(True)
     assert plain == (B.bsdf_eval_pdf, B.bsdf_sample, B.bsdf_has_smooth_lobe)
     assert set(plain).isdisjoint(coated_funcs)
+
+
+def _coat_quad_stage(path, png, coat_input, constant_roughness=None):
+    """A black quad facing the camera under a white sky whose UsdPreviewSurface reads ``coat_input``
+    (clearcoat or clearcoatRoughness) from ``png`` (raw); the other coat input is constant."""
+    from material_scenes import textured_stage
+    from pxr import Gf, Sdf, UsdGeom, UsdLux, UsdShade
+
+    stage, tex, mesh = textured_stage(path, str(png), source="raw", quad_uvs=[(0, 0), (1, 0), (1, 1), (0, 1)])
+    surf = UsdShade.Shader(stage.GetPrimAtPath("/Root/M/surface"))
+    surf.GetInput("diffuseColor").GetAttr().Clear()
+    surf.GetInput("diffuseColor").ClearSources()
+    surf.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).Set((0, 0, 0))
+    surf.CreateInput("useSpecularWorkflow", Sdf.ValueTypeNames.Int).Set(1)
+    surf.CreateInput("specularColor", Sdf.ValueTypeNames.Color3f).Set((0, 0, 0))
+    other = {"clearcoat": ("clearcoatRoughness", 0.0), "clearcoatRoughness": ("clearcoat", 1.0)}[coat_input]
+    surf.CreateInput(other[0], Sdf.ValueTypeNames.Float).Set(other[1])
+    texture = surf.CreateInput(coat_input, Sdf.ValueTypeNames.Float)
+    if constant_roughness is None:
+        texture.ConnectToSource(tex.ConnectableAPI(), "r")
+    else:
+        texture.Set(constant_roughness)
+    cam = UsdGeom.Camera.Define(stage, "/Cam")
+    cam.AddTranslateOp().Set(Gf.Vec3d(0, 0, 4))
+    cam.CreateFocalLengthAttr(50.0)
+    cam.CreateHorizontalApertureAttr(20.0)
+    cam.CreateVerticalApertureAttr(20.0)
+    UsdLux.DomeLight.Define(stage, "/Sky").CreateIntensityAttr(1.0)
+    stage.Save()
+    return path
+
+
+def test_textured_clearcoat_and_roughness_are_read_per_texel(tmp_path):
+    """A texture on clearcoat / clearcoatRoughness is looked up, not averaged: a black quad whose clearcoat map is
+    0 on the left and 1 on the right shows 0 and the smooth coat's 0.04 (a mean would give 0.02 everywhere); with
+    a roughness map 0 | 1 the right half renders as a constant roughness-1 coat does, the left as a mirror coat."""
+    from material_scenes import write_image
+
+    import warp_ibl
+
+    halves = np.zeros((2, 8, 3), np.uint8)
+    halves[:, 4:] = 255
+    write_image(tmp_path / "halves.png", halves, "uint8")
+    kwargs = dict(spp=16, width=24, height=24, seed=5)
+    path = _coat_quad_stage(tmp_path / "coat.usda", tmp_path / "halves.png", "clearcoat")
+    scene = warp_ibl.load_scene(path)
+    assert scene.warnings == [], scene.warnings
+    assert scene.materials[-1].coat_texture >= 0
+    img = warp_ibl.render(path, **kwargs)[..., 0]
+    left, right = img[8:16, 2:9], img[8:16, 15:22]  # x < -0.2 and x > 0.2 (the map blends at |x| < 0.125)
+    np.testing.assert_allclose(left, 0.0, atol=1e-6)
+    np.testing.assert_allclose(right, 0.04, rtol=0.02)
+    path = _coat_quad_stage(tmp_path / "rough.usda", tmp_path / "halves.png", "clearcoatRoughness")
+    scene = warp_ibl.load_scene(path)
+    assert scene.warnings == [] and scene.materials[-1].coat_roughness_texture >= 0
+    img = warp_ibl.render(path, **kwargs)[..., 0]
+    rough = warp_ibl.render(_coat_quad_stage(tmp_path / "r1.usda", tmp_path / "halves.png", "clearcoatRoughness",
+                                             constant_roughness=1.0), **kwargs)[..., 0]  # fmt: skip
+    np.testing.assert_allclose(img[8:16, 2:9], 0.04, rtol=0.02)
+    assert rough[8:16, 15:22].mean() < 0.035
+    np.testing.assert_allclose(img[8:16, 15:22].mean(), rough[8:16, 15:22].mean(), rtol=0.05)

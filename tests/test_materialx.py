@@ -470,16 +470,17 @@ def test_shared_materialx_assets_load_without_material_warnings(asset):
 @needs_assets
 def test_textured_materialx_asset_warns_only_for_its_absent_texture():
     """basicTextured: brass_color.jpg is absent from the shared copy (../shared/usd_assets/README.md), so its
-    colour falls back (one texture warning); coat_roughness's texture is read as its mean (no coat texture in the
-    BSDF). The roughness map loads, read raw (untagged: the document's linear working space)."""
+    colour falls back (one texture warning). The roughness map loads, read raw (untagged: the document's linear
+    working space), and feeds coat_roughness as a texture too."""
     for asset in ("basicTextured_flatten.usda", "basicTextured.usda"):
         scene = load_scene(str(ASSETS / "MaterialXTest" / asset))
         kinds = sorted(support.kind_of(w).key for w in scene.warnings)
-        assert kinds == ["mtlx-texture-mean", "texture-missing"], scene.warnings
+        assert kinds == ["texture-missing"], scene.warnings
         assert "brass_color.jpg" in next(w for w in scene.warnings if "texture file" in w)
         brass = _mat(scene, "/MaterialX/Materials/Tiled_Brass")
         assert brass.metallic == 1.0 and brass.coat == 1.0
         assert scene.textures[brass.roughness_texture].name.endswith("brass_roughness.jpg")
+        assert scene.textures[brass.coat_roughness_texture].name.endswith("brass_roughness.jpg")
 
 
 def test_bundled_glass_is_standard_surface_transmission():

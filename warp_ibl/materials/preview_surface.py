@@ -12,7 +12,8 @@ Mapping (docs/usd_support.md lists which USD inputs are read):
   F0 is ((ior - 1) / (ior + 1))^2 and metallic blends in a conductor with F0 = diffuseColor.
 - emissiveColor is emitted radiance.
 - clearcoat / clearcoatRoughness: a white GGX coat (IOR 1.5) of that weight and alpha = clearcoatRoughness^2
-  over the opaque model (bsdf.py); only kernels of scenes with some clearcoat > 0 compile it.
+  over the opaque model (bsdf.py); only kernels of scenes with some clearcoat > 0 (or a clearcoat texture) compile
+  it; both inputs may be textured (a texture's channel, as roughness and metallic).
 - thin_walled (MaterialX): the glass lobe is a thin slab (thin_walled.py: reflection 2F / (1 + F), the rest passes
   straight through unbent); only kernels of scenes with a thin-walled transmissive material compile it.
 """
@@ -59,6 +60,10 @@ class MaterialRecord:
     transmission: float  # probability of the glass lobe where 0 < transmission < 1 (else ``dielectric`` says)
     coat: float  # clear-coat weight (0: none)
     coat_alpha: float  # the coat's GGX alpha
+    coat_texture: int
+    coat_channel: int
+    coat_roughness_texture: int
+    coat_roughness_channel: int
     thin_walled: int  # 1: the glass lobe is a thin slab (thin_walled.py)
 
 
@@ -104,13 +109,15 @@ def material_features(materials: list[Material], textures) -> MaterialFeatures:
     """The MaterialFeatures of a scene's materials and textures."""
     fields = {"diffuse": "diffuse_texture", "roughness": "roughness_texture", "metallic": "metallic_texture"}
     fields["emissive"] = "emissive_texture"
+    fields["coat"] = "coat_texture"
+    fields["coat_roughness"] = "coat_roughness_texture"
     inputs = tuple(k for k, f in fields.items() if any(_textured(getattr(m, f), textures) for m in materials))
     return MaterialFeatures(
         texture_inputs=inputs,
         alpha=any(alpha_mode(m, textures) != int(ALPHA_OPAQUE) for m in materials),
         normal_maps=any(_textured(m.normal_texture, textures) for m in materials),
         mixed_transmission=any(0.0 < float(m.transmission) < 1.0 for m in materials),
-        coat=any(_clamp01(m.coat) > 0.0 for m in materials),
+        coat=any(_clamp01(m.coat) > 0.0 or _textured(m.coat_texture, textures) for m in materials),
         thin_walled=any(_thin(m) for m in materials),
     )
 
@@ -192,6 +199,10 @@ def material_to_record(mat: Material) -> MaterialRecord:
     r.normal_texture = int(mat.normal_texture)
     r.coat = _clamp01(mat.coat)
     r.coat_alpha = roughness_to_alpha_host(mat.coat_roughness)
+    r.coat_texture = int(mat.coat_texture)
+    r.coat_channel = min(max(int(mat.coat_channel), 0), 3)
+    r.coat_roughness_texture = int(mat.coat_roughness_texture)
+    r.coat_roughness_channel = min(max(int(mat.coat_roughness_channel), 0), 3)
     r.thin_walled = int(_thin(mat))
     return r
 

@@ -26,7 +26,7 @@ WRAP_CLAMP = wp.constant(WRAP_MODES.index("clamp"))
 WRAP_BLACK = wp.constant(WRAP_MODES.index("black"))
 
 # The texture inputs of a material that surface_at can read (make_surface_at compiles only those a scene uses).
-TEXTURE_INPUTS = ("diffuse", "roughness", "metallic", "emissive")
+TEXTURE_INPUTS = ("diffuse", "roughness", "metallic", "emissive", "coat", "coat_roughness")
 
 
 @wp.struct
@@ -220,7 +220,8 @@ def make_surface_at(inputs: tuple[str, ...] | bool):
     TEXTURE_INPUTS; True: all, False or (): none, and then no texture code compiles).
 
     A connected texture replaces the authored value (UsdPreviewSurface connection semantics): diffuse and
-    emissive take the texture's rgb, roughness and metallic the chosen channel (roughness then maps to alpha).
+    emissive take the texture's rgb; roughness, metallic, coat and coat_roughness the chosen channel (the
+    roughnesses then map to alpha).
     A texture index outside the table is ignored (the authored value stays).
     """
     if isinstance(inputs, bool):
@@ -228,7 +229,7 @@ def make_surface_at(inputs: tuple[str, ...] | bool):
     unknown = set(inputs) - set(TEXTURE_INPUTS)
     if unknown:
         raise ValueError(f"unknown texture inputs {sorted(unknown)}; expected names in {TEXTURE_INPUTS}")
-    diffuse, roughness, metallic, emissive = (name in inputs for name in TEXTURE_INPUTS)
+    diffuse, roughness, metallic, emissive, coat, coat_roughness = (name in inputs for name in TEXTURE_INPUTS)
 
     @wp.func
     def surface_at_impl(
@@ -251,6 +252,13 @@ def make_surface_at(inputs: tuple[str, ...] | bool):
             if textured(tex, m.emissive_texture, uv):
                 e = texture_sample(tex, m.emissive_texture, uv)
                 s.emission = wp.vec3(wp.max(e[0], 0.0), wp.max(e[1], 0.0), wp.max(e[2], 0.0))
+        if wp.static(coat):
+            if textured(tex, m.coat_texture, uv):
+                s.coat = wp.clamp(texture_sample(tex, m.coat_texture, uv)[m.coat_channel], 0.0, 1.0)
+        if wp.static(coat_roughness):
+            if textured(tex, m.coat_roughness_texture, uv):
+                r = texture_sample(tex, m.coat_roughness_texture, uv)[m.coat_roughness_channel]
+                s.coat_alpha = roughness_to_alpha(r)
         return s
 
     return surface_at_impl

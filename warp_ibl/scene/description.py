@@ -78,7 +78,7 @@ class Material:
     with ``opacity_threshold`` > 0 an alpha-tested cut-out (opacity < threshold: no surface). Glass is
     ``transmission`` (the weight of the dielectric lobe). ``normal_texture`` is a tangent-space normal map
     whose lookup (after the texture's scale and bias) is in [-1, 1]. ``coat`` / ``coat_roughness`` are
-    UsdPreviewSurface clearcoat / clearcoatRoughness (MaterialX coat).
+    UsdPreviewSurface clearcoat / clearcoatRoughness (MaterialX coat), both of which may be textured.
     """
 
     name: str = "default"
@@ -104,6 +104,10 @@ class Material:
     emissive_texture: int = -1
     coat: float = 0.0
     coat_roughness: float = 0.01
+    coat_texture: int = -1
+    coat_channel: int = 0
+    coat_roughness_texture: int = -1
+    coat_roughness_channel: int = 0
 
 
 @dataclass

@@ -452,8 +452,9 @@ class MaterialReader:
         normal = read("normal", 3, "normal_texture")
         if self._source(shader, "normal")[0] == "value" and tuple(normal) != (0.0, 0.0, 1.0):
             self.warn(warning("surface-input-ignored", name="normal"), shader_path)  # a constant tilted normal
-        out["coat"] = clamp("clearcoat", read("clearcoat", 1)[0], 0.0, 1.0)
-        out["coat_roughness"] = clamp("clearcoatRoughness", read("clearcoatRoughness", 1)[0], 0.0, 1.0)
+        out["coat"] = clamp("clearcoat", read("clearcoat", 1, "coat_texture", "coat_channel")[0], 0.0, 1.0)
+        coat_roughness = read("clearcoatRoughness", 1, "coat_roughness_texture", "coat_roughness_channel")[0]
+        out["coat_roughness"] = clamp("clearcoatRoughness", coat_roughness, 0.0, 1.0)
         for name in IGNORED_SURFACE_INPUTS:
             inp = shader.GetInput(name)
             if inp and (inp.HasConnectedSource() or inp.GetAttr().HasAuthoredValue()):

@@ -215,7 +215,7 @@ FEATURES: tuple[Feature, ...] = (
        "reported when connected or authored away from their defaults, and ignored",
        "MaterialX input {input} not modelled (ignored)"),
     _f("mtlx-texture-mean", S, "a texture on a MaterialX input that takes a constant (`specular_IOR`, `transmission`, "
-       "`coat`, `coat_roughness`, `thin_walled`, `specular_color`, ...)", APPROXIMATED,
+       "`thin_walled`, `specular_color`, ...)", APPROXIMATED,
        "the texture's mean value is used", "texture on MaterialX input {input} read as its mean"),
     _f("mtlx-channels", S, "a MaterialX colour input fed by a swizzle of texture channels other than rgb",
        APPROXIMATED, "the texture's rgb is used", "MaterialX colour input {input} from reordered channels: rgb used"),
@@ -259,7 +259,8 @@ FEATURES: tuple[Feature, ...] = (
        "Rec.709 by OpenImageIO's colour management; without it 8-bit RGB(A) files are sRGB, float, 16-bit and "
        "single-channel files raw, as in Hydra), `scale`, `bias`, `fallback`, `wrapS`/`wrapT` (`repeat`, `mirror`, "
        "`clamp`, `black`), outputs `r`/`g`/`b`/`a`/`rgb` on `diffuseColor`, `emissiveColor`, `roughness`, "
-       "`metallic`, `opacity`, `normal`; bilinear lookups, st = (0, 0) at the image's bottom-left"),
+       "`metallic`, `opacity`, `normal`, `clearcoat`, `clearcoatRoughness`; bilinear lookups, st = (0, 0) at the "
+       "image's bottom-left"),
     _f("texture-wrap", S, "`UsdUVTexture` `wrapS`, `wrapT` `useMetadata` (the fallback) or an unknown token",
        APPROXIMATED, "`repeat` (the file's wrap metadata is not read); an unknown token is reported",
        "texture wrap mode {mode!r} unknown (repeat used)"),
@@ -270,8 +271,8 @@ FEATURES: tuple[Feature, ...] = (
        "texture file {problem} (UsdUVTexture fallback used)"),
     _f("udim", S, "UDIM textures (`<UDIM>` in `file`)", SKIPPED, "the `fallback` value is used",
        "UDIM textures unsupported (UsdUVTexture fallback used)"),
-    _f("texture-on-input", S, "a texture on `specularColor`, `ior`, `useSpecularWorkflow`, `opacityThreshold`, "
-       "`clearcoat`, `clearcoatRoughness`", APPROXIMATED, "the texture's mean value is used",
+    _f("texture-on-input", S, "a texture on `specularColor`, `ior`, `useSpecularWorkflow`, `opacityThreshold`",
+       APPROXIMATED, "the texture's mean value is used",
        "texture on {input} unsupported (its mean value used)"),
     _f("colour-from-channel", S, "a colour input connected to a texture's `r`, `g`, `b` or `a`", APPROXIMATED,
        "the texture's `rgb` is used", "colour input {input} connected to a single texture channel: rgb used"),

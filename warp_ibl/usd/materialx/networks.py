@@ -225,7 +225,7 @@ def _standard_surface(s: _Surface) -> dict:
     out["ior"] = s.number("specular_IOR")
     _specular_tint(s, out, s.number("specular"), s.constant_color("specular_color"), out["ior"], "metalness")
     out["transmission"] = s.number("transmission")
-    _coat(out, s.number("coat"), s, "coat_roughness")
+    _coat(out, s, "coat", "coat_roughness")
     emission = s.mul(s.scalar("emission"), s.color("emission_color"))
     s.color_field(out, "emissive_color", emission, "emissive_texture", "emission_color")
     s.scalar_field(out, "opacity", s.luminance(s.color("opacity")), "opacity_texture", "opacity_channel", "opacity")
@@ -253,7 +253,7 @@ def _open_pbr(s: _Surface) -> dict:
     _specular_tint(s, out, s.number("specular_weight"), s.constant_color("specular_color"), out["ior"],
                    "base_metalness")  # fmt: skip
     out["transmission"] = s.number("transmission_weight")
-    _coat(out, s.number("coat_weight"), s, "coat_roughness")
+    _coat(out, s, "coat_weight", "coat_roughness")
     emission = s.mul(s.scalar("emission_luminance"), s.color("emission_color"))
     s.color_field(out, "emissive_color", emission, "emissive_texture", "emission_color")
     opacity = s.scalar("geometry_opacity")
@@ -281,17 +281,18 @@ def _preview(s: _Surface) -> dict:
     s.scalar_field(out, "opacity", s.scalar("opacity"), "opacity_texture", "opacity_channel", "opacity")
     out["opacity_threshold"] = s.number("opacityThreshold")
     s.color_field(out, "emissive_color", s.color("emissiveColor"), "emissive_texture", "emissiveColor")
-    _coat(out, s.number("clearcoat"), s, "clearcoatRoughness")
+    _coat(out, s, "clearcoat", "clearcoatRoughness")
     s.normal_field(out, "normal")
     s.ignored(("displacement",))
     return out
 
 
-def _coat(out: dict, weight: float, s: _Surface, roughness: str) -> None:
-    """The coat's weight, and its roughness where there is a coat."""
-    out["coat"] = weight
-    if weight > 0.0:
-        out["coat_roughness"] = s.number(roughness)
+def _coat(out: dict, s: _Surface, weight: str, roughness: str) -> None:
+    """The coat's weight, and its roughness where there is a coat (either may be a texture)."""
+    s.scalar_field(out, "coat", s.scalar(weight), "coat_texture", "coat_channel", weight)
+    if out["coat"] > 0.0 or "coat_texture" in s.textured:
+        s.scalar_field(out, "coat_roughness", s.scalar(roughness), "coat_roughness_texture",
+                       "coat_roughness_channel", roughness)  # fmt: skip
 
 
 def _specular_tint(s: _Surface, out: dict, weight: float, color: tuple, ior: float, metalness: str) -> None:
