@@ -48,6 +48,7 @@ from .codegen import (
     transform_box,
 )
 from .curves import curve_spans
+from .intervals import Interval, interval_dispatch
 from .params import (
     BLOCK_BASE,
     BLOCK_BOX_HI,
@@ -120,6 +121,8 @@ def make_normal(field):
     """Fill in a hit's normals: the tetrahedron technique at its object-space point, step ``h``."""
 
     def with_normal(data: SdfData, res: TraceResult, rd_w: wp.vec3) -> TraceResult:
+        if res.h <= 0.0:  # a closed-form hit: its normal is already there
+            return res
         P = data.params
         so = res.block * SOLID_BLOCK
         c = int(P[so + BLOCK_CLASS])
@@ -154,8 +157,49 @@ def make_normal(field):
     return with_normal
 
 
-def make_march(field, with_normal):
-    """The march of any solid: ``field(data, class, base, p)`` is the scene's generated field dispatch."""
+@wp.func
+def _world_normal(P: wp.array(dtype=float), so: int, n: wp.vec3, rd_w: wp.vec3) -> wp.vec3:
+    """An object-space outward normal (any length) as a world unit vector (facing the ray when degenerate)."""
+    nw = affine_transpose_vector(P, so + BLOCK_XFORM, n)
+    ln = wp.length(nw)
+    if ln > 1.0e-30:
+        return nw / ln
+    return -wp.normalize(rd_w)
+
+
+@wp.func
+def _closed_form_hit(P: wp.array(dtype=float), solid: int, iv: Interval, tmax_o: float, rd_len: float,
+                     rd_w: wp.vec3, res: TraceResult) -> TraceResult:  # fmt: skip
+    """The hit of a ray with a convex solid's exact interval: its entry from outside, its exit from inside;
+    none where the interval is empty or one point (tangent rays, zero thickness: no crossing)."""
+    out = res
+    t = float(-1.0)
+    n = wp.vec3(0.0)
+    if iv.t0 < iv.t1:
+        if iv.t0 >= 0.0:
+            t = iv.t0
+            n = iv.n0
+        elif iv.t1 > 0.0:
+            t = iv.t1
+            n = iv.n1
+    if t >= 0.0 and t < tmax_o:
+        so = solid * SOLID_BLOCK
+        out.hit.t = t / rd_len
+        out.hit.material = int(P[so + BLOCK_MATERIAL])
+        nw = _world_normal(P, so, n, rd_w)
+        out.hit.normal = nw
+        out.hit.geo_normal = nw
+        out.block = solid
+        out.h = 0.0  # the normal is final (with_normal leaves it)
+    return out
+
+
+def make_march(field, with_normal, interval=None):
+    """The march of any solid: ``field(data, class, base, p)`` is the scene's generated field dispatch;
+    ``interval(data, class, base, ro, rd)`` (``intervals.interval_dispatch``), where some class may have a
+    closed form, answers those solids without marching."""
+    closed = interval is not None
+    interval = interval or _no_interval
 
     def march(
         data: SdfData, solid: int, ro_w: wp.vec3, rd_w: wp.vec3, t_max: float, cone: float, want_normal: int
@@ -172,6 +216,10 @@ def make_march(field, with_normal):
         rd = rdv / rd_len
         ro = affine_point(P, so + BLOCK_XFORM, ro_w)
         tmax_o = wp.min(t_max, 1.0e30) * rd_len  # object-space lengths are world lengths * rd_len
+        if wp.static(closed):
+            iv = interval(data, c, b, ro, rd)
+            if iv.ok != 0:
+                return _closed_form_hit(P, solid, iv, tmax_o, rd_len, rd_w, res)
         lo = wp.vec3(P[so + BLOCK_BOX_LO], P[so + BLOCK_BOX_LO + 1], P[so + BLOCK_BOX_LO + 2])
         hi = wp.vec3(P[so + BLOCK_BOX_HI], P[so + BLOCK_BOX_HI + 1], P[so + BLOCK_BOX_HI + 2])
         span = slab(ro, rd, lo, hi)
@@ -337,6 +385,13 @@ def make_march(field, with_normal):
 
 
 @wp.func
+def _no_interval(data: SdfData, c: int, b: int, ro: wp.vec3, rd: wp.vec3) -> Interval:
+    iv = Interval()
+    iv.ok = 0
+    return iv
+
+
+@wp.func
 def _start() -> TraceResult:
     r = TraceResult()
     r.hit = miss()
@@ -372,7 +427,8 @@ def _tracers(classes: tuple, use_bvh: bool, split: bool = False):
     with_normal = wp.func(make_normal(field_any), name="sdf_normal", module=module)
     # Out of line: the integrator calls intersect and occluded from several places, and each would otherwise
     # inline its own copies of the march (compile time; a call per solid visited costs nothing measurable).
-    march = wp.func(make_march(field_any, with_normal), name="sdf_march", module=module, inline=False)
+    march_f = make_march(field_any, with_normal, interval_dispatch(classes))
+    march = wp.func(march_f, name="sdf_march", module=module, inline=False)
 
     @wp.func
     def inside_split(data: SdfData, ro: wp.vec3) -> wp.vec2i:
