@@ -288,6 +288,8 @@ def test_usd_transform2d_on_a_checker(tmp_path):
     checker[:2, :3] = (255, 0, 0)  # a red corner: orientation is checked too
     write_image(tmp_path / "checker.png", checker, "uint8")
     stage, tex, mesh = textured_stage(tmp_path / "s.usda", "checker.png", source="raw")
+    for axis in ("wrapS", "wrapT"):  # the transformed st leave [0, 1] (unauthored, a PNG's wrap is black)
+        tex.CreateInput(axis, Sdf.ValueTypeNames.Token).Set("repeat")
     reader = UsdShade.Shader.Define(stage, "/Root/M/reader")
     reader.CreateIdAttr("UsdPrimvarReader_float2")
     reader.CreateInput("varname", Sdf.ValueTypeNames.String).Set("myUVs")
@@ -315,3 +317,55 @@ def test_usd_transform2d_on_a_checker(tmp_path):
     moved = np.stack([c * scaled[:, 0] - s * scaled[:, 1], s * scaled[:, 0] + c * scaled[:, 1]], axis=1) + (0.25, -0.1)
     ref = np.array([ref_bilinear(checker / 255.0, u, v) for u, v in moved])
     np.testing.assert_allclose(got, ref, atol=1e-5)
+
+
+@pytest.mark.parametrize(
+    "suffix,attrs,authored,expected",
+    [
+        (".exr", (("wrapmodes", "clamp,mirror"),), {}, ("clamp", "mirror")),  # OpenImageIO's wrapmodes
+        (".exr", (("wrapmodes", "periodic"),), {}, ("repeat", "repeat")),  # one mode for both axes
+        (".exr", (("wrapS", "mirror"), ("wrapmodes", "clamp,periodic")), {}, ("mirror", "repeat")),  # wrapS wins
+        (".png", (), {}, ("black", "black")),  # no metadata: the spec's fallback
+        (".exr", (("wrapmodes", "clamp,clamp"),), {"wrapS": "repeat"}, ("repeat", "clamp")),  # authored wins
+    ],
+)
+def test_use_metadata_wrap_reads_the_files_wrap_metadata(tmp_path, suffix, attrs, authored, expected):
+    """UsdUVTexture wrapS/wrapT = useMetadata (unauthored): the file's own wrap metadata (string wrapS/wrapT fields
+    as the UsdPreviewSurface spec words it, else OpenImageIO's wrapmodes), else black (the spec's fallback)."""
+    from material_scenes import textured_stage, write_image
+    from pxr import Sdf
+
+    from warp_ibl.usd import load_scene
+
+    pixels = np.full((4, 4, 3), 0.5, np.float32)
+    name = f"tex{suffix}"
+    write_image(tmp_path / name, (pixels * 255).astype(np.uint8) if suffix == ".png" else pixels,
+                "uint8" if suffix == ".png" else "float", attrs=attrs)  # fmt: skip
+    stage, tex, _ = textured_stage(tmp_path / "s.usda", name, source="raw")
+    for input_name, mode in authored.items():
+        tex.CreateInput(input_name, Sdf.ValueTypeNames.Token).Set(mode)
+    stage.Save()
+    scene = load_scene(tmp_path / "s.usda")
+    assert scene.warnings == []
+    texture = scene.textures[scene.materials[scene.instances[0].material].diffuse_texture]
+    assert (texture.wrap_s, texture.wrap_t) == expected
+    if expected == ("black", "black"):
+        td = T.upload_textures(scene.textures)
+        got = TB.texture_sample_batch(td, 0, [(0.5, 0.5), (1.5, 0.5), (0.5, -0.2)])
+        np.testing.assert_allclose(got[:, 0], [127 / 255, 0.0, 0.0], atol=1e-6)  # 0.5 * 255 truncated to 127
+
+
+def test_unknown_wrap_token_is_warned_and_reads_as_use_metadata(tmp_path):
+    from material_scenes import textured_stage, write_image
+    from pxr import Sdf
+
+    from warp_ibl.usd import load_scene, support
+
+    write_image(tmp_path / "t.exr", np.ones((2, 2, 3), np.float32), "float", attrs=(("wrapmodes", "mirror"),))
+    stage, tex, _ = textured_stage(tmp_path / "s.usda", "t.exr", source="raw")
+    tex.CreateInput("wrapS", Sdf.ValueTypeNames.Token).Set("tile")
+    stage.Save()
+    scene = load_scene(tmp_path / "s.usda")
+    assert [support.kind_of(w).key for w in scene.warnings] == ["texture-wrap"], scene.warnings
+    assert "'tile'" in scene.warnings[0]
+    assert (scene.textures[0].wrap_s, scene.textures[0].wrap_t) == ("mirror", "mirror")

@@ -11,6 +11,10 @@ Colour: ``colour_space`` is a name OpenImageIO's colour configuration knows (``A
 (``RENDER_SPACE``), with ``ImageBufAlgo.colorconvert``; alpha and ``raw`` / ``data`` images are untouched.
 sRGB itself is decoded with the exact IEC 61966-2-1 curve (OpenColorIO's CPU path approximates the power
 function to ~2e-5, which would lift white past 1).
+
+Wrap metadata (what UsdUVTexture ``wrapS``/``wrapT`` = ``useMetadata`` reads): string attributes ``wrapS`` /
+``wrapT`` of the file (the UsdPreviewSurface spec's wording), else OpenImageIO's ``wrapmodes`` ("s,t" or one mode
+for both; ``periodic`` is repeat), as texture tools such as ``maketx`` write it into EXR and TIFF files.
 """
 
 from __future__ import annotations
@@ -26,6 +30,11 @@ from ..images import srgb_to_linear
 RENDER_SPACE = "lin_rec709"
 RAW_SPACE = "Raw"  # what OpenImageIO resolves "raw" and "data" to
 SRGB_SPACE = "srgb_texture"
+
+
+# OpenImageIO's wrap names (ImageSpec "wrapmodes") -> UsdUVTexture's.
+_OIIO_WRAPS = {"black": "black", "clamp": "clamp", "periodic": "repeat", "mirror": "mirror"}
+_USD_WRAPS = ("black", "clamp", "repeat", "mirror")
 
 
 class TextureReadError(ValueError):
@@ -73,8 +82,22 @@ def _memory_file(data: bytes, name: str):
         yield f.name
 
 
-def _read(path: str) -> tuple[np.ndarray, str]:
-    """(pixels (H, W, C) float32, the pixel type's base name) of an image file; TextureReadError when unreadable."""
+def file_wrap_modes(spec) -> tuple[str | None, str | None]:
+    """(wrap s, wrap t) an ImageSpec's metadata gives, as UsdUVTexture modes; None for an axis without one."""
+    modes = [spec.get_string_attribute(name).strip() for name in ("wrapS", "wrapT")]
+    out = [m if m in _USD_WRAPS else None for m in modes]
+    oiio_modes = [m.strip() for m in spec.get_string_attribute("wrapmodes").split(",") if m.strip()]
+    if len(oiio_modes) == 1:
+        oiio_modes = oiio_modes * 2
+    for axis, mode in enumerate(oiio_modes[:2]):
+        if out[axis] is None:
+            out[axis] = _OIIO_WRAPS.get(mode)
+    return out[0], out[1]
+
+
+def _read(path: str) -> tuple[np.ndarray, str, tuple]:
+    """(pixels (H, W, C) float32, the pixel type's base name, file_wrap_modes) of an image file; TextureReadError
+    when unreadable."""
     import OpenImageIO as oiio
 
     inp = oiio.ImageInput.open(path)
@@ -88,15 +111,16 @@ def _read(path: str) -> tuple[np.ndarray, str]:
         if pixels is None or inp.has_error:
             raise TextureReadError(inp.geterror().strip() or "the pixels cannot be decoded")
         base = str(spec.format)
+        wrap = file_wrap_modes(spec)
     finally:
         inp.close()
     pixels = np.asarray(pixels, dtype=np.float32).reshape(spec.height, spec.width, -1)
-    return np.ascontiguousarray(pixels), base
+    return np.ascontiguousarray(pixels), base, wrap
 
 
-def decode(path: str, data: bytes | None = None) -> tuple[np.ndarray, str]:
-    """(pixels (H, W, C) float32 as stored, pixel type name such as "uint8") of a file, or of ``data`` (bytes
-    whose name is ``path``). Raises TextureReadError."""
+def decode(path: str, data: bytes | None = None) -> tuple[np.ndarray, str, tuple]:
+    """(pixels (H, W, C) float32 as stored, pixel type name such as "uint8", the file's wrap modes as
+    ``file_wrap_modes``) of a file, or of ``data`` (bytes whose name is ``path``). Raises TextureReadError."""
     if data is None:
         if not os.path.isfile(path):
             raise TextureReadError("no such file")

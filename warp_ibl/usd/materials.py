@@ -285,7 +285,7 @@ class MaterialReader:
         try:
             if path not in self._decoded:
                 self._decoded[path] = texture_files.decode(path, _asset_bytes(path))
-            pixels, pixel_type = self._decoded[path]
+            pixels, pixel_type, _ = self._decoded[path]
         except texture_files.TextureReadError as exc:
             self._unreadable[path] = str(exc)
             raise SceneError(str(exc), file=path) from None
@@ -349,7 +349,8 @@ class MaterialReader:
         if channel >= img.shape[2]:  # alpha of an RGB file: 1
             alpha = scale[3] * 1.0 + bias[3]
             return -1, 0, (alpha,)
-        wrap = tuple(self._wrap(tex, name) for name in ("wrapS", "wrapT"))
+        file_wrap = self._decoded[resolved][2]
+        wrap = tuple(self._wrap(tex, name, file_wrap[axis]) for axis, name in enumerate(("wrapS", "wrapT")))
         uv_set, transform = self._st_source(tex)
         key = (resolved, space, scale, bias, wrap, uv_set, transform)
         if key not in self._textures:
@@ -369,14 +370,17 @@ class MaterialReader:
         const = tuple(float(x) for x in mean[:3]) if n == 3 else (float(mean[channel]),)
         return index, channel, const
 
-    def _wrap(self, tex: UsdShade.Shader, name: str) -> str:
-        """A UsdUVTexture wrap mode: repeat, mirror, clamp or black; useMetadata (the fallback) reads as repeat."""
+    def _wrap(self, tex: UsdShade.Shader, name: str, file_mode: str | None) -> str:
+        """A UsdUVTexture wrap mode: repeat, mirror, clamp or black. useMetadata (the fallback) is the file's own
+        wrap metadata (``file_mode``, texture_files.file_wrap_modes), else black, as the UsdPreviewSurface spec says
+        and Hydra's Storm does (an unresolved opinion samples with a black border); an unknown token is warned and
+        read as useMetadata."""
         mode = str(self._value(tex, "UsdUVTexture", name) or "useMetadata")
         if mode in WRAP_MODES:
             return mode
         if mode != "useMetadata":
             self.warn(warning("texture-wrap", mode=mode), str(tex.GetPath()))
-        return "repeat"
+        return file_mode or "black"
 
     # ---- one material ---------------------------------------------------------------------------------------
     def _build(self, material: UsdShade.Material, gprim: Usd.Prim) -> tuple[Material, bool]:

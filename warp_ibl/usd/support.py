@@ -258,12 +258,13 @@ FEATURES: tuple[Feature, ...] = (
        "`sRGB`/`raw`/`auto` (auto: the `file` attribute's `colorSpace` metadata, e.g. `ACEScg`, converted to linear "
        "Rec.709 by OpenImageIO's colour management; without it 8-bit RGB(A) files are sRGB, float, 16-bit and "
        "single-channel files raw, as in Hydra), `scale`, `bias`, `fallback`, `wrapS`/`wrapT` (`repeat`, `mirror`, "
-       "`clamp`, `black`), outputs `r`/`g`/`b`/`a`/`rgb` on `diffuseColor`, `emissiveColor`, `roughness`, "
-       "`metallic`, `opacity`, `normal`, `clearcoat`, `clearcoatRoughness`; bilinear lookups, st = (0, 0) at the "
-       "image's bottom-left"),
-    _f("texture-wrap", S, "`UsdUVTexture` `wrapS`, `wrapT` `useMetadata` (the fallback) or an unknown token",
-       APPROXIMATED, "`repeat` (the file's wrap metadata is not read); an unknown token is reported",
-       "texture wrap mode {mode!r} unknown (repeat used)"),
+       "`clamp`, `black`; `useMetadata`, the fallback: the file's `wrapS`/`wrapT` or OpenImageIO `wrapmodes` "
+       "metadata, else `black`, as the spec says), outputs `r`/`g`/`b`/`a`/`rgb` on `diffuseColor`, "
+       "`emissiveColor`, `roughness`, `metallic`, `opacity`, `normal`, `clearcoat`, `clearcoatRoughness`; bilinear "
+       "lookups, st = (0, 0) at the image's bottom-left"),
+    _f("texture-wrap", S, "`UsdUVTexture` `wrapS`, `wrapT` with an unknown token", APPROXIMATED,
+       "read as `useMetadata` (the file's wrap metadata, else `black`), as Hydra does",
+       "texture wrap mode {mode!r} unknown (useMetadata used)"),
     _f("texture-missing", S, "`UsdUVTexture` `file` that does not resolve or cannot be read (missing, empty, corrupt, "
        "truncated or unsupported; an unknown `colorSpace`)", SKIPPED,
        "the `fallback` value is used and the render goes on; the warning names the texture prim, the surface input it "
