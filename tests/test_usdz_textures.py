@@ -95,3 +95,56 @@ def test_the_loader_maps_opacity_threshold_normal_and_emissive_textures(tmp_path
     n = scene.textures[m.normal_texture]
     assert n.scale == (2.0, 2.0, 2.0, 1.0) and n.bias == (-1.0, -1.0, -1.0, 0.0)
     np.testing.assert_allclose(n.image[..., :3], 200 / 255.0, atol=1e-6)  # raw: not sRGB-decoded
+
+
+LIGHTS_STAGE = """#usda 1.0
+(
+    upAxis = "Y"
+)
+def Camera "Cam"
+{
+    float focalLength = 50
+}
+def DomeLight "Sky"
+{
+    asset inputs:texture:file = @sky.exr@
+    token inputs:texture:format = "latlong"
+}
+def RectLight "Panel"
+{
+    asset inputs:texture:file = @panel.png@
+    float inputs:width = 2
+    float inputs:height = 1
+    double3 xformOp:translate = (0, 3, 0)
+    uniform token[] xformOpOrder = ["xformOp:translate"]
+}
+"""
+
+
+def test_dome_and_rect_light_textures_inside_a_usdz_are_read_through_the_asset_resolver(tmp_path):
+    """A DomeLight's EXR and a RectLight's PNG packed in a .usdz (and deleted beside it) load from the package: the
+    dome's texels exactly (float, linear), the panel's sRGB-decoded; the camera sees the dome's colour."""
+    import warp_ibl
+    from warp_ibl.images import srgb_to_linear
+
+    rng = np.random.default_rng(3)
+    sky = rng.random((8, 16, 3)).astype(np.float32) * 4
+    sky[2:6] = (0.25, 0.5, 1.0)  # the band around the horizon the camera looks at
+    write_image(tmp_path / "sky.exr", sky, oiio.FLOAT)
+    panel = rng.integers(0, 256, (2, 4, 3), dtype=np.uint8)
+    write_image(tmp_path / "panel.png", panel, oiio.UINT8)
+    (tmp_path / "lights.usda").write_text(LIGHTS_STAGE)
+    package = tmp_path / "lights.usdz"
+    assert UsdUtils.CreateNewUsdzPackage(Sdf.AssetPath(str(tmp_path / "lights.usda")), str(package))
+    for name in ("sky.exr", "panel.png", "lights.usda"):
+        (tmp_path / name).unlink()  # only the package holds them now
+    scene = load_scene(package)
+    assert scene.warnings == [], scene.warnings
+    assert "lights.usdz[" in scene.environment.name
+    np.testing.assert_array_equal(scene.environment.image, sky)
+    rect = next(light for light in scene.lights if light.kind == "rect")
+    texture = scene.textures[rect.texture]
+    assert "lights.usdz[" in texture.name
+    np.testing.assert_allclose(texture.image, srgb_to_linear(panel / 255.0), atol=1e-6)
+    img = warp_ibl.render(package, spp=2, width=8, height=8, seed=1)
+    np.testing.assert_allclose(img[3:5, 3:5].reshape(-1, 3), np.broadcast_to((0.25, 0.5, 1.0), (4, 3)), rtol=1e-5)

@@ -12,6 +12,11 @@ unprefixed name (``intensity``, ``radius``, ...) when only that is authored.
 Not modelled, and reported once per kind naming the prims: ``ShapingAPI`` (cone angle and softness, IES
 profiles), light linking and shadow linking collections that exclude anything, ``ShadowAPI`` with shadows
 off, the non-physical ``diffuse`` / ``specular`` multipliers when not 1, and light filters.
+
+Light textures (a DomeLight's lat-long map, a RectLight's colour map) are read by ``light_image``: a plain file
+directly, an asset inside a ``.usdz`` package (``pkg.usdz[sky.exr]``) through USD's asset resolver, decoded from
+memory by OpenImageIO as material textures are (``materials.texture_files``); integer formats are sRGB-decoded,
+float formats (EXR, HDR) linear.
 """
 
 from __future__ import annotations
@@ -21,10 +26,12 @@ import math
 import numpy as np
 from pxr import Sdf, Usd, UsdLux
 
-from ..images import expand_channels, read_image
+from ..images import expand_channels, srgb_to_linear
+from ..lights.default_env import MAX_ENVIRONMENT_WIDTH, read_environment_image
+from ..materials import texture_files
 from ..scene.description import Light, Scene, Texture
 from ..scene.errors import SceneError
-from .materials import asset_file
+from .materials import asset_bytes, asset_file
 from .values import finite, where
 
 # (schema class, Light.kind, the geometry inputs it has)
@@ -35,6 +42,8 @@ LIGHT_TYPES = (
     (UsdLux.DiskLight, "disk", ("radius",)),
     (UsdLux.CylinderLight, "cylinder", ("length", "radius")),
 )
+# Pixel types read as linear (the rest, 8- and 16-bit integers, are sRGB-encoded), as ``images.read_image`` has it.
+_LINEAR_PIXEL_TYPES = ("half", "float", "double")
 WHITE_POINT_K = 6500.0  # UsdLux: colorTemperature's default, which must give white
 # Support-table keys of what ``unmodelled_features`` reports.
 UNMODELLED = ("light-shaping", "light-shadow-off", "light-linking", "light-multipliers", "light-filters")
@@ -168,8 +177,28 @@ def _rect_texture(prim: Usd.Prim, scene: Scene, time) -> int:
     if not resolved:
         raise SceneError(f"texture {value.path!r} not found (looked for {authored})", **at)
     try:
-        image = expand_channels(read_image(resolved))
+        image = light_image(resolved)
     except SceneError as exc:
         raise SceneError(f"{resolved}: {exc}", **at) from exc
     scene.textures.append(Texture(image=image, name=resolved))
     return len(scene.textures) - 1
+
+
+def light_image(resolved: str) -> np.ndarray:
+    """A light's texture as linear float32 (H, W, 3) from its resolved path: a plain file, or an asset inside a
+    package read through USD's asset resolver; ``SceneError`` naming the file when it cannot be read or is wider
+    than ``MAX_ENVIRONMENT_WIDTH``."""
+    try:
+        data = asset_bytes(resolved)
+        if data is None:
+            return read_environment_image(resolved)
+        pixels, pixel_type, _ = texture_files.decode(resolved, data)
+    except texture_files.TextureReadError as exc:
+        raise SceneError(str(exc), file=resolved) from None
+    if pixels.shape[1] > MAX_ENVIRONMENT_WIDTH:
+        raise SceneError(f"image is {pixels.shape[1]} texels wide; at most {MAX_ENVIRONMENT_WIDTH} are supported",
+                         file=resolved)  # fmt: skip
+    if pixel_type not in _LINEAR_PIXEL_TYPES:
+        rgb = min(pixels.shape[2], 3)
+        pixels[..., :rgb] = srgb_to_linear(pixels[..., :rgb]).astype(np.float32)
+    return expand_channels(pixels)

@@ -26,10 +26,10 @@ from pathlib import Path
 import numpy as np
 from pxr import Pcp, Sdf, Tf, Usd, UsdGeom, UsdLux, UsdShade, UsdSkel
 
-from ..lights.default_env import image_problem, read_environment_image
+from ..lights.default_env import image_problem
 from ..scene.description import Camera, Environment, MeshInstance, Scene, Shape, TriangleMesh
 from ..scene.errors import SceneError
-from .lights import light_kind, read_light, unmodelled_features
+from .lights import light_image, light_kind, read_light, unmodelled_features
 from .materials import MaterialReader, asset_file
 from .materialx import attach_documents
 from .render_settings import all_render_settings, read_render_settings, select_variants, settings_prim
@@ -864,7 +864,7 @@ class _Loader:
                 self.warnings.add(warning("dome-texture-missing", file=value.path, looked=authored, layer=layer), path)
                 return None
             try:
-                image = read_environment_image(resolved)
+                image = light_image(resolved)  # a plain file, or inside a .usdz through the resolver
             except SceneError as exc:
                 at = self._where(prim, "inputs:texture:file")
                 raise SceneError(f"{resolved}: {image_problem(exc)}", **at) from exc

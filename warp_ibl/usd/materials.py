@@ -284,7 +284,7 @@ class MaterialReader:
             raise SceneError(self._unreadable[path], file=path)
         try:
             if path not in self._decoded:
-                self._decoded[path] = texture_files.decode(path, _asset_bytes(path))
+                self._decoded[path] = texture_files.decode(path, asset_bytes(path))
             pixels, pixel_type, _ = self._decoded[path]
         except texture_files.TextureReadError as exc:
             self._unreadable[path] = str(exc)
@@ -468,7 +468,7 @@ class MaterialReader:
         return Material(**out), reads_primvars
 
 
-def _asset_bytes(path: str) -> bytes | None:
+def asset_bytes(path: str) -> bytes | None:
     """The bytes of a resolved asset that is not a plain file (inside a ``.usdz``: ``pkg.usdz[tex.png]``), read
     through USD's asset resolver; None for a plain file (OpenImageIO reads it itself)."""
     if os.path.isfile(path):

@@ -134,7 +134,8 @@ FEATURES: tuple[Feature, ...] = (
        "meshes at their rest pose", "UsdSkel skinning not applied (meshes at their rest pose)"),
     # ---- UsdLux -------------------------------------------------------------------------------------------------
     _f("dome", L, "`DomeLight`", SUPPORTED,
-       f"the lat-long environment: `inputs:texture:file` resolved against the layer that authored it, radiance "
+       f"the lat-long environment: `inputs:texture:file` resolved against the layer that authored it (inside a "
+       f"`.usdz` too, read through USD's asset resolver), radiance "
        f"scale = `intensity` * 2^`exposure` * `color`, the dome's rotation; +Y is the top pole and u = 0.5 looks "
        f"down +Z, the OpenEXR lat-long convention the {LUX_SCHEMA} quotes; no texture: a uniform dome. An image "
        f"that cannot be read or is wider than {MAX_ENVIRONMENT_WIDTH} texels (the renderer's limit) raises "
@@ -163,10 +164,10 @@ FEATURES: tuple[Feature, ...] = (
        f"6500 K), `normalize` (divide by the world-space area; a distant light by pi sin^2(angle / 2)), the "
        f"transform and visibility, under the `inputs:` names or the older unprefixed ones. Distant: `angle` (the "
        f"sun's disk, a delta light at 0); sphere: `radius`, `treatAsPoint` (a point light with the irradiance of "
-       f"its sphere); rect: `width`, `height`, `texture:file`; disk: `radius`; cylinder: `length`, `radius` "
-       f"(`treatAsLine`, a hint the {LUX_SCHEMA} lets renderers disregard, is not read). Rect and disk emit along "
-       f"local -Z from one side; area lights are opaque emitters seen by the camera and by reflections. A "
-       f"negative size raises `SceneError`"),
+       f"its sphere); rect: `width`, `height`, `texture:file` (inside a `.usdz` too); disk: `radius`; cylinder: "
+       f"`length`, `radius` (`treatAsLine`, a hint the {LUX_SCHEMA} lets renderers disregard, is not read). Rect "
+       f"and disk emit along local -Z from one side; area lights are opaque emitters seen by the camera and by "
+       f"reflections. A negative size raises `SceneError`"),
     _f("light-shaping", L, "`ShapingAPI` (cone angle and softness, focus, IES profiles)", SKIPPED,
        "the light emits as if unshaped", "ShapingAPI not modelled (the light emits unshaped)"),
     _f("light-shadow-off", L, "`ShadowAPI` with `shadow:enable` false", SKIPPED,
