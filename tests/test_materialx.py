@@ -504,3 +504,35 @@ def test_mitsuba_converter_maps_transmission_to_its_dielectric():
     assert part["bsdf_1"]["type"] == "roughdielectric" and part["bsdf_0"]["type"] == "twosided"
     assert ms.material_kind(Material(transmission=1.0)) == "dielectric"
     assert ms.material_kind(Material()) == "coated"
+
+
+def test_mtlx_references_inside_instanced_prototypes_are_found_and_applied(tmp_path):
+    """An asset whose Looks prim references a .mtlx document, placed twice as instanceable references: the
+    document's materials compose inside the shared prototype (the instances stay instances, one prototype) and
+    bind to both instances' spheres, with no warning; a non-instanced placement agrees."""
+    (tmp_path / "more.mtlx").write_text(_MORE)
+    asset = Usd.Stage.CreateNew(str(tmp_path / "asset.usda"))
+    root = UsdGeom.Xform.Define(asset, "/Asset")
+    asset.SetDefaultPrim(root.GetPrim())
+    asset.DefinePrim("/Asset/Looks").GetReferences().AddReference("./more.mtlx", "/MaterialX/Materials")
+    ball = UsdGeom.Sphere.Define(asset, "/Asset/Ball")
+    UsdShade.MaterialBindingAPI.Apply(ball.GetPrim()).GetDirectBindingRel().SetTargets(["/Asset/Looks/Red"])
+    asset.GetRootLayer().Save()
+    stage = Usd.Stage.CreateNew(str(tmp_path / "scene.usda"))
+    for i, name in enumerate(("A", "B", "Plain")):
+        prim = UsdGeom.Xform.Define(stage, f"/World/{name}").GetPrim()
+        prim.GetReferences().AddReference("./asset.usda")
+        prim.SetInstanceable(name != "Plain")
+        UsdGeom.XformCommonAPI(prim).SetTranslate(Gf.Vec3d(3.0 * i, 0, 0))
+    stage.GetRootLayer().Save()
+    for source in (str(tmp_path / "scene.usda"), Usd.Stage.Open(str(tmp_path / "scene.usda"))):
+        scene = load_scene(source)
+        assert scene.warnings == [], scene.warnings
+        assert len(scene.shapes) == 3
+        for shape in scene.shapes:
+            m = scene.materials[shape.material]
+            np.testing.assert_allclose(m.diffuse_color, (0.9, 0.1, 0.1), rtol=1e-6)
+    stage = Usd.Stage.Open(str(tmp_path / "scene.usda"))
+    load_scene(stage)
+    assert stage.GetPrimAtPath("/World/A").IsInstance() and stage.GetPrimAtPath("/World/B").IsInstance()
+    assert len(stage.GetPrototypes()) == 1

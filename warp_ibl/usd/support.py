@@ -189,7 +189,8 @@ FEATURES: tuple[Feature, ...] = (
        "usd-core has no MaterialX file-format plugin, so warp_ibl composes them itself: each document is read with "
        "the `materialx` package and translated into UsdShade prims laid out as usdMtlx does "
        "(`/MaterialX/Materials/<material>`, the arc's target mapped onto the referencing prim), in an anonymous "
-       "sublayer of the session layer (see [materials.md](materials.md#materialx))"),
+       "sublayer of the session layer; arcs inside instanced prototypes through a reference on each instance (see "
+       "[materials.md](materials.md#materialx))"),
     _f("mtlx-unreadable", S, "a referenced `.mtlx` document that is missing or does not parse", SKIPPED,
        "its materials are absent: the gprims bound to them fall back to `displayColor` or the default grey",
        "MaterialX document unreadable ({problem}; its materials use the default surface)"),

@@ -9,6 +9,12 @@ reads), and puts the translation at the referencing prim through an anonymous su
 layer. From there on the MaterialX materials are ordinary composed prims: bindings, variants and the network
 reader (``networks.py``) see them exactly as they see a flattened asset.
 
+Instancing: prims inside an instance's prototype cannot take opinions at their own paths, so a ``.mtlx`` arc found
+in a prototype (``stage.GetPrototypes()``) is grafted into a second anonymous layer, under one root per prototype,
+and each of the prototype's instances gets a reference to that root in the session sublayer. A reference on the
+instance prim is part of what the instances share, so they stay instances of one prototype, now holding the
+materials.
+
 Layout (as usdMtlx): the reference's target path in the translated layer (``/MaterialX`` when the reference
 names none) maps onto the referencing prim, so ``@look.mtlx@</MaterialX/Materials>`` on ``/Asset/Looks`` puts
 the material ``M`` at ``/Asset/Looks/M``. File names are made absolute against the document; a file that does
@@ -92,12 +98,18 @@ def read_document(path: str):
     return doc
 
 
-def mtlx_references(stage: Usd.Stage) -> list[Reference]:
-    """The references and payloads to ``.mtlx`` documents that the stage's composed prims author."""
+def mtlx_references(stage: Usd.Stage, root: Usd.Prim | None = None) -> list[Reference]:
+    """The references and payloads to ``.mtlx`` documents that the stage's composed prims author (under ``root``,
+    e.g. a prototype, when given; else on the stage, prototypes excluded)."""
     if not any(".mtlx" in str(e).lower() for e in stage.GetCompositionErrors()):
         return []  # every such arc fails to compose: no error, no arc (and no traversal)
     found: list[Reference] = []
-    for prim in Usd.PrimRange.Stage(stage, Usd.PrimAllPrimsPredicate):
+    prims = (
+        Usd.PrimRange(root, Usd.PrimAllPrimsPredicate)
+        if root
+        else Usd.PrimRange.Stage(stage, Usd.PrimAllPrimsPredicate)
+    )
+    for prim in prims:
         for spec in prim.GetPrimStack():
             if not (spec.hasReferences or spec.hasPayloads):
                 continue
@@ -121,12 +133,15 @@ def attach_documents(stage: Usd.Stage) -> list[tuple[str, str]]:
         with _quiet():
             session.subLayerPaths = kept
     refs = mtlx_references(stage)
-    if not refs:
+    in_prototypes = [(p, mtlx_references(stage, p)) for p in stage.GetPrototypes()]
+    in_prototypes = [(p, r) for p, r in in_prototypes if r]
+    if not refs and not in_prototypes:
         return []
     layer = Sdf.Layer.CreateAnonymous(f"{_TAG}.usda")
     translated: dict[str, Sdf.Layer | None] = {}
     problems: list[tuple[str, str]] = []
-    for ref in refs:
+
+    def graft(ref: Reference, into: Sdf.Layer, at: Sdf.Path) -> None:
         if ref.document not in translated:
             try:
                 translated[ref.document] = translate(read_document(ref.document), ref.document)
@@ -135,10 +150,26 @@ def attach_documents(stage: Usd.Stage) -> list[tuple[str, str]]:
                 problems.append((ref.document, str(exc)))
         source = translated[ref.document]
         if source is not None:
-            _graft(source, ref.target, layer, ref.prim)
+            _graft(source, ref.target, into, at)
+
+    for ref in refs:
+        graft(ref, layer, ref.prim)
+    prototypes = Sdf.Layer.CreateAnonymous(f"{_TAG}_prototypes.usda")
+    for i, (prototype, prototype_refs) in enumerate(in_prototypes):
+        root = Sdf.Path(f"/Prototype{i}")
+        Sdf.CreatePrimInLayer(prototypes, root).specifier = Sdf.SpecifierDef
+        for ref in prototype_refs:
+            graft(ref, prototypes, root.AppendPath(ref.prim.MakeRelativePath(prototype.GetPath())))
+        for instance in prototype.GetInstances():
+            over = Sdf.CreatePrimInLayer(layer, instance.GetPath())
+            over.referenceList.Prepend(Sdf.Reference(prototypes.identifier, root))
+    _KEEP[session.identifier] = prototypes  # referenced by identifier only: keep the anonymous layer alive
     with _quiet():
         session.subLayerPaths.append(layer.identifier)
     return problems
+
+
+_KEEP: dict[str, Sdf.Layer] = {}  # session layer -> its stage's prototype grafts
 
 
 @contextmanager
