@@ -253,3 +253,24 @@ def test_subtree_bounds_leave_the_field_unchanged():
     q = np.abs(pts) - 1.5
     box = np.linalg.norm(np.maximum(q, 0), axis=1) + np.minimum(q.max(axis=1), 0)
     np.testing.assert_allclose(f_holes, np.maximum(box, -np.min([dist(*s) for s in holes], axis=0)), atol=2e-6)
+
+
+def test_span_items_are_marched_only_inside_their_chord_capsules():
+    """A diagonal span's box is mostly empty: rays through the box that pass outside the capsule around the
+    span's chord (radius + bend) cost no field evaluation; rays aimed at a strongly bent span's outer side
+    (outside the thin capsule around its chord, inside the one widened by the bend) hit like the whole tube."""
+    pts = np.array([[0.0, 0.0, 0.0], [1.0, 1.0, 1.0], [2.0, 2.0, 2.0], [3.0, 0.0, 2.0], [4.0, 2.0, 2.0]])
+    params = {"points": pts, "basis": "bspline", "degree": 2, "wrap": "nonperiodic", "mode": "tube"}
+    params.update(curve_vertex_counts=np.array([len(pts)]), radii=np.full(len(pts), 0.05))
+    curve = SdfSolid(root=SdfNode("curve", params=params))
+    n = 200
+    corner = np.stack([np.full(n, -1.0), RNG.uniform(1.3, 1.5, n), RNG.uniform(0.5, 0.7, n)], axis=1)
+    t, _, _, evals = trace([curve], corner, np.tile([1.0, 0.0, 0.0], (n, 1)), use_bvh=True)
+    assert np.all(t >= 1e29) and np.all(evals == 0)
+    # the span (2.5, 1, 2) -> (3, 0, 2) -> (3.5, 1, 2) bends 0.5 below its chord: rays from below, upwards
+    ro = np.stack([RNG.uniform(2.6, 3.4, n), np.full(n, -2.0), RNG.uniform(1.96, 2.04, n)], axis=1)
+    rd = np.tile([0.0, 1.0, 0.0], (n, 1))
+    t, *_ = trace([curve], ro, rd, use_bvh=True)
+    t0, *_ = trace([curve], ro, rd, use_bvh=False)
+    assert np.all(t0 < 1e29)
+    np.testing.assert_allclose(t, t0, rtol=1e-5, atol=1e-5)

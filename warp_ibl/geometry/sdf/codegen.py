@@ -27,7 +27,7 @@ import warp as wp
 
 from ...scene.description import SdfNode, SdfSolid
 from ...scene.errors import SceneError
-from .curves import curve_spans, span_bounds, sphere_chain
+from .curves import curve_spans, span_bend, span_bounds, sphere_chain
 from .operations import op_intersection, op_subtraction, op_union
 from .params import NODE_SIGMA, NODE_XFORM, SOLID_BLOCK, XFORM_SIZE, affine_point, pack_affine
 from .primitives import (
@@ -70,7 +70,7 @@ class SdfData:
     """All numbers of all SDF solids of a scene (topology lives in the generated code)."""
 
     params: wp.array(dtype=float)
-    # Curve records, 4 vec4 per tube span: (A, radius), (B, 0), (C, 0), (bounding centre, bounding radius);
+    # Curve records, 4 vec4 per tube span: (A, radius), (B, bend), (C, 0), (bounding centre, bounding radius);
     # 1 vec4 per chain sphere: (centre, radius).
     curves: wp.array(dtype=wp.vec4)
     count: int  # number of solids
@@ -157,6 +157,7 @@ class _Plan:
             records = np.zeros((len(spans), 4, 4))
             records[:, :3, :3] = spans
             records[:, 0, 3] = radii
+            records[:, 1, 3] = span_bend(spans)  # the span lies within this of its chord A-C
             records[:, 3, :3] = centres
             records[:, 3, 3] = reach
             start = self.add_curves(records.reshape(-1, 4)) // 4

@@ -134,6 +134,13 @@ def span_bounds(spans: np.ndarray, radii: np.ndarray) -> tuple[np.ndarray, np.nd
     return centre, reach + radii
 
 
+def span_bend(spans: np.ndarray) -> np.ndarray:
+    """How far each quadratic span (S, 3, 3) strays from its chord A-C: B(t) - L(t) = t (1 - t) (2B - A - C)
+    between the curve and the chord point of the same parameter, at most |2B - A - C| / 4 (t = 1/2). The
+    tube of radius r lies in the capsule of radius r + bend around the chord."""
+    return np.linalg.norm(2.0 * spans[:, 1] - spans[:, 0] - spans[:, 2], axis=1) / 4.0
+
+
 def sphere_chain(params: dict) -> tuple[np.ndarray, float, float]:
     """The seed's construction: ``sphere_count`` centres at uniform parameter steps over the whole spline.
 

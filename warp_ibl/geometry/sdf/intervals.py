@@ -34,13 +34,14 @@ class Interval:
     t1: float
     n0: wp.vec3
     n1: wp.vec3
-    ok: int
+    ok: int  # 1: exact; 2: a bound (the solid lies within [t0, t1] on this ray: march there); 0: neither
 
 
 def closed_form(structure: tuple) -> bool:
-    """True when the structure may have a closed-form interval (its numbers decide: see the module doc)."""
+    """True when the structure may have a closed-form interval (its numbers decide: see the module doc), or
+    a bounding one (the spans of a split curve)."""
     kind, _, kids = structure
-    if kind in CONVEX_LEAVES:
+    if kind in CONVEX_LEAVES or kind == "span":
         return True
     return kind == "intersection" and all(closed_form(k) for k in kids)
 
@@ -131,6 +132,63 @@ def plane_interval(ro: wp.vec3, rd: wp.vec3, normal: wp.vec3, offset: float) -> 
 
 
 @wp.func
+def capsule_interval(ro: wp.vec3, rd: wp.vec3, a: wp.vec3, c: wp.vec3, radius: float) -> wp.vec2:
+    """(t0, t1) of the ray in the capsule around the segment a-c (t0 > t1: it misses). The capsule is convex
+    and the union of its end balls and its finite cylinder, so its interval spans theirs."""
+    t0 = float(T_INF)
+    t1 = float(-T_INF)
+    for end in range(2):
+        e = a
+        if end == 1:
+            e = c
+        ball = sphere_interval(ro - e, rd, radius)
+        t0 = wp.min(t0, ball.t0)
+        t1 = wp.max(t1, ball.t1)
+    axis = c - a
+    ll = wp.dot(axis, axis)
+    if ll > 0.0:
+        u = axis / wp.sqrt(ll)
+        o = ro - a
+        # the infinite cylinder: |(o + t rd) - ((o + t rd).u) u| <= radius
+        ro_p = o - u * wp.dot(o, u)
+        rd_p = rd - u * wp.dot(rd, u)
+        cyl = sphere_interval(ro_p, rd_p, radius)
+        # the slab between the end planes: 0 <= (o + t rd).u <= |axis|
+        du = wp.dot(rd, u)
+        s0 = float(-T_INF)
+        s1 = float(T_INF)
+        if du != 0.0:
+            sa = -wp.dot(o, u) / du
+            sb = (wp.sqrt(ll) - wp.dot(o, u)) / du
+            s0 = wp.min(sa, sb)
+            s1 = wp.max(sa, sb)
+        lo = wp.max(cyl.t0, s0)
+        hi = wp.min(cyl.t1, s1)
+        if lo < hi:
+            t0 = wp.min(t0, lo)
+            t1 = wp.max(t1, hi)
+    return wp.vec2(t0, t1)
+
+
+@wp.func
+def span_group_bound(data: SdfData, b: int, ro: wp.vec3, rd: wp.vec3) -> Interval:
+    """A group of tube spans (first record, count at params[b:]): the hull of the rays' intervals in their
+    chord capsules (radius + bend), which hold the spans' tubes. ``ok = 2``: a bound to march within."""
+    iv = _empty()
+    iv.ok = 2
+    start = int(data.params[b])
+    for i in range(int(data.params[b + 1])):
+        j = 4 * (start + i)
+        ra = data.curves[j]
+        rb = data.curves[j + 1]
+        rc = data.curves[j + 2]
+        span = capsule_interval(ro, rd, wp.vec3(ra[0], ra[1], ra[2]), wp.vec3(rc[0], rc[1], rc[2]), ra[3] + rb[3])
+        iv.t0 = wp.min(iv.t0, span[0])
+        iv.t1 = wp.max(iv.t1, span[1])
+    return iv
+
+
+@wp.func
 def _meet(a: Interval, b: Interval) -> Interval:
     """The intersection of two intervals, with the normals of the faces that bound it."""
     out = a
@@ -168,6 +226,8 @@ class _IntervalGen(_Gen):
             return self.func(f_xf, "xf")
         if kind == "intersection":
             return self._meet_all(kids)
+        if kind == "span":
+            return span_group_bound
         if kind == "sphere":
 
             def f(data: SdfData, b: int, ro: wp.vec3, rd: wp.vec3) -> Interval:
