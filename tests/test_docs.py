@@ -167,6 +167,8 @@ def _every_warning_stage(tmp_path: Path) -> Usd.Stage:
     grey.CreateInput("wrapS", Sdf.ValueTypeNames.Token).Set("bogus")  # an unknown wrap mode
     shader.CreateInput("metallic", f1).ConnectToSource(_shader(stage, "/Looks/Textures/Mx", "ND_image_float", "out"))
     shader.CreateInput("displacement", f1).Set(1.0)  # clearcoat is modelled now
+    normal = _texture(stage, "/Looks/Textures/Normal", image, "rgb")
+    shader.CreateInput("normal", Sdf.ValueTypeNames.Normal3f).ConnectToSource(normal)  # on a sphere: not applied
     _bound(stage, "/Textured", material)
     material, shader = _surface(stage, "/Looks/Clamped")
     shader.CreateInput("roughness", f1).Set(2.0)

@@ -104,3 +104,27 @@ def test_scenes_without_normal_maps_compile_no_tangent_code():
     assert not material_features(_mirror_scene(0.0, "u", with_map=False).materials, []).normal_maps
     scene = _mirror_scene(10.0, "u")
     assert material_features(scene.materials, scene.textures).normal_maps
+
+
+def test_a_normal_map_on_an_implicit_gprim_is_one_warning_naming_gprim_and_material(tmp_path):
+    """A normal map bound to UsdGeom Sphere / Cube (parametric uvs, no tangents) is ignored with one
+    normal-map-on-shape warning naming each gprim and the material; the same material on a mesh is not warned."""
+    from material_scenes import textured_stage, write_image
+    from pxr import Sdf, UsdGeom, UsdShade
+
+    from warp_ibl.usd import load_scene, support
+
+    write_image(tmp_path / "n.png", np.full((2, 2, 3), (128, 128, 255), np.uint8), "uint8")
+    stage, tex, mesh = textured_stage(tmp_path / "s.usda", "n.png", source="raw")
+    surface = UsdShade.Shader(stage.GetPrimAtPath("/Root/M/surface"))
+    surface.CreateInput("normal", Sdf.ValueTypeNames.Normal3f).ConnectToSource(tex.ConnectableAPI(), "rgb")
+    material = UsdShade.Material(stage.GetPrimAtPath("/Root/M"))
+    for name, schema in (("Ball", UsdGeom.Sphere), ("Box", UsdGeom.Cube)):
+        UsdShade.MaterialBindingAPI.Apply(schema.Define(stage, f"/Root/{name}").GetPrim()).Bind(material)
+    stage.Save()
+    scene = load_scene(tmp_path / "s.usda")
+    assert [support.kind_of(w).key for w in scene.warnings] == ["normal-map-on-shape"], scene.warnings
+    line = scene.warnings[0]
+    assert "/Root/Ball (material /Root/M)" in line and "/Root/Box (material /Root/M)" in line
+    assert "/Root/Geom" not in line
+    assert scene.materials[scene.instances[0].material].normal_texture >= 0  # the mesh keeps its normal map

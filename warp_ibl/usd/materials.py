@@ -128,7 +128,16 @@ class MaterialReader:
         return material if material and material.GetPrim().IsValid() else None
 
     def index_for(self, gprim: Usd.Prim, material: UsdShade.Material | None = None) -> int:
-        """Index into ``scene.materials`` for a gprim: its bound (or the given) material, else displayColor."""
+        """Index into ``scene.materials`` for a gprim: its bound (or the given) material, else displayColor. A normal
+        map on a gprim that is not a mesh (an implicit shape, an SDF solid: no uv tangents) is warned, naming the
+        gprim and the material."""
+        index = self._index_for(gprim, material)
+        mat = self.scene.materials[index]
+        if mat.normal_texture >= 0 and not gprim.IsA(UsdGeom.Mesh):
+            self.warn(warning("normal-map-on-shape"), f"{gprim.GetPath()} (material {mat.name})")
+        return index
+
+    def _index_for(self, gprim: Usd.Prim, material: UsdShade.Material | None) -> int:
         if material is None:
             material = self.bound_material(gprim)
         if material is None:

@@ -244,6 +244,9 @@ FEATURES: tuple[Feature, ...] = (
        "a tangent-space normal map after the texture's `scale` and `bias`; tangents from the uv layout (one per "
        "triangle), on meshes only (implicit shapes and SDF solids keep their normals); directions the mapped "
        "normal would send through the surface are absorbed (no light leaks)"),
+    _f("normal-map-on-shape", S, "a normal map on a gprim that is not a mesh (`Sphere`, `Cube`, `Cylinder`, ..., SDF "
+       "solids)", SKIPPED, "the shape keeps its own normals (its parametric uvs carry no tangent frame); the "
+       "warning names the gprim and the material", "normal map on an implicit gprim ignored (its own normals used)"),
     _f("occlusion", S, "`UsdPreviewSurface` `occlusion`", SUPPORTED,
        f"not read: the path tracer computes occlusion itself (\"pathtracers will likely choose to ignore it\", "
        f"{PREVIEW_SPEC})"),
