@@ -75,7 +75,9 @@ def render(
     ``environment`` (an ``Environment`` or an image path) replaces the stage's dome light. The other
     keywords are those of ``warp_ibl.renderer.render_scene``: ``spp=64, time_limit=None, width=512,
     height=512, max_depth=8, seed=0, device="cpu", threads=None, progress=False, strategy="mis",
-    env_sampling="importance", sampler="sobol"``.
+    env_sampling="importance", sampler="sobol", noise_threshold=None, adaptive_min_spp=32`` (``noise_threshold``:
+    adaptive sampling, README "Adaptive sampling"; ``spp`` is then a pixel's most and ``pixel_samples`` of the
+    result holds each pixel's count).
     A USD stage's shot (docs/animation.md): ``time`` (a time code; default the stage's start), or ``frames`` (a
     ``"START:END[:STEP]"`` string or time codes: a list of images, or of results, one per frame, the scene
     updated between frames rather than prepared again), ``camera`` (a prim path), ``variants`` (``set=selection``
@@ -92,6 +94,8 @@ def render(
                                                                          security=security)  # fmt: skip
     if cluster is not None and (aovs or denoise):
         raise ValueError("aovs and denoise are not available on a cluster (scheduler/workers) yet")
+    if cluster is not None and settings.get("noise_threshold") is not None:
+        raise ValueError("noise_threshold (adaptive sampling) is not available on a cluster (scheduler/workers) yet")
     if not isinstance(aovs, str):  # a string is left for RenderSettings.validate to refuse
         aovs = tuple(aovs)
     if denoise:

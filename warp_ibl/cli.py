@@ -17,9 +17,12 @@ import sys
 import threading
 from pathlib import Path
 
+from .renderer.adaptive import DEFAULT_MIN_SPP
+
 EXIT_FAILED = 1  # the render ran but its images could not be written
 EXIT_INPUT = 2  # a mistake in the command line, the scene or the file system, found before rendering
 DEFAULT_SPP = 64
+ADAPTIVE_DEFAULT_SPP = 1024  # with --noise-threshold, --spp is a pixel's most: the threshold ends most of them first
 DEFAULT_SIZE = 512
 MAX_EXPOSURE = 64.0  # stops either way: 2^64 keeps every float32 radiance finite in the tone mapping
 DEBUG_VARIABLE = "WARP_IBL_DEBUG"  # set: errors keep their traceback
@@ -84,6 +87,7 @@ def aov_list(text: str) -> tuple[str, ...]:
 
 
 _positive_seconds = float_option(lambda v: 0 < v < math.inf, "a positive finite number of seconds")
+_noise_threshold = float_option(lambda v: 0 < v < math.inf, "a positive finite number")
 _exposure = float_option(
     lambda v: abs(v) <= MAX_EXPOSURE, f"a number of stops from -{MAX_EXPOSURE:g} to {MAX_EXPOSURE:g}"
 )
@@ -119,6 +123,16 @@ def add_render_arguments(p: argparse.ArgumentParser) -> None:
                    help="how NEE picks environment directions (default: importance, from the map's CDFs)")  # fmt: skip
     p.add_argument("--sampler", choices=["independent", "sobol"], default="sobol",
                    help="random numbers: Owen-scrambled Sobol points (default), or independent PCG")  # fmt: skip
+    p.add_argument("--noise-threshold", type=_noise_threshold, metavar="T",
+                   help="adaptive sampling: a pixel stops once its relative standard error is below T (e.g. 0.02); "
+                   f"--spp is then the most a pixel takes (default {ADAPTIVE_DEFAULT_SPP}); consistent, not "
+                   "unbiased (README, Adaptive sampling)")  # fmt: skip
+    p.add_argument(
+        "--adaptive-min-spp",
+        type=int_option(),
+        metavar="N",
+        help=f"with --noise-threshold: samples every pixel takes first (default {DEFAULT_MIN_SPP})",
+    )
     p.add_argument("--aovs", type=aov_list, default=(), metavar="LIST",
                    help="AOV layers of the EXR, comma-separated: albedo, normal, depth, samples, variance, "
                    "or all")  # fmt: skip
@@ -336,7 +350,7 @@ def run_render(args: argparse.Namespace) -> int:
     settings = RenderSettings(
         width=width,
         height=height,
-        spp=None if args.time else (args.spp or DEFAULT_SPP),
+        spp=None if args.time else (args.spp or (ADAPTIVE_DEFAULT_SPP if args.noise_threshold else DEFAULT_SPP)),
         time_limit=args.time,
         max_depth=args.max_depth,
         seed=args.seed,
@@ -346,6 +360,8 @@ def run_render(args: argparse.Namespace) -> int:
         env_sampling=args.env_sampling,
         sampler=args.sampler,
         aovs=tuple(name for name in AOV_NAMES if name in aovs),
+        noise_threshold=args.noise_threshold,
+        adaptive_min_spp=args.adaptive_min_spp or DEFAULT_MIN_SPP,
     )
     try:
         settings.validate()
@@ -397,7 +413,12 @@ def _summary(name: str, result, paths, denoising) -> None:
     h, w_ = result.image.shape[:2]
     where = f"{result.threads} threads" if result.device == "cpu" else result.device
     note = "" if denoising is None else f", denoised in {denoising[0]:.2f} s"
-    print(f"{display_path(name)}: {w_}x{h}, {result.spp} spp, {result.seconds:.2f} s, "
+    spp = (
+        f"{result.spp} spp"
+        if result.pixel_samples is None
+        else (f"{result.pixel_samples.mean():.0f} spp (adaptive, {result.pixel_samples.min()}-{result.spp})")
+    )
+    print(f"{display_path(name)}: {w_}x{h}, {spp}, {result.seconds:.2f} s, "
           f"{result.paths_per_second / 1e6:.2f} M paths/s ({where}){note} -> "
           f"{', '.join(display_path(p) for p in paths)}")  # fmt: skip
 
@@ -467,6 +488,8 @@ def _check_cluster_options(args) -> None:
             input_file(path, name)
     if (args.scheduler or args.workers) and (args.aovs or args.denoise):
         raise InputError("--aovs and --denoise are not available on a cluster (--scheduler/--workers) yet")
+    if (args.scheduler or args.workers) and args.noise_threshold:
+        raise InputError("--noise-threshold is not available on a cluster (--scheduler/--workers) yet")
 
 
 def _cluster_frames(args, scene_path: Path, env: Path | None, settings, signals: _Signals, times, printed: set):

@@ -51,6 +51,7 @@ class Features:
     sampler: str = "sobol"  # or "independent" (PCG numbers for every dimension)
     aovs: tuple[str, ...] = ()  # the AOV films the kernel fills (renderer.passes.AOV_NAMES), () for none
     materials: MaterialFeatures = MaterialFeatures()  # texture inputs, alpha test, normal maps (preview_surface)
+    adaptive: bool = False  # adaptive sampling: retired pixels (frame.active == 0) take no sample (renderer.adaptive)
 
 
 STRATEGIES = ("mis", "nee", "bsdf")
@@ -118,6 +119,7 @@ def _path_kernels(features: Features, queries, light_funcs):
     want_depth = "depth" in features.aovs
     want_first_hit = want_albedo or want_normal or want_depth
     want_variance = "variance" in features.aovs
+    adaptive = features.adaptive
     scene_intersect, scene_occluded = queries
     light_sample, light_escaped, light_hit, light_occluded = light_funcs
     multiple_lights = features.light_key.multiple
@@ -163,6 +165,9 @@ def _path_kernels(features: Features, queries, light_funcs):
         y = frame.row_start + ty * frame.row_step
         if y >= frame.height:
             return
+        if wp.static(adaptive):
+            if frame.active[y, x] == 0:
+                return
         width = frame.width
         pixel = y * width + x
         rng = wp.rand_init(frame.pass_seed, pixel)

@@ -45,6 +45,8 @@ class PassInputs:
     aov_normal: wp.array2d(dtype=wp.vec3)
     aov_depth: wp.array2d(dtype=wp.vec2)
     accum_sq: wp.array2d(dtype=wp.vec3)
+    # Adaptive sampling: 0 where a pixel has stopped taking samples ((height, width); a 1 x 1 stand-in otherwise).
+    active: wp.array2d(dtype=wp.int32)
 
 
 def scene_inputs(camera: CameraData, geometry: GeometryData, lights: LightsData, materials, textures):

@@ -25,6 +25,7 @@ from ..materials.preview_surface import build_material_array, material_features
 from ..materials.textures import upload_textures
 from ..runtime import init_warp, quiet_warp
 from ..scene.description import Camera, Scene
+from .adaptive import DEFAULT_MIN_SPP, AdaptiveState
 from .camera_rays import camera_data
 from .framing import frame_bounds
 from .integrator import DEFAULT_SAMPLER, SAMPLERS, STRATEGIES, Features, make_trace_kernel
@@ -61,6 +62,12 @@ class RenderSettings:
     env_sampling: str = "importance"
     sampler: str = DEFAULT_SAMPLER
     aovs: tuple[str, ...] = ()  # arbitrary output variables to fill besides the beauty (AOV_NAMES)
+    noise_threshold: float | None = None  # adaptive sampling's relative error goal (renderer.adaptive); None: off
+    adaptive_min_spp: int = DEFAULT_MIN_SPP  # samples every pixel takes before it may stop (with noise_threshold)
+
+    @property
+    def adaptive(self) -> bool:
+        return self.noise_threshold is not None
 
     def validate(self) -> None:
         """Refuse settings that cannot render as asked, with a ValueError naming the setting."""
@@ -89,6 +96,12 @@ class RenderSettings:
                 raise ValueError(f"{name} must be one of {allowed}, got {getattr(self, name)!r}")
         if isinstance(self.aovs, str) or any(a not in AOV_NAMES for a in self.aovs):
             raise ValueError(f"aovs must be names from {AOV_NAMES}, got {self.aovs!r}")
+        if self.noise_threshold is not None:
+            t = self.noise_threshold
+            if isinstance(t, bool) or not isinstance(t, (int, float, np.floating)) or not (0 < t < float("inf")):
+                raise ValueError(f"noise_threshold must be a positive finite number, got {t!r}")
+        if not _is_int(self.adaptive_min_spp) or self.adaptive_min_spp < 1:
+            raise ValueError(f"adaptive_min_spp must be a positive integer, got {self.adaptive_min_spp!r}")
 
 
 def check_film_memory(width: int, height: int) -> None:
@@ -117,11 +130,16 @@ class RenderResult:
     aovs: dict[str, np.ndarray] = field(default_factory=dict)  # the AOVs asked for (see AOV_NAMES)
     denoised: np.ndarray | None = None  # set by warp_ibl.render(..., denoise=True)
     cluster: object = None  # a cluster render's warp_ibl.cluster.client.ClusterInfo
+    pixel_samples: np.ndarray | None = None  # adaptive sampling: (H, W) samples each pixel took (``spp``: the most)
+
+    @property
+    def paths(self) -> int:
+        h, w = self.image.shape[:2]
+        return w * h * self.spp if self.pixel_samples is None else int(self.pixel_samples.sum())
 
     @property
     def paths_per_second(self) -> float:
-        h, w = self.image.shape[:2]
-        return w * h * self.spp / max(self.seconds, 1e-9)
+        return self.paths / max(self.seconds, 1e-9)
 
 
 # The light-set fields every thread shares (its environment slot is its own: the light pool).
@@ -187,7 +205,8 @@ class PreparedScene:
         """Drop the uploaded light sets (an animation frame changed the lights): ``lights()`` uploads them again."""
         self._lights.clear()
 
-    def features(self, strategy: str = "mis", env_sampling: str = "importance", sampler=DEFAULT_SAMPLER, aovs=()):
+    def features(self, strategy: str = "mis", env_sampling: str = "importance", sampler=DEFAULT_SAMPLER, aovs=(),
+                 adaptive: bool = False):  # fmt: skip
         return Features(
             geometry_key=self.geometry.key,
             light_key=self.lights(env_sampling).key,
@@ -195,12 +214,15 @@ class PreparedScene:
             materials=material_features(self.scene.materials, self.scene.textures),
             strategy=strategy,
             sampler=sampler,
-            aovs=tuple(sorted(set(aovs) & KERNEL_AOVS)),
+            aovs=tuple(sorted((set(aovs) | ({"variance"} if adaptive else set())) & KERNEL_AOVS)),
+            adaptive=adaptive,
         )
 
-    def kernels(self, strategy: str = "mis", env_sampling: str = "importance", sampler=DEFAULT_SAMPLER, aovs=()):
-        """(trace, coverage) kernels for this scene and these integrator options (built once, then cached)."""
-        features = self.features(strategy, env_sampling, sampler, aovs)
+    def kernels(self, strategy: str = "mis", env_sampling: str = "importance", sampler=DEFAULT_SAMPLER, aovs=(),
+                adaptive: bool = False):  # fmt: skip
+        """(trace, coverage) kernels for this scene and these integrator options (built once, then cached).
+        ``adaptive``: the trace kernel skips retired pixels and sums squared samples (renderer.adaptive)."""
+        features = self.features(strategy, env_sampling, sampler, aovs, adaptive)
         return make_trace_kernel(features, make_scene_queries(self.geometry), light_set_funcs(features.light_key))
 
     def has_environment(self) -> bool:
@@ -211,7 +233,8 @@ class PreparedScene:
         """Load the trace kernel's module on the main thread (workers must not compile). Returns seconds."""
         s = settings or RenderSettings()
         t0 = time.perf_counter()
-        wp.load_module(self.kernels(s.strategy, s.env_sampling, s.sampler, s.aovs)[0].module, device=self.device)
+        kernel = self.kernels(s.strategy, s.env_sampling, s.sampler, s.aovs, s.adaptive)[0]
+        wp.load_module(kernel.module, device=self.device)
         if self.has_environment():
             wp.load_module(fill_light_pool.module, device=self.device)
         return time.perf_counter() - t0
@@ -257,11 +280,14 @@ class PassRunner:
         prepared.compile(settings)
         self.settings, self.device = settings, device
         s = settings
-        self.trace_kernel = prepared.kernels(s.strategy, s.env_sampling, s.sampler, s.aovs)[0]
+        self.trace_kernel = prepared.kernels(s.strategy, s.env_sampling, s.sampler, s.aovs, s.adaptive)[0]
         camera = camera or prepared.camera
         self.accum = wp.zeros((height, width), dtype=wp.vec3, device=device)
         self.nonfinite = wp.zeros(1, dtype=int, device=device)
-        self.films = AovFilms(settings.aovs, width, height, device)
+        self.films = AovFilms(settings.aovs, width, height, device, squares=s.adaptive)
+        # Adaptive sampling's mask of the pixels still sampled (a 1 x 1 stand-in the kernel never reads otherwise).
+        self.adaptive = AdaptiveState(width, height, s.noise_threshold, s.adaptive_min_spp) if s.adaptive else None
+        self.active = wp.ones((height, width) if s.adaptive else (1, 1), dtype=wp.int32, device=device)
         is_cpu = wp.get_device(device).is_cpu
         self.threads = max(1, min(settings.threads or os.cpu_count() or 1, height)) if is_cpu else 1
         # NEE draws from a pool of environment samples made afresh each pass (see warp_ibl.lights.envmap).
@@ -279,21 +305,35 @@ class PassRunner:
         ]
         self.env = prepared.lights(settings.env_sampling).data.environment.env
         self.inputs = [prepared.inputs(camera, width, height, settings.env_sampling, pool) for pool in self.pools]
+        # Adaptive sampling: once fewer pixels than POOL_MIN_PIXELS are left, the pool would cost more to fill
+        # than it saves, so NEE samples directly (the switch depends on the mask alone, not on the threads).
+        self.direct_inputs = (
+            prepared.inputs(camera, width, height, settings.env_sampling) if uses_pool and s.adaptive else None
+        )
+        self.pooling = uses_pool
+        self.frames = [self._frame(row_start) for row_start in range(self.threads)]
         self.executor = ThreadPoolExecutor(max_workers=self.threads) if self.threads > 1 else None
+
+    def _frame(self, row_start: int) -> PassInputs:
+        """The ``PassInputs`` of the thread that traces rows ``row_start``, ``row_start + threads``, ..."""
+        s, frame = self.settings, PassInputs()
+        frame.width, frame.height, frame.row_start, frame.row_step = s.width, s.height, row_start, self.threads
+        frame.seed, frame.max_depth, frame.accum, frame.nonfinite = s.seed, s.max_depth, self.accum, self.nonfinite
+        frame.active = self.active
+        self.films.attach(frame)
+        return frame
 
     def _launch_rows(self, row_start: int, pass_index: int) -> None:
         s, device, threads = self.settings, self.device, self.threads
-        pool = self.pools[row_start]
+        pool = self.pools[row_start] if self.pooling else None
         if pool is not None:
             pool_seed = _hash32(s.seed, pass_index, POOL_STREAM)
             wp.launch(fill_light_pool, dim=LIGHT_POOL_SIZE, inputs=[self.env, pool_seed, pool], device=device)
-        frame = PassInputs()
-        frame.width, frame.height, frame.row_start, frame.row_step = s.width, s.height, row_start, threads
-        frame.seed, frame.pass_seed, frame.sample_index = s.seed, _hash32(s.seed, pass_index), pass_index
-        frame.max_depth, frame.accum, frame.nonfinite = s.max_depth, self.accum, self.nonfinite
-        self.films.attach(frame)
+        frame = self.frames[row_start]  # each thread's own; wp.launch copies it, so only the seeds change
+        frame.pass_seed, frame.sample_index = _hash32(s.seed, pass_index), pass_index
         rows = (s.height - row_start + threads - 1) // threads
-        wp.launch(self.trace_kernel, dim=(rows, s.width), inputs=[self.inputs[row_start], frame], device=device)
+        inputs = self.inputs[row_start] if pool is not None or self.direct_inputs is None else self.direct_inputs
+        wp.launch(self.trace_kernel, dim=(rows, s.width), inputs=[inputs, frame], device=device)
 
     @quiet_warp()
     def run(self, first: int, count: int) -> None:
@@ -315,6 +355,15 @@ class PassRunner:
         block = self.accum.numpy().copy()
         self.accum.zero_()
         return block
+
+    def retire_converged(self, total: np.ndarray) -> bool:
+        """Adaptive sampling, at a block's end (``total``: the float64 sum so far): stop sampling the pixels that
+        reached the noise threshold. False when every pixel has."""
+        still = self.adaptive.update(total, self.films.squares.numpy())
+        self.active.assign(self.adaptive.active)
+        if self.direct_inputs is not None and int(self.adaptive.active.sum()) < POOL_MIN_PIXELS:
+            self.pooling = False
+        return still
 
     def nonfinite_count(self) -> int:
         return int(self.nonfinite.numpy()[0])
@@ -371,9 +420,15 @@ def render_prepared(
     """
     runner = PassRunner(prepared, settings, camera)
     total = np.zeros((settings.height, settings.width, 3), dtype=np.float64)
+    adaptive = runner.adaptive
+    converged = threading.Event()  # adaptive sampling: no pixel is left to sample
 
     def add_block(first: int, passes: int, block: np.ndarray) -> None:
         total[...] += block  # in block order, as the cluster client adds its workers' blocks
+        if adaptive is not None:
+            adaptive.add_passes(passes)
+            if not runner.retire_converged(total):
+                converged.set()
 
     target = settings.spp
     width, height = settings.width, settings.height
@@ -381,20 +436,33 @@ def render_prepared(
     start = time.perf_counter()
     deadline = None if settings.time_limit is None else start + settings.time_limit
     try:
-        done = runner.run_blocks(0, target, deadline=deadline, stop=stop, on_batch=progress.update, on_block=add_block)
+        done = runner.run_blocks(0, target, deadline=deadline, stop=_Either(stop, converged), on_batch=progress.update,
+                                 on_block=add_block)  # fmt: skip
     finally:
         runner.close()
         progress.close()
     seconds = time.perf_counter() - start
-    image = mean_image(total, done)
+    counts = None if adaptive is None else adaptive.counts
+    image = mean_image(total, done) if counts is None else (total / np.maximum(counts, 1)[..., None]).astype(np.float32)
     bad = runner.nonfinite_count()
     warnings = list(prepared.warnings)
     if bad:
         warnings.append(nonfinite_warning(bad))
     interrupted = stop is not None and stop.is_set() and (target is None or done < target)
     result = RenderResult(image, done, seconds, runner.threads, prepared.device, bad, warnings, interrupted)
-    result.aovs = runner.films.finish(done, image, runner.accum)
+    result.aovs = runner.films.finish(done, image, counts)
+    result.pixel_samples = counts
     return result
+
+
+class _Either:
+    """Set when either event is (``a`` may be None): the pass loop's stop, a Ctrl-C or adaptive convergence."""
+
+    def __init__(self, a: threading.Event | None, b: threading.Event):
+        self.a, self.b = a, b
+
+    def is_set(self) -> bool:
+        return self.b.is_set() or (self.a is not None and self.a.is_set())
 
 
 def mean_image(total: np.ndarray, passes: int) -> np.ndarray:
@@ -460,26 +528,28 @@ KERNEL_AOVS = frozenset(("albedo", "normal", "depth", "variance"))  # "samples" 
 class AovFilms:
     """The device films of the AOVs a render asked for (1 x 1 stand-ins for the others) and their averages."""
 
-    def __init__(self, aovs, width: int, height: int, device):
+    def __init__(self, aovs, width: int, height: int, device, squares: bool = False):
+        """``squares``: sum the squared samples even without the variance AOV (adaptive sampling needs them)."""
         self.aovs = tuple(aovs)
         size = (height, width)
         stand_in = (1, 1)
 
-        def film(name, dtype):
-            return wp.zeros(size if name in self.aovs else stand_in, dtype=dtype, device=device)
+        def film(name, dtype, wanted=False):
+            return wp.zeros(size if wanted or name in self.aovs else stand_in, dtype=dtype, device=device)
 
         self.albedo = film("albedo", wp.vec3)
         self.normal = film("normal", wp.vec3)
         self.depth = film("depth", wp.vec2)
-        self.squares = film("variance", wp.vec3)
+        self.squares = film("variance", wp.vec3, squares)
 
     def attach(self, frame) -> None:
         frame.aov_albedo, frame.aov_normal, frame.aov_depth, frame.accum_sq = (
             self.albedo, self.normal, self.depth, self.squares
         )  # fmt: skip
 
-    def finish(self, done: int, mean: np.ndarray, accum) -> dict[str, np.ndarray]:
-        n = max(done, 1)
+    def finish(self, done: int, mean: np.ndarray, counts: np.ndarray | None = None) -> dict[str, np.ndarray]:
+        """The averaged AOVs of ``done`` passes; ``counts``: each pixel's own sample count (adaptive sampling)."""
+        n = max(done, 1) if counts is None else np.maximum(counts, 1).astype(np.float64)[..., None]
         out: dict[str, np.ndarray] = {}
         if "albedo" in self.aovs:
             out["albedo"] = (self.albedo.numpy() / n).astype(np.float32)
@@ -492,13 +562,18 @@ class AovFilms:
             hit = d[..., 1] > 0
             out["depth"] = np.where(hit, d[..., 0] / np.where(hit, d[..., 1], 1.0), np.inf).astype(np.float32)
         if "samples" in self.aovs:
-            out["samples"] = np.full(mean.shape[:2], float(done), dtype=np.float32)
+            taken = np.full(mean.shape[:2], float(done)) if counts is None else counts
+            out["samples"] = taken.astype(np.float32)
         if "variance" in self.aovs:
             # sample variance s^2 = (sum x^2 - n mean^2) / (n - 1); the mean's variance is s^2 / n
             sq = self.squares.numpy().astype(np.float64)
             m = mean.astype(np.float64)
-            s2 = np.maximum(sq - n * m * m, 0.0) / max(n - 1, 1)
-            out["variance"] = (s2 / n).astype(np.float32) if done > 1 else np.full_like(m, np.inf, np.float32)
+            s2 = np.maximum(sq - n * m * m, 0.0) / np.maximum(n - 1, 1)
+            if counts is None:
+                var = s2 / n if done > 1 else np.full_like(m, np.inf)
+            else:
+                var = np.where(n > 1, s2 / n, np.inf)
+            out["variance"] = var.astype(np.float32)
         return out
 
 
@@ -518,8 +593,11 @@ def render_scene(
     env_sampling: str = "importance",
     sampler: str = DEFAULT_SAMPLER,
     aovs: tuple[str, ...] = (),
+    noise_threshold: float | None = None,
+    adaptive_min_spp: int = DEFAULT_MIN_SPP,
 ) -> RenderResult:
     """Render a ``Scene`` once (upload, compile, passes); ``warp_ibl.render`` is the USD-facing wrapper.
+    ``noise_threshold``: adaptive sampling (``renderer.adaptive``), ``spp`` then being a pixel's most.
 
     ``strategy`` ("mis", "nee", "bsdf"), ``env_sampling`` ("importance", "uniform") and ``sampler``
     ("independent", "sobol") pick the integrator variant (see warp_ibl.renderer.integrator).
@@ -529,6 +607,7 @@ def render_scene(
     settings = RenderSettings(
         width=width, height=height, spp=spp, time_limit=time_limit, max_depth=max_depth, seed=seed, threads=threads,
         progress=progress, strategy=strategy, env_sampling=env_sampling, sampler=sampler, aovs=tuple(aovs),
+        noise_threshold=noise_threshold, adaptive_min_spp=adaptive_min_spp,
     )  # fmt: skip
     settings.validate()  # before the upload: a bad setting costs nothing
     check_film_memory(width, height)
