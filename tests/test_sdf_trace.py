@@ -357,3 +357,31 @@ def test_refraction_through_csg_with_total_internal_reflection():
         reflections[idx[out]] = -1 - reflections[idx[out]]
     assert np.all(reflections < 0), "every path leaves the bar"
     assert np.all(-1 - reflections >= 2)  # several total internal reflections on the way
+
+
+def test_relaxed_steps_grow_with_the_field_slope():
+    """Rays leaving one rounded box of a union across a gap to the other: the relaxed step follows the field's
+    slope along the ray (2 / (1 - slope) field values, capped), so a receding field is crossed in fewer
+    evaluations than with a fixed omega = 1.6 (17.7 on average here, against 13.0), and the hits on the far
+    face are where the plane of that face says."""
+    from test_sdf_bvh import trace
+
+    def at(x):
+        m = np.eye(4)
+        m[0, 3] = x
+        return m
+
+    boxes = [
+        SdfNode("box", params={"size": (1.0, 1.0, 1.0), "rounding": 0.1}, parent_from_local=at(x)) for x in (-4, 4)
+    ]
+    solid = SdfSolid(SdfNode("union", children=boxes))
+    ang = np.linspace(0.0, 1.2, 64)
+    rd = np.stack([np.cos(ang), 0.1 * np.sin(ang), 0.05 * np.sin(ang)], axis=1)
+    rd /= np.linalg.norm(rd, axis=1, keepdims=True)
+    ro = np.tile([-3.4999, 0.0, 0.0], (len(rd), 1))
+    t, _, _, evals = trace([solid], ro, rd, use_bvh=True)
+    assert evals.mean() < 15.0
+    face = ro + rd * ((3.5 - ro[:, :1]) / rd[:, :1])  # where each ray meets the far face's plane
+    flat = np.all(np.abs(face[:, 1:]) < 0.35, axis=1)
+    assert flat.sum() > 10
+    np.testing.assert_allclose(t[flat], ((3.5 - ro[:, 0]) / rd[:, 0])[flat], rtol=1e-5)

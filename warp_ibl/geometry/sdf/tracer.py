@@ -74,7 +74,9 @@ ANY_HIT = wp.constant(2)  # march mode (the want_normal argument) for shadow ray
 REFINE_STEPS = 12
 PROBE_PAST = 1.25  # a near-surface probe looks this far past the crossing the field's slope predicts
 CREEP = 0.25  # the field falling by less than this per unit of march is a grazing approach (probe ahead)
-OMEGA = 1.6
+OMEGA = 1.6  # the first step's over-relaxation (no slope known yet)
+RELAX_SAFETY = 0.9  # fraction of the overlap limit 2 / (1 - slope) a relaxed step takes
+MAX_RELAX = wp.constant(8.0)  # most field values one relaxed step may take
 
 
 @wp.struct
@@ -194,6 +196,18 @@ def _closed_form_hit(P: wp.array(dtype=float), solid: int, iv: Interval, tmax_o:
     return out
 
 
+@wp.func
+def _relaxation(g: float) -> float:
+    """The relaxed step, in units of the field, from the field's slope ``g`` along the ray over the last step.
+    Were the field linear, the next unbounding sphere would still overlap this one up to a step of
+    2 / (1 - g): take a fraction of that (leaving a surface, g ~ cos of the angle to its normal, steps grow
+    fast; approaching one head on, g ~ -1, it is a plain step). A step past the overlap is detected and
+    redone as a plain one."""
+    if g >= 1.0:
+        return MAX_RELAX
+    return wp.clamp(RELAX_SAFETY * 2.0 / (1.0 - g), 1.0, MAX_RELAX)
+
+
 def make_march(field, with_normal, interval=None):
     """The march of any solid: ``field(data, class, base, p)`` is the scene's generated field dispatch;
     ``interval(data, class, base, ro, rd)`` (``intervals.interval_dispatch``), where some class may have a
@@ -295,7 +309,8 @@ def make_march(field, with_normal, interval=None):
             band_step = float(BAND_STEP) * eps_floor
             s_safe = s
             r_safe = r
-            creeping = step > 0.0 and prev_r - r < CREEP * step  # the field falls slowly: a grazing approach
+            # the field falls, but slowly: a grazing approach (a field that grows or stays is not approaching)
+            creeping = step > 0.0 and prev_r > r and prev_r - r < CREEP * step
             if (r < cone * (t_start + s) or creeping) and r < 0.5 * r_probe:
                 # Within a fraction of the pixel footprint: look just past the surface for the crossing (a
                 # bracket for the refinement) instead of converging on it step by step: at twice the distance
@@ -315,8 +330,11 @@ def make_march(field, with_normal, interval=None):
                     bracketed = 1
                     capped = 0
                     break
+            relax = omega
+            if omega > 1.0 and step > 0.0:
+                relax = _relaxation((r - prev_r) / step)
             prev_r = r
-            step = r * omega
+            step = r * relax
             s = s + step
         sa = s_safe
         fa = r_safe
