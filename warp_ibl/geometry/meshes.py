@@ -9,6 +9,11 @@
   both spaces and the object-space query's max_t is the current nearest world t) and traced with
   ``mesh_query_ray``.
 
+On the CPU the triangles are traced through this project's 4-wide BVH (``mesh_bvh``: SoA child boxes tested four at
+a time, triangles copied in leaf order, Warp's watertight test; ~2x the rays/s of ``mesh_query_ray``, same hits): one
+``TriangleBvhData`` holds the baked mesh's BVH (bases 0, 0) followed by the instanced meshes' (``inst_bvh_base``).
+Other devices trace ``wp.Mesh`` (``world_mesh``, ``inst_mesh``).
+
 Shading data lives per triangle corner (``TriangleMesh`` layout): normals and uvs are interpolated with
 Warp's barycentrics (p = u p0 + v p1 + (1 - u - v) p2). Geometric normals are precomputed per triangle in
 float64 from the winding (a zero-area triangle falls back to its mean corner normal, then to +y), so no
@@ -42,6 +47,7 @@ from warp_ibl.geometry.hit import OFFSET_ABS, OFFSET_REL, Hit, miss
 from warp_ibl.scene.description import Scene, TriangleMesh
 
 from .interface import GeometryUpload, box_reach, left_out, reach_problem
+from .mesh_bvh import TriangleBvh, TriangleBvhData, TriangleHit, bvh_any, bvh_closest, combine
 
 # float32's unit roundoff.
 EPS32 = 2.0**-24
@@ -50,6 +56,8 @@ EPS32 = 2.0**-24
 # offset_origin's 1e-4 first fails at D ~ 8e3). Triangles where WARP_TEST_ERROR EPS32 D exceeds the offset
 # (a margin of 10) are traced in float64: at the origin, those with D > ~800.
 WARP_TEST_ERROR = 2.0
+# Trace meshes through ``mesh_bvh`` on CPU devices (False: wp.Mesh everywhere; scripts/bench_rays.py compares both).
+WIDE_BVH_ON_CPU = True
 
 
 @wp.struct
@@ -88,6 +96,10 @@ class MeshesData:
     obj_tangent: wp.array(dtype=wp.vec4)  # object space, where a normal map needs it
     inst_tangent_to_world: wp.array(dtype=wp.mat33)  # (I,) world_from_object's 3x3 over its largest entry
 
+    # CPU: the 4-wide BVHs (world mesh first, at bases 0, 0) and each instance's mesh's (node, leaf) bases in it
+    bvh: TriangleBvhData
+    inst_bvh_base: wp.array(dtype=wp.vec2i)  # (I,)
+
 
 @dataclass
 class MeshGeometry:
@@ -101,6 +113,7 @@ class MeshGeometry:
     has_instances: bool
     has_big_triangles: bool = False
     has_tangents: bool = False  # hits carry tangents (the scene has a normal map)
+    wide_bvh: bool = False  # traced through ``mesh_bvh`` (CPU) rather than wp.Mesh
     num_world_triangles: int = 0  # in the baked wp.Mesh
     num_big_triangles: int = 0  # baked, traced in float64
     num_instances: int = 0
@@ -110,9 +123,10 @@ class MeshGeometry:
     structures: _Structures | None = None  # the BVHs by role, which the next frame's build refits
 
     @property
-    def flags(self) -> tuple[bool, bool, bool, bool]:
-        """``make_mesh_funcs``' specialization: (has_world_mesh, has_instances, has_big_triangles, has_tangents)."""
-        return self.has_world_mesh, self.has_instances, self.has_big_triangles, self.has_tangents
+    def flags(self) -> tuple[bool, bool, bool, bool, bool]:
+        """``make_mesh_funcs``' specialization: (has_world_mesh, has_instances, has_big_triangles, has_tangents,
+        wide_bvh)."""
+        return self.has_world_mesh, self.has_instances, self.has_big_triangles, self.has_tangents, self.wide_bvh
 
     @property
     def drawn(self) -> bool:
@@ -314,10 +328,11 @@ def _placements(scene: Scene, cleaned: list[dict], left: _LeftOut) -> dict[int, 
 
 
 class _Structures:
-    """The ``wp.Mesh`` / ``wp.Bvh`` objects of one build by role, with the float32 host arrays they hold. A build
-    given the previous frame's (``build_meshes(..., previous=)``) reuses an object whose topology (triangle
-    indices, box count) is unchanged: as it is when its points or boxes are too, else refitted
-    (``wp.Mesh.refit``, ``wp.Bvh.refit``); only a new topology builds a new one. ``builds``/``refits`` count."""
+    """The ``wp.Mesh`` (``TriangleBvh`` on the CPU) / ``wp.Bvh`` objects of one build by role, with the float32 host
+    arrays they hold. A build given the previous frame's (``build_meshes(..., previous=)``) reuses an object whose
+    topology (triangle indices, box count) is unchanged: as it is when its points or boxes are too, else refitted
+    (``TriangleBvh.refit``, ``wp.Mesh.refit``, ``wp.Bvh.refit``); only a new topology builds a new one.
+    ``builds``/``refits`` count."""
 
     def __init__(self, previous: _Structures | None, device):
         self.previous = previous.items if previous is not None else {}
@@ -359,18 +374,26 @@ class _Structures:
     def mesh(self, role, points: np.ndarray, indices: np.ndarray):
         points = np.ascontiguousarray(points, dtype=np.float32)
         indices = np.ascontiguousarray(indices, dtype=np.int32).reshape(-1)
-        found = self._reused(role, wp.Mesh, points, indices, lambda old: np.array_equal(old[2], indices))
+        wide = _wide(self.device)
+        kind = TriangleBvh if wide else wp.Mesh
+        found = self._reused(role, kind, points, indices, lambda old: np.array_equal(old[2], indices))
         if found is None:
-            obj = wp.Mesh(
-                points=wp.array(points, dtype=wp.vec3, device=self.device),
-                indices=wp.array(indices, dtype=wp.int32, device=self.device),
-            )
+            if wide:
+                obj = TriangleBvh(points, indices)
+            else:
+                obj = wp.Mesh(
+                    points=wp.array(points, dtype=wp.vec3, device=self.device),
+                    indices=wp.array(indices, dtype=wp.int32, device=self.device),
+                )
             self.builds += 1
         else:
             obj, moved = found
             if moved:
-                obj.points.assign(points)
-                obj.refit()
+                if wide:
+                    obj.refit(points)
+                else:
+                    obj.points.assign(points)
+                    obj.refit()
                 self.refits += 1
         self.items[role] = (obj, points, indices)
         return obj
@@ -392,6 +415,10 @@ class _Structures:
                 self.refits += 1
         self.items[role] = (obj, lo, hi)
         return obj
+
+
+def _wide(device) -> bool:
+    return bool(device.is_cpu and WIDE_BVH_ON_CPU)
 
 
 def _same_array(a, b) -> bool:
@@ -462,6 +489,9 @@ def build_meshes(
     obj_gn, obj_cn, obj_uv, obj_mat, obj_ids, obj_offset = [], [], [], [], {}, {}
     tangents = any(m.normal_texture >= 0 for m in scene.materials)
     obj_tan, i_ttw = [], []
+    wide = _wide(device)
+    obj_bvhs: list = []  # object-space meshes in first-placement order
+    world_bvhs: list = []
     i_mesh, i_lfw, i_ntw, i_mat, i_off, i_lo, i_hi = [], [], [], [], [], [], []
     tri_base = 0
 
@@ -482,7 +512,8 @@ def build_meshes(
                     pts, tri = c["points"], c["tri"]
                     wm = structures.mesh(("object", mi), pts, tri)
                     keep_alive.append(wm)
-                    obj_ids[mi] = wm.id
+                    obj_ids[mi] = len(obj_bvhs) if wide else wm.id
+                    obj_bvhs.append(wm)
                     obj_offset[mi] = tri_base
                     tri_base += len(tri)
                     obj_gn.append(c["gn"])
@@ -535,7 +566,10 @@ def build_meshes(
         if n_world_tri:
             world = structures.mesh("world", pts32, tri[:n_world_tri])
             keep_alive.append(world)
-            data.world_mesh = world.id
+            if wide:
+                world_bvhs.append(world)
+            else:
+                data.world_mesh = world.id
         v = v[n_world_tri:]
     data.world_geo_normal = _vec_array(world_arrays[0], wp.vec3, device, 3)
     data.world_normal = _vec_array(world_arrays[1], wp.vec3, device, 3)
@@ -558,13 +592,21 @@ def build_meshes(
         big_rows = []
     data.big_tri = _vec_array(big_rows, wp.vec3d, device, 3, np.float64)
 
-    has_inst = bool(i_mesh)
+    has_inst = bool(i_lo)
     if has_inst:
         bvh = structures.bvh("instances", np.array(i_lo), np.array(i_hi))
         keep_alive.append(bvh)
         data.inst_bvh = bvh.id
     else:
         data.inst_bvh = wp.uint64(0)
+    if wide:
+        data.bvh, bases = combine(world_bvhs + obj_bvhs)
+        bases = bases[len(world_bvhs) :]
+        data.inst_bvh_base = _vec_array([bases[i] for i in i_mesh], wp.vec2i, device, 2, np.int32)
+        i_mesh = []
+    else:
+        data.bvh, _ = combine([])
+        data.inst_bvh_base = _vec_array([], wp.vec2i, device, 2, np.int32)
     data.inst_mesh = _int_array(i_mesh, device, dtype=wp.uint64, np_dtype=np.uint64)
     data.inst_local_from_world = wp.array(
         np.array(i_lfw if i_lfw else [np.eye(4)], dtype=np.float32), dtype=wp.mat44, device=device
@@ -584,7 +626,7 @@ def build_meshes(
     )
 
     has_world, has_big = n_world_tri > 0, n_big > 0
-    intersect, occluded = make_mesh_funcs(has_world, has_inst, has_big, tangents)
+    intersect, occluded = make_mesh_funcs(has_world, has_inst, has_big, tangents, wide)
     return MeshGeometry(
         data=data,
         intersect=intersect,
@@ -594,9 +636,10 @@ def build_meshes(
         has_instances=has_inst,
         has_big_triangles=has_big,
         has_tangents=tangents,
+        wide_bvh=wide,
         num_world_triangles=n_world_tri,
         num_big_triangles=n_big,
-        num_instances=len(i_mesh),
+        num_instances=len(i_lo),
         keep_alive=keep_alive,
         warnings=warnings + left.warnings(),
         structures=structures,
@@ -740,9 +783,54 @@ def big_triangles_nearest(data: MeshesData, ro: wp.vec3, rd: wp.vec3, t_max: flo
 
 
 @functools.cache
-def make_mesh_funcs(has_world_mesh: bool, has_instances: bool, has_big: bool = False, has_tangents: bool = False):
+def make_mesh_funcs(
+    has_world_mesh: bool, has_instances: bool, has_big: bool = False, has_tangents: bool = False, wide: bool = False
+):
     """(intersect, occluded) wp.funcs specialized at compile time: absent levels generate no code; hits carry
-    tangents only ``has_tangents``."""
+    tangents only ``has_tangents``; ``wide``: the meshes are traced through ``MeshesData.bvh`` (the CPU's 4-wide
+    BVH), else through wp.Mesh."""
+
+    @wp.func
+    def closest(
+        data: MeshesData, mesh: wp.uint64, base: wp.vec2i, ro: wp.vec3, rd: wp.vec3, t_max: float
+    ) -> TriangleHit:
+        """One mesh's nearest hit with 0 <= t < t_max (face -1: none)."""
+        if wp.static(wide):
+            return bvh_closest(data.bvh, base, ro, rd, t_max)
+        h = TriangleHit()
+        h.face = -1
+        q = wp.mesh_query_ray(mesh, ro, rd, t_max)
+        if q.result and q.t < t_max:
+            h.t = q.t
+            h.u = q.u
+            h.v = q.v
+            h.face = q.face
+        return h
+
+    @wp.func
+    def any_hit(data: MeshesData, mesh: wp.uint64, base: wp.vec2i, ro: wp.vec3, rd: wp.vec3, t_max: float) -> bool:
+        if wp.static(wide):
+            return bvh_any(data.bvh, base, ro, rd, t_max)
+        return wp.mesh_query_ray_anyhit(mesh, ro, rd, t_max)
+
+    @wp.func
+    def instance_query(data: MeshesData, i: int, ro: wp.vec3, rd: wp.vec3, t_max: float, first: bool) -> TriangleHit:
+        """Instance i's nearest hit with 0 <= t < t_max, the ray moved to its object space (``first``: whether any
+        triangle is hit, as face 0 or -1)."""
+        m = data.inst_local_from_world[i]
+        o = wp.transform_point(m, ro)
+        d = wp.transform_vector(m, rd)
+        mesh = wp.uint64(0)
+        base = wp.vec2i(0, 0)
+        if wp.static(wide):
+            base = data.inst_bvh_base[i]
+        else:
+            mesh = data.inst_mesh[i]
+        if first:
+            h = TriangleHit()
+            h.face = wp.where(any_hit(data, mesh, base, o, d, t_max), 0, -1)
+            return h
+        return closest(data, mesh, base, o, d, t_max)
 
     @wp.func
     def intersect(data: MeshesData, ro: wp.vec3, rd: wp.vec3, t_max: float) -> Hit:
@@ -754,8 +842,8 @@ def make_mesh_funcs(has_world_mesh: bool, has_instances: bool, has_big: bool = F
         bv = float(0.0)
         inst = int(0)
         if wp.static(has_world_mesh):
-            q = wp.mesh_query_ray(data.world_mesh, ro, rd, best_t)
-            if q.result and q.t < best_t:
+            q = closest(data, data.world_mesh, wp.vec2i(0, 0), ro, rd, best_t)
+            if q.face >= 0:
                 best_t = q.t
                 found = 1
                 face = q.face
@@ -774,9 +862,8 @@ def make_mesh_funcs(has_world_mesh: bool, has_instances: bool, has_big: bool = F
             i = int(0)
             # max_dist is in multiples of |rd|, like t; shrinking it as hits come in is allowed
             while wp.bvh_query_next(query, i, best_t):
-                m = data.inst_local_from_world[i]
-                qi = wp.mesh_query_ray(data.inst_mesh[i], wp.transform_point(m, ro), wp.transform_vector(m, rd), best_t)
-                if qi.result and qi.t < best_t:
+                qi = instance_query(data, i, ro, rd, best_t, False)
+                if qi.face >= 0:
                     best_t = qi.t
                     found = 2
                     face = qi.face
@@ -801,7 +888,7 @@ def make_mesh_funcs(has_world_mesh: bool, has_instances: bool, has_big: bool = F
     def occluded(data: MeshesData, ro: wp.vec3, rd: wp.vec3, t_max: float) -> bool:
         """True if any triangle is hit with 0 <= t < t_max (first one found ends the search)."""
         if wp.static(has_world_mesh):
-            if wp.mesh_query_ray_anyhit(data.world_mesh, ro, rd, t_max):
+            if any_hit(data, data.world_mesh, wp.vec2i(0, 0), ro, rd, t_max):
                 return True
         if wp.static(has_big):
             if big_triangles_nearest(data, ro, rd, t_max, True).face >= 0:
@@ -810,10 +897,7 @@ def make_mesh_funcs(has_world_mesh: bool, has_instances: bool, has_big: bool = F
             query = wp.bvh_query_ray(data.inst_bvh, ro, rd)
             i = int(0)
             while wp.bvh_query_next(query, i, t_max):
-                m = data.inst_local_from_world[i]
-                if wp.mesh_query_ray_anyhit(
-                    data.inst_mesh[i], wp.transform_point(m, ro), wp.transform_vector(m, rd), t_max
-                ):
+                if instance_query(data, i, ro, rd, t_max, True).face >= 0:
                     return True
         return False
 
@@ -821,9 +905,11 @@ def make_mesh_funcs(has_world_mesh: bool, has_instances: bool, has_big: bool = F
 
 
 @functools.cache
-def mesh_queries(has_world_mesh: bool, has_instances: bool, has_big: bool = False, has_tangents: bool = False):
+def mesh_queries(
+    has_world_mesh: bool, has_instances: bool, has_big: bool = False, has_tangents: bool = False, wide: bool = False
+):
     """``make_mesh_funcs`` in the geometry interface's signature ``(data, ro, rd, t_max, cone)``."""
-    intersect, occluded = make_mesh_funcs(has_world_mesh, has_instances, has_big, has_tangents)
+    intersect, occluded = make_mesh_funcs(has_world_mesh, has_instances, has_big, has_tangents, wide)
 
     @wp.func
     def meshes_intersect(data: MeshesData, ro: wp.vec3, rd: wp.vec3, t_max: float, cone: float) -> Hit:
