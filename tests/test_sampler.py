@@ -11,7 +11,7 @@ import pytest
 from scipy import stats
 
 from warp_ibl.runtime import init_warp
-from warp_ibl.testing.sampler_batch import sobol_batch
+from warp_ibl.testing.sampler_batch import sobol_batch, sobol_dim1_batch
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -24,6 +24,22 @@ def elementary_interval_counts(points: np.ndarray, a: int, b: int) -> np.ndarray
     i = np.minimum((points[:, 0] * 2**a).astype(np.int64), 2**a - 1)
     j = np.minimum((points[:, 1] * 2**b).astype(np.int64), 2**b - 1)
     return np.bincount(i * 2**b + j, minlength=2 ** (a + b))
+
+
+def test_dimension_1_is_the_pascal_matrix_applied_to_every_index_bit():
+    """The closed form against the definition: the XOR of the direction numbers v_0 = 1, v_k = v_{k-1} ^
+    (v_{k-1} << 1) (bit-reversed) over the set bits of the index, for indices that use all 32 bits (the
+    shuffled indices do)."""
+    rng = np.random.default_rng(11)
+    index = np.concatenate([np.arange(64), rng.integers(0, 2**32, 4000), [2**32 - 1, 2**31]]).astype(np.uint64)
+    v = np.zeros(32, np.uint64)
+    v[0] = 1
+    for k in range(1, 32):
+        v[k] = (v[k - 1] ^ (v[k - 1] << np.uint64(1))) & np.uint64(0xFFFFFFFF)
+    expected = np.zeros_like(index)
+    for k in range(32):
+        expected ^= np.where((index >> np.uint64(k)) & np.uint64(1), v[k], np.uint64(0))
+    np.testing.assert_array_equal(sobol_dim1_batch(index.astype(np.uint32)), expected.astype(np.uint32))
 
 
 @pytest.mark.parametrize("pixel,pair", [(0, 0), (12345, 1), (7, 9), (2**20 + 3, 40)])

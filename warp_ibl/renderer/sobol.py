@@ -72,16 +72,18 @@ def laine_karras(x: wp.uint32, seed: wp.uint32) -> wp.uint32:
 @wp.func
 def sobol_dim1_reversed(index: wp.uint32) -> wp.uint32:
     """Dimension 1 of the Sobol sequence, bit-reversed: the XOR of the reversed direction numbers of the set
-    bits of ``index`` (v_0 = 1, v_k = v_{k-1} ^ (v_{k-1} << 1): Pascal's triangle mod 2)."""
-    result = wp.uint32(0)
-    v = wp.uint32(1)
-    i = index
-    while i != wp.uint32(0):
-        if (i & wp.uint32(1)) != wp.uint32(0):
-            result = result ^ v
-        i = i >> wp.uint32(1)
-        v = v ^ (v << wp.uint32(1))
-    return result
+    bits of ``index`` (v_0 = 1, v_k = v_{k-1} ^ (v_{k-1} << 1): Pascal's triangle mod 2).
+
+    Bit i of v_k is C(k, i) mod 2, which by Lucas' theorem is 1 exactly when i's bits are a subset of k's. So bit
+    i of the result is the XOR of the index's bits j whose positions contain i's bits: a superset sum over the
+    5-bit positions, done one position bit at a time (each step folds bit j + 2^b onto bit j where j lacks b).
+    Five shift-mask-XORs instead of a loop over the (Owen-shuffled, so all 32) index bits."""
+    x = index
+    x = x ^ ((x >> wp.uint32(1)) & wp.uint32(0x55555555))
+    x = x ^ ((x >> wp.uint32(2)) & wp.uint32(0x33333333))
+    x = x ^ ((x >> wp.uint32(4)) & wp.uint32(0x0F0F0F0F))
+    x = x ^ ((x >> wp.uint32(8)) & wp.uint32(0x00FF00FF))
+    return x ^ ((x >> wp.uint32(16)) & wp.uint32(0x0000FFFF))
 
 
 @wp.func
