@@ -7,7 +7,7 @@ of about --triangles triangles. Rays: from a camera-like point 1.5 diagonals awa
 mesh's box, and from random points in the box in random directions (like bounce rays); closest hit and any-hit.
 Each round launches both queries back to back; rates are medians of the rounds, timed on the launching thread's
 CPU clock (time.thread_time: other processes on the machine do not count). The hits are compared: hit/miss,
-face and t. Build times (4-wide BVH, wp.Mesh) are printed per mesh.
+face and t. Build times (4-wide BVH, wp.Mesh; CPU seconds of the building thread) are printed per mesh.
 
 --paths: Teapot under studio.exr rendered by the path tracer (256 px, 4 spp, 1 thread) with the 4-wide BVH and
 with wp.Mesh (``meshes.WIDE_BVH_ON_CPU``), alternated in --pairs pairs: median M paths/s and ratio.
@@ -111,13 +111,13 @@ def timed_launch(kernel, arg, o, d, out) -> float:
 
 
 def compare_rays(name: str, points: np.ndarray, tris: np.ndarray, n_rays: int, rounds: int) -> None:
-    t0 = time.perf_counter()
+    t0 = time.thread_time()
     ours = mesh_bvh.TriangleBvh(points, tris)
-    t_ours = time.perf_counter() - t0
-    t0 = time.perf_counter()
+    t_ours = time.thread_time() - t0
+    t0 = time.thread_time()
     mesh = wp.Mesh(points=wp.array(points, dtype=wp.vec3), indices=wp.array(tris.reshape(-1), dtype=wp.int32))
-    t_warp = time.perf_counter() - t0
-    print(f"{name}: {len(tris)} triangles; build: 4-wide BVH {t_ours:.3f} s, wp.Mesh {t_warp:.3f} s")
+    t_warp = time.thread_time() - t0
+    print(f"{name}: {len(tris)} triangles; build (CPU s): 4-wide BVH {t_ours:.3f}, wp.Mesh {t_warp:.3f}")
     for rays, (o, d) in ray_sets(points, n_rays).items():
         o = wp.array(o.astype(np.float32), dtype=wp.vec3)
         d = wp.array(d.astype(np.float32), dtype=wp.vec3)

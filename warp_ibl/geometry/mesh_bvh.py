@@ -225,6 +225,7 @@ _QUERY = (
 
 def _native(src: str) -> str:
     consts = {"TINY_DIR": f"{TINY_DIR!r}f", "FAR_SCALE": f"{FAR_SCALE!r}f", "STACK": str(STACK), "BIG": f"{BIG!r}f"}
+    consts["BINS"] = str(BINS)
     for k, v in consts.items():
         src = src.replace(k, v)
     return src
@@ -290,18 +291,31 @@ class BuildScratch:
     bin_n: wp.array(dtype=wp.int32)
     right_cost: wp.array(dtype=wp.float32)
     stack: wp.array(dtype=wp.int32)
+    stack_box: wp.array(dtype=wp.vec3)  # per pending node: its box (lower, upper) and its centroids' box
     counters: wp.array(dtype=wp.int32)  # [nodes used, stack overflowed]
 
 
 @wp.struct
+class Bounds:
+    """A range's box (lo, hi) and its centroids' box (c_lo, c_hi)."""
+
+    lo: wp.vec3
+    hi: wp.vec3
+    c_lo: wp.vec3
+    c_hi: wp.vec3
+
+
+@wp.struct
 class Split:
-    """A range split at ``mid`` with the boxes of both parts."""
+    """A range split at ``mid`` with the bounds of both parts."""
 
     mid: int
-    lo_a: wp.vec3
-    hi_a: wp.vec3
-    lo_b: wp.vec3
-    hi_b: wp.vec3
+    a: Bounds
+    b: Bounds
+
+
+# 4 rows of vec3: one per child of the node being built
+mat43 = wp.types.matrix(shape=(4, 3), dtype=wp.float32)
 
 
 @wp.func
@@ -311,19 +325,31 @@ def half_area(lo: wp.vec3, hi: wp.vec3) -> float:
 
 
 @wp.func
-def range_lo(lo: wp.array(dtype=wp.vec3), s: int, e: int) -> wp.vec3:
-    b = wp.vec3(BIG)
-    for i in range(s, e):
-        b = wp.min(b, lo[i])
-    return b
+def empty_bounds() -> Bounds:
+    r = Bounds()
+    r.lo = wp.vec3(BIG)
+    r.hi = wp.vec3(-BIG)
+    r.c_lo = wp.vec3(BIG)
+    r.c_hi = wp.vec3(-BIG)
+    return r
 
 
 @wp.func
-def range_hi(hi: wp.array(dtype=wp.vec3), s: int, e: int) -> wp.vec3:
-    b = wp.vec3(-BIG)
+def grow(r: Bounds, lo: wp.vec3, hi: wp.vec3) -> Bounds:
+    c = (lo + hi) * 0.5
+    r.lo = wp.min(r.lo, lo)
+    r.hi = wp.max(r.hi, hi)
+    r.c_lo = wp.min(r.c_lo, c)
+    r.c_hi = wp.max(r.c_hi, c)
+    return r
+
+
+@wp.func
+def range_bounds(lo: wp.array(dtype=wp.vec3), hi: wp.array(dtype=wp.vec3), s: int, e: int) -> Bounds:
+    r = empty_bounds()
     for i in range(s, e):
-        b = wp.max(b, hi[i])
-    return b
+        r = grow(r, lo[i], hi[i])
+    return r
 
 
 @wp.func
@@ -376,6 +402,56 @@ def median_split(
     return mid
 
 
+_BIN = """
+    // the binning pass of sah_split in plain C++ (Warp's indexing through strided arrays costs 3x here)
+    const float* l = (const float*)lo.data;
+    const float* h = (const float*)hi.data;
+    float* bl = (float*)bin_lo.data;
+    float* bh = (float*)bin_hi.data;
+    int* bn = (int*)bin_n.data;
+    for (int k = 0; k < 3 * BINS; ++k) {
+        bn[k] = 0;
+        for (int a = 0; a < 3; ++a) {
+            bl[3 * k + a] = BIG;
+            bh[3 * k + a] = -BIG;
+        }
+    }
+    const float c0[3] = {c_lo[0], c_lo[1], c_lo[2]};
+    const float sc[3] = {scale[0], scale[1], scale[2]};
+    for (int i = s; i < e; ++i) {
+        const float* pl = l + 3 * i;
+        const float* ph = h + 3 * i;
+        for (int a = 0; a < 3; ++a) {
+            // as bin_of(): int((c - c_lo) * scale) clamped, c = (lo + hi) * 0.5
+            int b = (int)(((pl[a] + ph[a]) * 0.5f - c0[a]) * sc[a]);
+            b = b < 0 ? 0 : (b > BINS - 1 ? BINS - 1 : b);
+            const int k = a * BINS + b;
+            for (int q = 0; q < 3; ++q) {
+                bl[3 * k + q] = pl[q] < bl[3 * k + q] ? pl[q] : bl[3 * k + q];
+                bh[3 * k + q] = ph[q] > bh[3 * k + q] ? ph[q] : bh[3 * k + q];
+            }
+            bn[k] += 1;
+        }
+    }
+"""
+
+
+@wp.func_native(_native(_BIN))
+def bin_prims(
+    lo: wp.array(dtype=wp.vec3),
+    hi: wp.array(dtype=wp.vec3),
+    s: int,
+    e: int,
+    c_lo: wp.vec3,
+    scale: wp.vec3,
+    bin_lo: wp.array(dtype=wp.vec3),
+    bin_hi: wp.array(dtype=wp.vec3),
+    bin_n: wp.array(dtype=wp.int32),
+):
+    """Per axis and bin of primitives s..e-1's centroids: the bin's box and count (``BINS`` bins per axis)."""
+    ...
+
+
 @wp.func
 def sah_split(
     lo: wp.array(dtype=wp.vec3),
@@ -385,31 +461,18 @@ def sah_split(
     s: int,
     e: int,
     sah: bool,
+    c_lo: wp.vec3,
+    c_hi: wp.vec3,
 ) -> Split:
-    """Split primitives s..e-1 (reordered in place) at the binned SAH's best plane; in the middle when the
-    centroids cannot be separated or without ``sah`` (then along the centroids' widest axis)."""
-    c_lo = wp.vec3(BIG)
-    c_hi = wp.vec3(-BIG)
-    for i in range(s, e):
-        c = (lo[i] + hi[i]) * 0.5
-        c_lo = wp.min(c_lo, c)
-        c_hi = wp.max(c_hi, c)
+    """Split primitives s..e-1 (centroids in c_lo..c_hi; reordered in place) at the binned SAH's best plane; in
+    the middle when the centroids cannot be separated or without ``sah`` (then along the centroids' widest axis).
+    Two passes over the range: binning, and the partition, which also bounds both parts."""
     ext = c_hi - c_lo
     scale = wp.vec3(0.0)
     for ax in range(3):
         if ext[ax] > 0.0:
             scale[ax] = float(BINS) * (1.0 - 1.0e-6) / ext[ax]
-    for k in range(3 * BINS):
-        sc.bin_lo[k] = wp.vec3(BIG)
-        sc.bin_hi[k] = wp.vec3(-BIG)
-        sc.bin_n[k] = 0
-    for i in range(s, e):
-        c = (lo[i] + hi[i]) * 0.5
-        for ax in range(3):
-            k = ax * BINS + bin_of(c[ax], c_lo[ax], scale[ax])
-            sc.bin_lo[k] = wp.min(sc.bin_lo[k], lo[i])
-            sc.bin_hi[k] = wp.max(sc.bin_hi[k], hi[i])
-            sc.bin_n[k] = sc.bin_n[k] + 1
+    bin_prims(lo, hi, s, e, c_lo, scale, sc.bin_lo, sc.bin_hi, sc.bin_n)
     best_cost = float(BIG)
     best_axis = int(-1)
     best_bin = int(0)
@@ -441,37 +504,27 @@ def sah_split(
     sp = Split()
     mid = (s + e) // 2
     if best_axis >= 0:
+        left = empty_bounds()
+        right = empty_bounds()
         i = s
         j = e - 1
         while i <= j:
-            cb = (lo[i][best_axis] + hi[i][best_axis]) * 0.5
-            if bin_of(cb, c_lo[best_axis], scale[best_axis]) <= best_bin:
+            if bin_of((lo[i][best_axis] + hi[i][best_axis]) * 0.5, c_lo[best_axis], scale[best_axis]) <= best_bin:
+                left = grow(left, lo[i], hi[i])
                 i += 1
             else:
+                right = grow(right, lo[i], hi[i])
                 swap_prims(lo, hi, order, i, j)
                 j -= 1
-        mid = i
-        # the parts' boxes are their bins' union
-        sp.lo_a = wp.vec3(BIG)
-        sp.hi_a = wp.vec3(-BIG)
-        sp.lo_b = wp.vec3(BIG)
-        sp.hi_b = wp.vec3(-BIG)
-        for j in range(BINS):
-            k = best_axis * BINS + j
-            if j <= best_bin:
-                sp.lo_a = wp.min(sp.lo_a, sc.bin_lo[k])
-                sp.hi_a = wp.max(sp.hi_a, sc.bin_hi[k])
-            else:
-                sp.lo_b = wp.min(sp.lo_b, sc.bin_lo[k])
-                sp.hi_b = wp.max(sp.hi_b, sc.bin_hi[k])
-    else:
-        if not sah:
-            mid = median_split(lo, hi, order, s, e, int(wp.argmax(ext)))
-        sp.lo_a = range_lo(lo, s, mid)
-        sp.hi_a = range_hi(hi, s, mid)
-        sp.lo_b = range_lo(lo, mid, e)
-        sp.hi_b = range_hi(hi, mid, e)
+        sp.mid = i
+        sp.a = left
+        sp.b = right
+        return sp
+    if not sah:
+        mid = median_split(lo, hi, order, s, e, int(wp.argmax(ext)))
     sp.mid = mid
+    sp.a = range_bounds(lo, hi, s, mid)
+    sp.b = range_bounds(lo, hi, mid, e)
     return sp
 
 
@@ -500,12 +553,18 @@ def build_kernel(
     child: wp.array(dtype=wp.vec4i),
     sc: BuildScratch,
 ):
-    """The whole build on one thread: pending nodes (index, first, end, depth) on ``sc.stack``, depth first."""
+    """The whole build on one thread: pending nodes (index, first, end, depth; their bounds in ``sc.stack_box``)
+    on ``sc.stack``, depth first."""
     n = lo.shape[0]
     sc.stack[0] = 0
     sc.stack[1] = 0
     sc.stack[2] = n
     sc.stack[3] = 0
+    root = range_bounds(lo, hi, 0, n)
+    sc.stack_box[0] = root.lo
+    sc.stack_box[1] = root.hi
+    sc.stack_box[2] = root.c_lo
+    sc.stack_box[3] = root.c_hi
     top = int(1)
     used = int(1)
     while top > 0:
@@ -516,14 +575,15 @@ def build_kernel(
         depth = sc.stack[4 * top + 3]
         cs = wp.vec4i(s, 0, 0, 0)
         ce = wp.vec4i(e, 0, 0, 0)
-        area = wp.vec4(0.0)
-        c_lo = wp.mat33(0.0)  # rows: the boxes' lower corners of children 0..2, child 3 in lo3
-        lo3 = wp.vec3(0.0)
-        hi3 = wp.vec3(0.0)
-        c_hi = wp.mat33(0.0)
-        if e > s:
-            c_lo[0] = range_lo(lo, s, e)
-            c_hi[0] = range_hi(hi, s, e)
+        # the children's boxes and centroid boxes, one row each
+        b_lo = mat43(0.0)
+        b_hi = mat43(0.0)
+        c_lo = mat43(0.0)
+        c_hi = mat43(0.0)
+        b_lo[0] = sc.stack_box[4 * top]
+        b_hi[0] = sc.stack_box[4 * top + 1]
+        c_lo[0] = sc.stack_box[4 * top + 2]
+        c_hi[0] = sc.stack_box[4 * top + 3]
         count = int(1)
         while count < 4:
             # split the child of largest area that is too big for a leaf
@@ -531,38 +591,32 @@ def build_kernel(
             pick_area = float(-1.0)
             for k in range(4):
                 if k < count and ce[k] - cs[k] > LEAF_MAX:
-                    if k < 3:
-                        area[k] = half_area(c_lo[k], c_hi[k])
-                    if area[k] > pick_area:
-                        pick_area = area[k]
+                    area = half_area(b_lo[k], b_hi[k])
+                    if area > pick_area:
+                        pick_area = area
                         pick = k
             if pick < 0:
                 break
-            sp = sah_split(lo, hi, order, sc, cs[pick], ce[pick], depth < SAH_DEPTH)
+            sp = sah_split(lo, hi, order, sc, cs[pick], ce[pick], depth < SAH_DEPTH, c_lo[pick], c_hi[pick])
             cs[count] = sp.mid
             ce[count] = ce[pick]
             ce[pick] = sp.mid
-            c_lo[pick] = sp.lo_a
-            c_hi[pick] = sp.hi_a
-            if count < 3:
-                c_lo[count] = sp.lo_b
-                c_hi[count] = sp.hi_b
-            else:
-                lo3 = sp.lo_b
-                hi3 = sp.hi_b
-                area[3] = half_area(lo3, hi3)
+            b_lo[pick] = sp.a.lo
+            b_hi[pick] = sp.a.hi
+            c_lo[pick] = sp.a.c_lo
+            c_hi[pick] = sp.a.c_hi
+            b_lo[count] = sp.b.lo
+            b_hi[count] = sp.b.hi
+            c_lo[count] = sp.b.c_lo
+            c_hi[count] = sp.b.c_hi
             count += 1
         c4 = wp.vec4i(-1)
         for k in range(4):
-            b_lo = wp.vec3(FAR_BOX)
-            b_hi = wp.vec3(FAR_BOX)
+            slot_lo = wp.vec3(FAR_BOX)
+            slot_hi = wp.vec3(FAR_BOX)
             if k < count and ce[k] > cs[k]:
-                if k < 3:
-                    b_lo = c_lo[k]
-                    b_hi = c_hi[k]
-                else:
-                    b_lo = lo3
-                    b_hi = hi3
+                slot_lo = b_lo[k]
+                slot_hi = b_hi[k]
                 m = ce[k] - cs[k]
                 if m <= LEAF_MAX:
                     c4[k] = leaf_code(cs[k], m)
@@ -572,11 +626,15 @@ def build_kernel(
                     sc.stack[4 * top + 1] = cs[k]
                     sc.stack[4 * top + 2] = ce[k]
                     sc.stack[4 * top + 3] = depth + 1
+                    sc.stack_box[4 * top] = b_lo[k]
+                    sc.stack_box[4 * top + 1] = b_hi[k]
+                    sc.stack_box[4 * top + 2] = c_lo[k]
+                    sc.stack_box[4 * top + 3] = c_hi[k]
                     top += 1
                     used += 1
                 else:
                     sc.counters[1] = 1
-            set_slot(box, node, k, b_lo, b_hi)
+            set_slot(box, node, k, slot_lo, slot_hi)
         child[node] = c4
     sc.counters[0] = used
 
@@ -662,6 +720,7 @@ class TriangleBvh:
         sc.bin_n = wp.empty(3 * BINS, dtype=wp.int32, device="cpu")
         sc.right_cost = wp.empty(3 * BINS, dtype=wp.float32, device="cpu")
         sc.stack = wp.empty(4 * BUILD_STACK, dtype=wp.int32, device="cpu")
+        sc.stack_box = wp.empty(4 * BUILD_STACK, dtype=wp.vec3, device="cpu")
         sc.counters = wp.zeros(2, dtype=wp.int32, device="cpu")
         wp.launch(build_kernel, 1, [lo, hi, order, box, child, sc], device="cpu")
         used, overflow = sc.counters.numpy()
