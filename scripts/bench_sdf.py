@@ -11,11 +11,14 @@ end, central-difference normals; it calls the same generated field code.
 ``--throughput``: M paths/s of full renders (``render_prepared``, all threads) of race and the SDF scenes,
 plus two synthetic ones (``grid1000``: 1000 small CSG solids; ``curve10k``: a tube through 10,000 control
 points), in alternating rounds, medians, and each scene's ratio to race in the same rounds.
+``--breakdown``: per scene and ray type (primary, diffuse secondary from the primary hits, shadow), CPU time
+per ray on one thread, marching steps, field evaluations and marches started (BVH items visited) per ray.
 ``--start``: cold (empty temporary Warp kernel cache) and warm (same cache) start to the end of the first
 pass of each scene, each in a fresh process: load, upload, compile or load kernels, one 1-spp pass at 64x64.
 
     python scripts/bench_sdf.py --throughput [--size 256 --spp 4 --rounds 3] [scenes...]
     python scripts/bench_sdf.py --start [scenes...]
+    python scripts/bench_sdf.py --breakdown [--width 160 --height 120 --repeats 3] [scenes...]
 """
 
 import argparse
@@ -130,6 +133,125 @@ def build_kernels(geom):
             depth[i] = t
 
     return ours, fixed128
+
+
+def breakdown_kernels(geom):
+    """Per ray type: primary rays (from the camera), diffuse secondary rays (a cosine-distributed direction from
+    each primary hit: intersect) and shadow rays (another such direction: occluded, which stops at the first
+    crossing). Returns (primary, secondary, shadow) kernels."""
+    import warp as wp
+
+    from warp_ibl.geometry.hit import offset_origin
+    from warp_ibl.geometry.sdf import SdfData
+
+    stats, occluded = geom.intersect_stats, geom.occluded
+
+    @wp.func
+    def cosine_dir(n: wp.vec3, u1: float, u2: float) -> wp.vec3:
+        a = wp.vec3(1.0, 0.0, 0.0)
+        if wp.abs(n[0]) > 0.9:
+            a = wp.vec3(0.0, 1.0, 0.0)
+        t = wp.normalize(wp.cross(a, n))
+        r, phi = wp.sqrt(u1), 6.2831853 * u2
+        return t * (r * wp.cos(phi)) + wp.cross(n, t) * (r * wp.sin(phi)) + n * wp.sqrt(wp.max(0.0, 1.0 - u1))
+
+    @wp.kernel(enable_backward=False, module="unique")
+    def primary(
+        data: SdfData,
+        ro: wp.array(dtype=wp.vec3),
+        rd: wp.array(dtype=wp.vec3),
+        cone: float,
+        work: wp.array(dtype=wp.vec3i),
+        o2: wp.array(dtype=wp.vec3),
+        d2: wp.array(dtype=wp.vec3),
+        d3: wp.array(dtype=wp.vec3),
+        hit: wp.array(dtype=int),
+    ):
+        i = wp.tid()
+        r = stats(data, ro[i], rd[i], 1.0e30, cone)
+        work[i] = wp.vec3i(r.steps, r.evals, r.visits)
+        hit[i] = 0
+        if r.hit.t < 1.0e29:
+            n = r.hit.normal
+            if wp.dot(n, rd[i]) > 0.0:
+                n = -n
+            rng = wp.rand_init(7, i)
+            d2[i] = cosine_dir(n, wp.randf(rng), wp.randf(rng))
+            d3[i] = cosine_dir(n, wp.randf(rng), wp.randf(rng))
+            o2[i] = offset_origin(ro[i] + rd[i] * r.hit.t, n, d2[i])
+            hit[i] = 1
+
+    @wp.kernel(enable_backward=False, module="unique")
+    def secondary(
+        data: SdfData,
+        ro: wp.array(dtype=wp.vec3),
+        rd: wp.array(dtype=wp.vec3),
+        hit: wp.array(dtype=int),
+        cone: float,
+        work: wp.array(dtype=wp.vec3i),
+    ):
+        i = wp.tid()
+        work[i] = wp.vec3i(0)
+        if hit[i] != 0:
+            r = stats(data, ro[i], rd[i], 1.0e30, cone)
+            work[i] = wp.vec3i(r.steps, r.evals, r.visits)
+
+    @wp.kernel(enable_backward=False, module="unique")
+    def shadow(
+        data: SdfData,
+        ro: wp.array(dtype=wp.vec3),
+        rd: wp.array(dtype=wp.vec3),
+        hit: wp.array(dtype=int),
+        cone: float,
+        blocked: wp.array(dtype=int),
+    ):
+        i = wp.tid()
+        blocked[i] = 0
+        if hit[i] != 0:
+            blocked[i] = int(occluded(data, ro[i], rd[i], 1.0e30, cone))
+
+    return primary, secondary, shadow
+
+
+def breakdown(scene: str, width: int, height: int, repeats: int) -> list[str]:
+    """Table rows: per ray type, CPU microseconds per ray (thread time: steadier than wall time on a shared
+    machine), marching steps, field evaluations, marches started (BVH items visited)."""
+    import warp as wp
+
+    from warp_ibl.geometry.sdf import make_sdf_geometry
+
+    s = scene_by_name(scene)
+    geom = make_sdf_geometry(s.sdf_solids, "cpu")
+    primary, secondary, shadow = breakdown_kernels(geom)
+    o, d, cone = camera_rays(s.camera, width, height)
+    n = len(o)
+    ro, rd = wp.array(o, dtype=wp.vec3), wp.array(d, dtype=wp.vec3)
+    o2, d2, d3 = (wp.zeros(n, dtype=wp.vec3) for _ in range(3))
+    hit, blocked = wp.zeros(n, dtype=int), wp.zeros(n, dtype=int)
+    w1, w2 = wp.zeros(n, dtype=wp.vec3i), wp.zeros(n, dtype=wp.vec3i)
+    runs = [
+        ("primary", primary, [geom.data, ro, rd, cone, w1, o2, d2, d3, hit], w1),
+        ("diffuse secondary", secondary, [geom.data, o2, d2, hit, cone, w2], w2),
+        ("shadow", shadow, [geom.data, o2, d3, hit, cone, blocked], None),
+    ]
+    rows = []
+    for name, kernel, inputs, work in runs:
+        wp.launch(kernel, n, inputs=inputs)
+        times = []
+        for _ in range(repeats):
+            t0 = time.thread_time()
+            wp.launch(kernel, n, inputs=inputs)  # a CPU launch runs on this thread
+            times.append(time.thread_time() - t0)
+        h = hit.numpy().astype(bool)
+        rays = n if name == "primary" else int(h.sum())
+        us = float(np.median(times)) / max(rays, 1) * 1e6
+        if work is None:
+            rows.append(f"| {scene} | {name} | {us:.2f} | | | | blocked {blocked.numpy()[h].mean():.2f} |")
+            continue
+        w = work.numpy() if name == "primary" else work.numpy()[h]
+        steps, evals, visits = (float(w[:, k].mean()) for k in range(3))
+        rows.append(f"| {scene} | {name} | {us:.2f} | {steps:.1f} | {evals:.1f} | {visits:.2f} | |")
+    return rows
 
 
 def compile_probe(scene: str) -> None:
@@ -309,6 +431,7 @@ def main(argv=None) -> int:
     p.add_argument("scenes", nargs="*", default=SCENES)
     p.add_argument("--throughput", action="store_true")
     p.add_argument("--start", action="store_true")
+    p.add_argument("--breakdown", action="store_true", help="work and CPU time per primary, secondary, shadow ray")
     p.add_argument("--size", type=int, default=256)
     p.add_argument("--spp", type=int, default=4)
     p.add_argument("--rounds", type=int, default=3)
@@ -328,6 +451,15 @@ def main(argv=None) -> int:
     if args.throughput:
         names = ["race"] + [n for n in (args.scenes if args.scenes != SCENES else SCENES + SYNTHETIC)]
         throughput([n for i, n in enumerate(names) if n not in names[:i]], args.size, args.spp, args.rounds)
+        return 0
+    if args.breakdown:
+        import warp as wp
+
+        wp.config.quiet = True
+        print(f"{args.width}x{args.height} camera rays, one thread (CPU time)")
+        print("| scene | rays | us/ray | steps/ray | evals/ray | marches/ray | |\n|---|---|---|---|---|---|---|")
+        for name in args.scenes if args.scenes != SCENES else SCENES + SYNTHETIC:
+            print("\n".join(breakdown(name, args.width, args.height, args.repeats)), flush=True)
         return 0
     if args.start:
         print("| scene | cold start s | warm start s | (imports s) |\n|---|---|---|---|")

@@ -31,6 +31,7 @@ from .curves import curve_spans, span_bend, span_bounds, sphere_chain
 from .operations import op_intersection, op_subtraction, op_union
 from .params import NODE_SIGMA, NODE_XFORM, SOLID_BLOCK, XFORM_SIZE, affine_point, pack_affine
 from .primitives import (
+    dist2_segment,
     dist_bezier2,
     sd_box,
     sd_capped_cone,
@@ -753,14 +754,7 @@ def _primitive(kind: str):  # noqa: C901 - one branch per node kind
     elif kind == "span":
 
         def f(data: SdfData, b: int, p: wp.vec3) -> float:
-            start = int(data.params[b])
-            d = float(1.0e30)
-            for i in range(int(data.params[b + 1])):
-                j = 4 * (start + i)
-                bs = data.curves[j + 3]  # the span's bounding sphere: skip it when it cannot be nearer
-                if wp.length(p - wp.vec3(bs[0], bs[1], bs[2])) - bs[3] < d:
-                    d = wp.min(d, _span_distance(data, j, p))
-            return d
+            return spans_field(data, int(data.params[b]), int(data.params[b + 1]), p)
 
     elif kind == "chain":
         f = _chain_field
@@ -770,15 +764,29 @@ def _primitive(kind: str):  # noqa: C901 - one branch per node kind
 
 
 def _curve_field(data: SdfData, b: int, p: wp.vec3) -> float:
-    """Exact tube: min over spans of (distance to span - radius). First the span whose bounding sphere is
-    nearest (usually the winner), then only spans whose bound can still beat it."""
-    start = int(data.params[b])
-    count = int(data.params[b + 1])
+    """Exact tube: min over spans of (distance to span - radius)."""
+    return spans_field(data, int(data.params[b]), int(data.params[b + 1]), p)
+
+
+@wp.func
+def _span_lower(data: SdfData, j: int, p: wp.vec3) -> float:
+    """A lower bound of the tube distance of the span at data.curves[j]: the distance to the capsule around its
+    chord A-C of radius r + bend (exact for a straight span)."""
+    a = data.curves[j]
+    c = data.curves[j + 2]
+    reach = a[3] + data.curves[j + 1][3]
+    return wp.sqrt(dist2_segment(p, wp.vec3(a[0], a[1], a[2]), wp.vec3(c[0], c[1], c[2]))) - reach
+
+
+@wp.func
+def spans_field(data: SdfData, start: int, count: int, p: wp.vec3) -> float:
+    """The tube of spans start..start + count: first the exact distance of the span whose chord capsule is
+    nearest (usually the winner), then of the others only where their capsule is nearer than the best so far
+    (the capsule holds the span's tube, so the result is the exact minimum)."""
     first = int(0)
     first_lower = float(1.0e30)
     for i in range(count):
-        bs = data.curves[4 * (start + i) + 3]
-        lower = wp.length(p - wp.vec3(bs[0], bs[1], bs[2])) - bs[3]
+        lower = _span_lower(data, 4 * (start + i), p)
         if lower < first_lower:
             first_lower = lower
             first = i
@@ -787,9 +795,7 @@ def _curve_field(data: SdfData, b: int, p: wp.vec3) -> float:
         best = _span_distance(data, 4 * (start + first), p)
     for i in range(count):
         j = 4 * (start + i)
-        bs = data.curves[j + 3]
-        lower = wp.length(p - wp.vec3(bs[0], bs[1], bs[2])) - bs[3]
-        if lower < best and i != first:
+        if i != first and _span_lower(data, j, p) < best:
             best = wp.min(best, _span_distance(data, j, p))
     return best
 

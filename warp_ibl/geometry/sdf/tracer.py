@@ -86,6 +86,7 @@ class TraceResult:
     hit: Hit
     steps: int  # sphere-tracing iterations and probes, over all solids whose box the ray entered
     evals: int  # field evaluations including start-side tests, hit refinement and normal taps
+    visits: int  # marches started (BVH items, or solids, the ray was tested against)
     point: wp.vec3  # the hit in the solid's object frame, the normal's finite-difference step, the block
     h: float
     block: int
@@ -223,6 +224,7 @@ def make_march(field, with_normal, interval=None):
         c = int(P[so + BLOCK_CLASS])
         b = int(P[so + BLOCK_BASE])
         res = _start()
+        res.visits = 1
         rdv = affine_vector(P, so + BLOCK_XFORM, rd_w)
         rd_len = wp.length(rdv)
         if rd_len < 1.0e-30 or rd_len > 1.0e30:
@@ -417,6 +419,7 @@ def _start() -> TraceResult:
     r.hit = miss()
     r.steps = 0
     r.evals = 0
+    r.visits = 0
     r.point = wp.vec3(0.0)
     r.h = 0.0
     r.block = 0
@@ -431,6 +434,7 @@ def _nearer(best: TraceResult, r: TraceResult) -> TraceResult:
         out = r
     out.steps = best.steps + r.steps
     out.evals = best.evals + r.evals
+    out.visits = best.visits + r.visits
     return out
 
 
