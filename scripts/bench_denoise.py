@@ -1,20 +1,22 @@
 """Denoising against time: raw renders at 1 s and 20 s against the 1 s render denoised by Open Image Denoise.
 
-    python scripts/bench_denoise.py [--size 256] [--ref-spp 2048] [--scenes race teapot] [--configs]
-                                    [--timing-size 512] [--rounds 5] [--doc]
+    python scripts/bench_denoise.py [--size 256] [--ref-spp 8192] [--scenes race teapot] [--configs]
+                                    [--timing-size 512] [--rounds 5] [--maps DIR] [--doc]
 
 For the race scene and the shared Teapot under ``studio.exr`` (skipped when ``../shared`` lacks it), at
 256x256: the raw image at 1 s and at 20 s, and the 1 s render (with its albedo and normal AOVs) denoised
-with ``warp_ibl.denoise``'s defaults, each against a converged reference (2048 spp in two independent
-halves, cached in ``.bench_cache/``): relMSE, the same without the 0.1% worst pixels, and FLIP, computed
-as ``scripts/bench_error.py`` does. Denoised rows are biased: their error does not go to 0 with time.
+with ``warp_ibl.denoise``'s defaults, each against a converged reference (8192 spp in two independent
+halves, cached in ``.bench_cache/``; at 2048 spp the reference's own noise was a third of the raw 20 s
+render's FLIP on the Teapot): relMSE, the same without the 0.1% worst pixels, and FLIP, computed as
+``scripts/bench_error.py`` does. Denoised rows are biased: their error does not go to 0 with time.
 The denoised row is what ``--denoise`` does (``warp_ibl.denoise.denoise_render``: quality high, the
-auxiliaries prefiltered below 16 spp); ``--configs`` adds a row per other OIDN configuration (quality x
-prefiltering) for the same 1 s render.
+auxiliaries taken as clean, prefiltered below 4 spp); ``--configs`` adds a row per other OIDN
+configuration (quality x auxiliary mode) for the same 1 s render. ``--maps DIR`` writes, per scene, a PNG
+of the raw 1 s, denoised 1 s, raw 20 s and reference images above their FLIP error maps.
 
-The denoise step is timed apart at ``--timing-size`` (512x512), with and without prefiltering: the median
-of ``--rounds`` calls on a 4 spp render of the race scene, after one untimed call that creates the filters.
-``--doc`` appends the tables, with the command, to docs/benchmarking.md.
+The denoise step is timed apart at ``--timing-size`` (512x512), with clean and with prefiltered
+auxiliaries: the median of ``--rounds`` calls on a 4 spp render of the race scene, after one untimed call
+that creates the filters. ``--doc`` appends the tables, with the command, to docs/benchmarking.md.
 """
 
 from __future__ import annotations
@@ -27,6 +29,8 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "scripts"))
 
@@ -36,6 +40,7 @@ from bench_error import (  # noqa: E402
     error_metrics,
     log,
     reference_key,
+    tonemap,
     usd_scene,
     warp_half,
     warp_settings,
@@ -43,10 +48,11 @@ from bench_error import (  # noqa: E402
 
 from warp_ibl.denoise import (  # noqa: E402
     AUX_AOVS,
+    AUX_MODES,
+    CLEAN_AUX_FROM_SPP,
     DEFAULT_QUALITY,
-    PREFILTER_BELOW_SPP,
     QUALITIES,
-    prefilters,
+    aux_mode,
     timed_denoise,
 )
 from warp_ibl.renderer.passes import PreparedScene, render_prepared  # noqa: E402
@@ -56,6 +62,7 @@ RAW_BUDGETS = (1.0, 20.0)  # seconds of rendering for the raw rows
 DENOISE_BUDGET = 1.0  # seconds of rendering before the denoised rows
 TIMING_SPP = 4
 STEP_GOAL_S = 0.5  # the issue's goal for the denoise step at 512x512
+MAP_MAX = 0.3  # FLIP error drawn white in the --maps images
 SEED = 7
 RACE = ROOT / "usd_scenes" / "race.usda"
 TEAPOT = SHARED / "usd_assets" / "Teapot" / "Teapot.usd"
@@ -73,7 +80,7 @@ def row(label: str, res, metrics: dict, denoise_s: float | None = None) -> dict:
     return {"label": label, "spp": res.spp, "render_s": res.seconds, "denoise_s": denoise_s, **metrics}
 
 
-def bench_scene(name: str, size: int, ref_spp: int, configs: bool, refresh: bool) -> list[dict]:
+def bench_scene(name: str, size: int, ref_spp: int, configs: bool, refresh: bool, maps: Path | None) -> list[dict]:
     build, files = SCENES[name]
     prepared = PreparedScene(build(), "cpu")
     key = reference_key(f"denoise_{name}", files, "warp_ibl", size, ref_spp, None)
@@ -82,52 +89,75 @@ def bench_scene(name: str, size: int, ref_spp: int, configs: bool, refresh: bool
     for aovs in ((), AUX_AOVS):  # compile and warm up both kernels outside the clock
         prepared.compile(settings(size, spp=1, aovs=aovs))
         render_prepared(prepared, settings(16, spp=1, aovs=aovs))
-    rows = []
+    rows, images = [], {}
     for k, budget in enumerate(RAW_BUDGETS):
         res = render_prepared(prepared, settings(size, time_limit=budget, seed=SEED + k))
         rows.append(row(f"raw {budget:g} s", res, error_metrics(res.image, ref)))
+        images[f"raw {budget:g} s"] = res.image
         log(f"{name}: {rows[-1]['label']}: {res.spp} spp, FLIP {rows[-1]['flip']:.4f}")
     res = render_prepared(prepared, settings(size, time_limit=DENOISE_BUDGET, seed=SEED + 10, aovs=AUX_AOVS))
-    default = (DEFAULT_QUALITY, prefilters(res.spp))  # what --denoise does with this render
+    default = (DEFAULT_QUALITY, aux_mode(res.spp))  # what --denoise does with this render
     timed_denoise(res.image, res.aovs["albedo"], res.aovs["normal"])  # device and filters, outside the clock
-    for quality, prefilter in variants(configs, default):
-        image, seconds = timed_denoise(
-            res.image, res.aovs["albedo"], res.aovs["normal"], quality=quality, prefilter=prefilter
-        )
-        how = f"{quality}, {'prefiltered' if prefilter else 'noisy'} aux"
-        if (quality, prefilter) == default:
+    for quality, mode in variants(configs, default):
+        image, seconds = timed_denoise(res.image, res.aovs["albedo"], res.aovs["normal"], quality=quality, aux=mode)
+        how = f"{quality}, {mode} aux"
+        if (quality, mode) == default:
             how += ", as --denoise"
+            images[f"denoised {DENOISE_BUDGET:g} s"] = image
         label = f"raw {DENOISE_BUDGET:g} s + OIDN ({how}; biased)"
         rows.append(row(label, res, error_metrics(image, ref), seconds))
-        rows[-1]["default"] = (quality, prefilter) == default
+        rows[-1]["default"] = (quality, mode) == default
         log(f"{name}: {label}: FLIP {rows[-1]['flip']:.4f}, denoise {seconds:.2f} s")
     rows.append({"label": "reference", "spp": ref.spp, "render_s": ref.seconds, "floor": ref.floor})
+    if maps is not None:
+        write_maps(maps / f"denoise_{name}_flip.png", images, ref)
     return rows
 
 
-def variants(configs: bool, default: tuple[str, bool]) -> list[tuple[str, bool]]:
-    """(quality, prefilter) pairs: the default first, then every other with ``configs``."""
-    every = [(q, p) for q in QUALITIES for p in (True, False)]
+def write_maps(path: Path, images: dict, ref) -> None:
+    """The tone-mapped images side by side (reference last) above their FLIP error maps (black 0, white
+    >= MAP_MAX), for seeing where each one's error sits."""
+    import flip_evaluator as flip
+    import OpenImageIO as oiio
+
+    order = ["raw 1 s", "denoised 1 s", "raw 20 s"]
+    tops, bottoms = [], []
+    for label in order:
+        error = flip.evaluate(ref.tonemapped, tonemap(images[label]), "LDR", inputsRGB=True, applyMagma=False)[0]
+        t = np.clip(np.squeeze(error) / MAP_MAX, 0.0, 1.0)[..., None]
+        tops.append(tonemap(images[label]))
+        bottoms.append(np.concatenate([np.clip(3 * t - i, 0.0, 1.0) for i in range(3)], axis=2))  # black-red-white
+    tops.append(ref.tonemapped)
+    bottoms.append(np.zeros_like(ref.tonemapped))
+    grid = np.concatenate([np.concatenate(tops, axis=1), np.concatenate(bottoms, axis=1)], axis=0)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    oiio.ImageBuf(np.ascontiguousarray(grid.astype(np.float32))).write(str(path))  # values already sRGB
+    log(f"FLIP maps ({', '.join(order)}, reference) -> {path}")
+
+
+def variants(configs: bool, default: tuple[str, str]) -> list[tuple[str, str]]:
+    """(quality, auxiliary mode) pairs: the default first, then every other with ``configs``."""
+    every = [(q, m) for q in QUALITIES for m in AUX_MODES]
     return [default] + [v for v in every if v != default] if configs else [default]
 
 
 def time_denoise(size: int, rounds: int, configs: bool) -> list[dict]:
-    """Median seconds of the denoise step on a TIMING_SPP render of the race scene at size x size, with and
-    without prefiltering (what --denoise does below and from PREFILTER_BELOW_SPP samples per pixel)."""
+    """Median seconds of the denoise step on a TIMING_SPP render of the race scene at size x size, with clean
+    and with prefiltered auxiliaries (what --denoise does from and below CLEAN_AUX_FROM_SPP samples per pixel)."""
     build, _ = SCENES["race"]
     prepared = PreparedScene(build(), "cpu")
     res = render_prepared(prepared, settings(size, spp=TIMING_SPP, seed=SEED, aovs=AUX_AOVS))
-    pairs = variants(configs, (DEFAULT_QUALITY, False))
+    pairs = variants(configs, (DEFAULT_QUALITY, "clean"))
     if not configs:
-        pairs.append((DEFAULT_QUALITY, True))
+        pairs.append((DEFAULT_QUALITY, "prefiltered"))
     out = []
-    for quality, prefilter in pairs:
+    for quality, mode in pairs:
         args = (res.image, res.aovs["albedo"], res.aovs["normal"])
-        first = timed_denoise(*args, quality=quality, prefilter=prefilter)[1]
-        times = [timed_denoise(*args, quality=quality, prefilter=prefilter)[1] for _ in range(rounds)]
-        out.append({"quality": quality, "prefilter": prefilter, "first_s": first, "median_s": statistics.median(times),
+        first = timed_denoise(*args, quality=quality, aux=mode)[1]
+        times = [timed_denoise(*args, quality=quality, aux=mode)[1] for _ in range(rounds)]
+        out.append({"quality": quality, "aux": mode, "first_s": first, "median_s": statistics.median(times),
                     "min_s": min(times), "max_s": max(times)})  # fmt: skip
-        log(f"denoise {size}x{size} {quality} prefilter={prefilter}: median {out[-1]['median_s']:.3f} s")
+        log(f"denoise {size}x{size} {quality} {mode} aux: median {out[-1]['median_s']:.3f} s")
     return out
 
 
@@ -170,9 +200,9 @@ def markdown(command: str, size: int, results: dict, timing: list[dict], timing_
         "| --- | --- | --- | --- | --- | --- |",
     ]
     for t in timing:
-        aux = "prefiltered (3 filters)" if t["prefilter"] else "noisy (1 filter)"
-        if t["quality"] == DEFAULT_QUALITY:
-            aux += f", as --denoise {'below' if t['prefilter'] else 'from'} {PREFILTER_BELOW_SPP} spp"
+        aux = f"{t['aux']} ({3 if t['aux'] == 'prefiltered' else 1} filter{'s' if t['aux'] == 'prefiltered' else ''})"
+        if t["quality"] == DEFAULT_QUALITY and t["aux"] != "noisy":
+            aux += f", as --denoise {'below' if t['aux'] == 'prefiltered' else 'from'} {CLEAN_AUX_FROM_SPP} spp"
         lines.append(
             f"| {t['quality']} | {aux} | {t['first_s']:.2f} | {t['median_s']:.2f} | {t['min_s']:.2f} | "
             f"{t['max_s']:.2f} |"
@@ -191,22 +221,23 @@ def goals(results: dict, timing: list[dict], timing_size: int) -> list[str]:
         out.append(f"- {name}: FLIP denoised at {DENOISE_BUDGET:g} s {denoised['flip']:.4f} against raw at "
                    f"{RAW_BUDGETS[-1]:g} s {raw['flip']:.4f}: {verdict}")  # fmt: skip
     for t in timing:
-        if t["quality"] == DEFAULT_QUALITY:
+        if t["quality"] == DEFAULT_QUALITY and t["aux"] != "noisy":
             verdict = "met" if t["median_s"] < STEP_GOAL_S else "not met"
-            out.append(f"- denoise step at {timing_size}x{timing_size}, {'prefiltered' if t['prefilter'] else 'noisy'} "
-                       f"aux: {t['median_s']:.2f} s against {STEP_GOAL_S} s: {verdict}")  # fmt: skip
+            out.append(f"- denoise step at {timing_size}x{timing_size}, {t['aux']} aux: {t['median_s']:.2f} s "
+                       f"against {STEP_GOAL_S} s: {verdict}")  # fmt: skip
     return out
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--size", type=int, default=256)
-    ap.add_argument("--ref-spp", type=int, default=2048)
+    ap.add_argument("--ref-spp", type=int, default=8192)
     ap.add_argument("--scenes", nargs="*", default=list(SCENES), choices=list(SCENES))
     ap.add_argument("--configs", action="store_true", help="every OIDN quality, with and without prefiltering")
     ap.add_argument("--timing-size", type=int, default=512)
     ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--refresh-refs", action="store_true")
+    ap.add_argument("--maps", type=Path, help="write each scene's images and FLIP error maps as a PNG here")
     ap.add_argument("--doc", action="store_true", help="append the tables to docs/benchmarking.md")
     args = ap.parse_args()
     command = "python scripts/bench_denoise.py " + " ".join(sys.argv[1:])
@@ -216,7 +247,7 @@ def main() -> int:
         if missing:
             log(f"{name}: skipped (missing {', '.join(missing)})")
             continue
-        results[name] = bench_scene(name, args.size, args.ref_spp, args.configs, args.refresh_refs)
+        results[name] = bench_scene(name, args.size, args.ref_spp, args.configs, args.refresh_refs, args.maps)
     timing = time_denoise(args.timing_size, args.rounds, args.configs)
     report = markdown(command.strip(), args.size, results, timing, args.timing_size)
     print(report)

@@ -60,13 +60,13 @@ def test_a_noisy_render_comes_out_closer_by_flip(noisy_race, race_reference):
 
 
 @pytest.mark.parametrize("value", [0.03, 0.5, 40.0])
-@pytest.mark.parametrize("prefilter", [True, False])
-def test_a_flat_image_stays_flat(value, prefilter):
+@pytest.mark.parametrize("aux", denoise.AUX_MODES)
+def test_a_flat_image_stays_flat(value, aux):
     beauty = np.full((40, 56, 3), value, np.float32)
     albedo = np.full_like(beauty, 0.6)
     normal = np.zeros_like(beauty)
     normal[..., 2] = 1.0
-    out = denoise.denoise(beauty, albedo, normal, prefilter=prefilter)
+    out = denoise.denoise(beauty, albedo, normal, aux=aux)
     rel = np.abs(out / value - 1.0)
     assert out.shape == beauty.shape and out.dtype == np.float32
     assert rel.max() < FLAT_MAX_REL and rel.mean() < FLAT_MEAN_REL, (rel.max(), rel.mean())
@@ -83,11 +83,65 @@ def test_inputs_are_checked_and_left_alone():
         denoise.denoise(beauty, beauty[:4])
     with pytest.raises(ValueError, match="quality"):
         denoise.denoise(beauty, quality="best")
+    with pytest.raises(ValueError, match="aux must be one of"):
+        denoise.denoise(beauty, aux="prefilter")
 
 
-def test_low_sample_counts_prefilter_the_auxiliaries():
-    assert denoise.prefilters(1) and denoise.prefilters(denoise.PREFILTER_BELOW_SPP - 1)
-    assert not denoise.prefilters(denoise.PREFILTER_BELOW_SPP)
+def test_only_the_lowest_sample_counts_prefilter_the_auxiliaries():
+    assert denoise.aux_mode(1) == denoise.aux_mode(denoise.CLEAN_AUX_FROM_SPP - 1) == "prefiltered"
+    assert denoise.aux_mode(denoise.CLEAN_AUX_FROM_SPP) == denoise.aux_mode(4096) == "clean"
+
+
+def test_clean_auxiliaries_denoise_like_prefiltered_ones_with_one_filter(noisy_race, race_reference):
+    """The first-hit auxiliaries of a 4 spp render are clean enough to say so: the relMSE of prefiltering
+    them within 10% (seen 0.3-2%), with one OIDN filter where prefiltering runs three."""
+    args = (noisy_race.image, noisy_race.aovs["albedo"], noisy_race.aovs["normal"])
+    clean = denoise.denoise(*args, aux="clean")
+    assert len(denoise._DENOISER._filters.filters) == 1
+    prefiltered = denoise.denoise(*args, aux="prefiltered")
+    assert len(denoise._DENOISER._filters.filters) == 3
+    noisy = denoise.denoise(*args, aux="noisy")
+    errors = [relmse(image, race_reference) for image in (clean, prefiltered, noisy)]
+    assert abs(errors[0] / errors[1] - 1.0) < 0.1, errors
+    assert not np.array_equal(clean, noisy)  # the hint reaches OIDN: another network
+    np.testing.assert_array_equal(noisy_race.denoised, clean)  # what denoise_render does at 4 spp
+
+
+def test_the_exposure_is_taken_over_the_surfaces_only():
+    """OIDN's exposure (0.18 over the geometric mean luminance) over the pixels showing a surface: a dark
+    environment seen directly around them (the Teapot's studio) no longer scales them 60x up."""
+    rng = np.random.default_rng(2)
+    beauty = np.full((40, 48, 3), 1e-3, np.float32)  # the environment seen directly
+    surface = rng.uniform(0.2, 0.8, (40, 24, 1)).astype(np.float32)
+    beauty[:, 24:] = surface
+    albedo, normal = np.zeros_like(beauty), np.zeros_like(beauty)
+    albedo[:, 24:], normal[:, 24:, 1] = 0.5, -1.0
+    seen = np.zeros((40, 48), bool)
+    seen[:, 24:] = True
+    expected = 0.18 / np.exp(np.log(surface.astype(np.float64)).mean())  # grey: luminance = value
+    assert denoise.input_scale(beauty, seen) == pytest.approx(expected, rel=1e-5)
+    assert np.isnan(denoise.input_scale(beauty, np.zeros_like(seen))) and np.isnan(denoise.input_scale(beauty))
+    denoise.denoise(beauty, albedo, normal, aux="clean")
+    assert denoise._DENOISER._scale == pytest.approx(expected, rel=1e-5)  # what the beauty's filter was given
+    denoise.denoise(beauty, aux="clean")
+    assert np.isnan(denoise._DENOISER._scale)  # no auxiliaries: OIDN's own exposure
+
+
+def test_where_no_sample_saw_a_surface_the_raw_environment_is_kept():
+    """Pixels with zero albedo and normal (the camera saw only the environment) keep the beauty's value, which
+    the network would blur as noise; the others are denoised."""
+    rng = np.random.default_rng(5)
+    beauty = (0.5 + 0.4 * rng.random((48, 64, 3))).astype(np.float32)  # "texture" of the environment
+    albedo = np.zeros_like(beauty)
+    normal = np.zeros_like(beauty)
+    albedo[:, 32:] = 0.7
+    normal[:, 32:, 2] = 1.0
+    for aux in denoise.AUX_MODES:
+        out = denoise.denoise(beauty, albedo, normal, aux=aux)
+        np.testing.assert_array_equal(out[:, :32], beauty[:, :32])
+        assert np.abs(out[:, 32:] - beauty[:, 32:]).mean() > 0.02  # denoised: the noise smoothed away
+        blurred = denoise.denoise(beauty, albedo, normal, aux=aux, keep_background=False)
+        assert np.abs(blurred[:, :32] - beauty[:, :32]).mean() > 0.02
 
 
 def test_render_with_denoise_twice_in_one_process():

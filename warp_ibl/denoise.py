@@ -1,16 +1,20 @@
 """Denoising with Open Image Denoise (the optional ``pyoidn`` package: ``pip install warp-ibl[denoise]``).
 
 ``denoise`` runs OIDN's ``RT`` filter on an HDR beauty image, guided by the first-hit albedo and normal
-AOVs. Those are themselves a Monte Carlo estimate (anti-aliased edges, textures), so they can be
-prefiltered first, as the OIDN documentation recommends for noisy auxiliary images: each is denoised in
-place by its own ``RT`` filter, then the beauty is denoised with ``cleanAux``. Without prefiltering one
-filter takes them as noisy. The result is biased (it converges to the reference only as the noise goes),
-so the raw image is always kept beside it.
+AOVs, in one of three ways (``AUX_MODES``): ``"clean"`` tells the filter the auxiliaries are noise free;
+``"prefiltered"`` first denoises each auxiliary in place by an ``RT`` filter of its own (OIDN's advice for
+noisy auxiliaries) and then says the same; ``"noisy"`` runs one filter that expects them noisy. The result
+is biased (it converges to the reference only as the noise goes), so the raw image is always kept beside it.
 
-``denoise_render`` (the command line's and ``warp_ibl.render``'s step) prefilters only renders of fewer
-than ``PREFILTER_BELOW_SPP`` samples per pixel: the two prefilter passes cost about 2 s at 512x512 on 2
-cores against 0.4 s for the beauty's pass, and from 16 spp on the first-hit auxiliaries are clean enough
-that they change FLIP by a few percent either way (``scripts/bench_denoise.py --configs``).
+The first-hit auxiliaries are box-filtered over the same jittered camera rays as the beauty, so their only
+noise is the anti-aliasing of edges and textures: at 16 spp their mean absolute error against 512 spp is
+5e-4 (albedo) and 1e-3 to 3e-3 (normal), against the beauty's 10-40% (race, Teapot). ``denoise_render``
+(the command line's and ``warp_ibl.render``'s step) therefore calls them clean from ``CLEAN_AUX_FROM_SPP``
+samples per pixel on, which scores the FLIP of prefiltering (within 1%) with one filter instead of three
+(0.4 s against 2.6 s at 512x512 on 2 cores), and prefilters only below it.
+
+Pixels that no sample's camera ray saw a surface in (normal and albedo both zero) show the environment,
+whose only noise is anti-aliasing too: the network would blur it as noise, so they keep the raw value.
 
 One OIDN device serves the whole process, and the filters for the last image size are kept (creating and
 committing a filter costs more than running it). Every image is padded by mirroring ``PAD`` pixels on
@@ -29,7 +33,11 @@ AUX_AOVS = ("albedo", "normal")  # the AOVs ``denoise`` is guided by (``--denois
 PAD = 16  # pixels mirrored on each side: OIDN's border artifacts (up to 8% on a flat image) stay outside
 QUALITIES = ("high", "balanced", "fast")  # OIDN_QUALITY_*; "fast" needs OIDN >= 2.3
 DEFAULT_QUALITY = "high"
-PREFILTER_BELOW_SPP = 16  # denoise_render prefilters the auxiliaries of renders with fewer samples per pixel
+EXPOSURE_KEY = 0.18  # the mid-grey OIDN's own auto-exposure maps the geometric mean luminance to
+LUMINANCE = np.array([0.2126, 0.7152, 0.0722], np.float32)  # Rec. 709
+MIN_LUMINANCE = 1e-8  # darker pixels are left out of the geometric mean
+AUX_MODES = ("clean", "prefiltered", "noisy")  # how denoise treats the auxiliary images
+CLEAN_AUX_FROM_SPP = 4  # denoise_render calls the auxiliaries of renders with this many spp or more clean
 
 
 class DenoiserUnavailable(RuntimeError):
@@ -60,7 +68,7 @@ def _padded(image: np.ndarray) -> np.ndarray:
 class _Filters:
     """OIDN filters for one padded size and set of inputs, bound once to buffers of their own."""
 
-    def __init__(self, oidn, device, shape: tuple[int, int], quality: str, aux: tuple[str, ...], prefilter: bool):
+    def __init__(self, oidn, device, shape: tuple[int, int], quality: str, aux: tuple[str, ...], mode: str):
         self.buffers = {name: np.zeros((*shape, 3), np.float32) for name in ("color", *aux, "output")}
         self.filters = []
         qualities = {"high": oidn.OIDN_QUALITY_HIGH, "balanced": oidn.OIDN_QUALITY_BALANCED}
@@ -80,10 +88,12 @@ class _Filters:
 
         # Prefiltering: each auxiliary image denoised in place by a filter of its own (no colour input).
         self.prefilters = (
-            [make({name: self.buffers[name], "output": self.buffers[name]}) for name in aux] if prefilter else []
+            [make({name: self.buffers[name], "output": self.buffers[name]}) for name in aux]
+            if mode == "prefiltered"
+            else []
         )
         beauty = {name: self.buffers[name] for name in ("color", *aux, "output")}
-        self.main = make(beauty, hdr=True, cleanAux=bool(aux) and prefilter)
+        self.main = make(beauty, hdr=True, cleanAux=bool(aux) and mode != "noisy")
 
     def release(self) -> None:
         for flt in self.filters:
@@ -99,13 +109,14 @@ class _Denoiser:
         self._device = None
         self._key = None
         self._filters: _Filters | None = None
+        self._scale = float("nan")  # the beauty filter's inputScale (NaN: OIDN's own exposure)
 
     def _check(self) -> None:
         error = self._device.get_error()
         if error:
             raise RuntimeError(f"Open Image Denoise failed: {error}")
 
-    def run(self, images: dict[str, np.ndarray], quality: str, prefilter: bool) -> np.ndarray:
+    def run(self, images: dict[str, np.ndarray], quality: str, mode: str, scale: float) -> np.ndarray:
         oidn = _pyoidn()
         with self._lock:
             if self._device is None:
@@ -115,14 +126,18 @@ class _Denoiser:
                 self._check()
             aux = tuple(name for name in AUX_AOVS if name in images)
             padded = {name: _padded(image) for name, image in images.items()}
-            key = (padded["color"].shape[:2], quality, aux, prefilter)
+            key = (padded["color"].shape[:2], quality, aux, mode)
             if key != self._key:
                 if self._filters is not None:
                     self._filters.release()
                 self._filters, self._key = None, None
-                self._filters = _Filters(oidn, self._device, key[0], quality, aux, prefilter)
-                self._key = key
+                self._filters = _Filters(oidn, self._device, key[0], quality, aux, mode)
+                self._key, self._scale = key, float("nan")
                 self._check()
+            if not (scale == self._scale or np.isnan(scale) and np.isnan(self._scale)):
+                self._filters.main.set_float("inputScale", scale)
+                self._filters.main.commit()
+                self._scale = scale
             buffers = self._filters.buffers
             for name, image in padded.items():
                 buffers[name][...] = image
@@ -150,16 +165,19 @@ def denoise(
     albedo: np.ndarray | None = None,
     normal: np.ndarray | None = None,
     *,
-    prefilter: bool = True,
+    aux: str = "prefiltered",
     quality: str = DEFAULT_QUALITY,
+    keep_background: bool = True,
 ) -> np.ndarray:
     """The denoised (H, W, 3) float32 of a linear HDR ``beauty``, guided by the first-hit ``albedo`` (in
     [0, 1]) and world-space ``normal`` (in [-1, 1]; 0 where nothing was hit) when given (OIDN takes a
-    normal only with an albedo). ``prefilter``: denoise the albedo and normal first and tell the beauty's
-    filter they are clean (OIDN's advice for noisy auxiliaries); False: one filter that expects them noisy.
-    ``quality``: one of ``QUALITIES``. Raises ``DenoiserUnavailable`` without ``pyoidn``."""
+    normal only with an albedo). ``aux``: one of ``AUX_MODES`` (see the module). ``quality``: one of
+    ``QUALITIES``. ``keep_background``: pixels whose albedo and normal are both zero (no sample saw a
+    surface) keep the beauty's value. Raises ``DenoiserUnavailable`` without ``pyoidn``."""
     if quality not in QUALITIES:
         raise ValueError(f"quality must be one of {QUALITIES}, got {quality!r}")
+    if aux not in AUX_MODES:
+        raise ValueError(f"aux must be one of {AUX_MODES}, got {aux!r}")
     if normal is not None and albedo is None:
         raise ValueError("Open Image Denoise takes a normal image only together with an albedo image")
     color = np.maximum(_rgb(beauty, "beauty"), 0.0)  # HDR input: non-negative
@@ -168,7 +186,28 @@ def denoise(
         images["albedo"] = np.clip(_rgb(albedo, "albedo", color.shape), 0.0, 1.0)
     if normal is not None:
         images["normal"] = np.clip(_rgb(normal, "normal", color.shape), -1.0, 1.0)
-    return _DENOISER.run(images, quality, prefilter)
+    seen = None  # pixels where some sample's camera ray met a surface
+    if normal is not None:
+        seen = images["albedo"].any(axis=2) | images["normal"].any(axis=2)
+    out = _DENOISER.run(images, quality, aux, input_scale(color, seen))
+    if keep_background and seen is not None:
+        out[~seen] = color[~seen]
+    return out
+
+
+def input_scale(color: np.ndarray, seen: np.ndarray | None = None) -> float:
+    """The beauty filter's exposure: ``EXPOSURE_KEY`` over the geometric mean luminance, as OIDN's own
+    auto-exposure, but over the ``seen`` pixels (those showing a surface) only; NaN (OIDN's own, over the
+    whole image) without a mask or where none shows a surface. A dark environment seen directly drags the
+    whole image's mean down: OIDN's own exposure is about 30 on the Teapot under the studio map, 0.5 over
+    its surfaces, and the 1 s render denoised at 0.5 scores 6% less FLIP (race: 0.43 and 0.28, no change)."""
+    if seen is None or not seen.any():
+        return float("nan")
+    lum = color[seen] @ LUMINANCE
+    lum = lum[lum > MIN_LUMINANCE]
+    if lum.size == 0:
+        return float("nan")
+    return float(EXPOSURE_KEY / np.exp(np.mean(np.log(lum.astype(np.float64)))))
 
 
 def timed_denoise(*args, **kwargs) -> tuple[np.ndarray, float]:
@@ -178,22 +217,28 @@ def timed_denoise(*args, **kwargs) -> tuple[np.ndarray, float]:
     return image, time.perf_counter() - t0
 
 
-def prefilters(spp: int) -> bool:
-    """Whether ``denoise_render`` prefilters the auxiliaries of a render of ``spp`` samples per pixel."""
-    return spp < PREFILTER_BELOW_SPP
+def aux_mode(spp: int) -> str:
+    """How ``denoise_render`` treats the auxiliaries of a render of ``spp`` samples per pixel."""
+    return "clean" if spp >= CLEAN_AUX_FROM_SPP else "prefiltered"
 
 
-def description(prefilter: bool, quality: str = DEFAULT_QUALITY) -> str:
-    """How an image was denoised, for the EXR header."""
-    aux = "prefiltered albedo and normal" if prefilter else "albedo and normal (not prefiltered)"
-    return f"Open Image Denoise RT filter, quality {quality}, {aux}"
+AUX_DESCRIPTIONS = {
+    "clean": "albedo and normal (taken as clean)",
+    "prefiltered": "prefiltered albedo and normal",
+    "noisy": "albedo and normal (taken as noisy)",
+}
 
 
-def denoise_render(result) -> tuple[np.ndarray, float, bool]:
-    """Denoise a ``RenderResult`` rendered with the ``AUX_AOVS``: (image, seconds, prefiltered)."""
+def description(aux: str, quality: str = DEFAULT_QUALITY) -> str:
+    """How an image was denoised (``aux``: one of ``AUX_MODES``), for the EXR header."""
+    return f"Open Image Denoise RT filter, quality {quality}, {AUX_DESCRIPTIONS[aux]}"
+
+
+def denoise_render(result) -> tuple[np.ndarray, float, str]:
+    """Denoise a ``RenderResult`` rendered with the ``AUX_AOVS``: (image, seconds, aux mode)."""
     missing = [name for name in AUX_AOVS if name not in result.aovs]
     if missing:
         raise ValueError(f"denoising needs the {' and '.join(missing)} AOV(s): render with aovs={AUX_AOVS}")
-    prefilter = prefilters(result.spp)
-    image, seconds = timed_denoise(result.image, result.aovs["albedo"], result.aovs["normal"], prefilter=prefilter)
-    return image, seconds, prefilter
+    mode = aux_mode(result.spp)
+    image, seconds = timed_denoise(result.image, result.aovs["albedo"], result.aovs["normal"], aux=mode)
+    return image, seconds, mode
