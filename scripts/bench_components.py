@@ -10,7 +10,8 @@ the environment (its light pool filled, as in a render): the NEE sample (alias p
 pmf), and the area-light hit and occlusion tests of rays leaving the floor upwards. Materials (issue 12): a
 bilinear texture lookup (plain, and with a uv transform, mirror wrap, scale and bias), the alpha test of one hit
 (a cut-out's opacity lookup and threshold, or a stochastic draw), a normal map (lookup, tangent frame, side test),
-and the alpha-tested nearest hit against the plain one on a scene of cut-out cards.
+and the alpha-tested nearest hit against the plain one on a scene of cut-out cards; the clear coat and the
+thin-walled slab through the kernel variants a scene with them compiles.
 """
 
 import argparse
@@ -39,7 +40,7 @@ from warp_ibl.lights.envmap import (  # noqa: E402
 from warp_ibl.lights.light_set import LightsData, light_set_funcs, upload_lights  # noqa: E402
 from warp_ibl.lights.records import LightRecord, pack_light  # noqa: E402
 from warp_ibl.materials.alpha import make_alpha_queries, surface_present  # noqa: E402
-from warp_ibl.materials.bsdf import SurfaceParams, bsdf_eval_pdf, bsdf_sample, make_surface_params  # noqa: E402
+from warp_ibl.materials.bsdf import SurfaceParams, bsdf_funcs, make_surface_params  # noqa: E402
 from warp_ibl.materials.normal_map import mapped_normal  # noqa: E402
 from warp_ibl.materials.preview_surface import MaterialRecord, build_material_array  # noqa: E402
 from warp_ibl.materials.textures import TextureData, texture_sample, upload_textures  # noqa: E402
@@ -90,15 +91,20 @@ def baseline_body(data: int, u: wp.vec3) -> wp.vec3:
     return direction_from(u)
 
 
-@wp.func
-def bsdf_sample_body(s: SurfaceParams, u: wp.vec3) -> wp.vec3:
-    return bsdf_sample(s, wp.vec3(0.0, 1.0, 0.0), wp.normalize(wp.vec3(0.3, 0.9, 0.1)), u).weight
+def bsdf_bodies(coat: bool, thin_walled: bool):
+    """(sample body, eval/pdf body) over the kernel variant a scene with (or without) a coat / thin walls compiles."""
+    eval_pdf, sample, _ = bsdf_funcs(coat, thin_walled)
 
+    @wp.func
+    def bsdf_sample_body(s: SurfaceParams, u: wp.vec3) -> wp.vec3:
+        return sample(s, wp.vec3(0.0, 1.0, 0.0), wp.normalize(wp.vec3(0.3, 0.9, 0.1)), u).weight
 
-@wp.func
-def bsdf_eval_pdf_body(s: SurfaceParams, u: wp.vec3) -> wp.vec3:
-    f, pdf = bsdf_eval_pdf(s, wp.vec3(0.0, 1.0, 0.0), wp.normalize(wp.vec3(0.3, 0.9, 0.1)), direction_from(u))
-    return f * pdf
+    @wp.func
+    def bsdf_eval_pdf_body(s: SurfaceParams, u: wp.vec3) -> wp.vec3:
+        f, pdf = eval_pdf(s, wp.vec3(0.0, 1.0, 0.0), wp.normalize(wp.vec3(0.3, 0.9, 0.1)), direction_from(u))
+        return f * pdf
+
+    return bsdf_sample_body, bsdf_eval_pdf_body
 
 
 @wp.func
@@ -109,7 +115,7 @@ def env_sample_body(env: EnvData, u: wp.vec3) -> wp.vec3:
 
 @wp.func
 def pooled_sample_body(pool: wp.array(dtype=wp.vec4), u: wp.vec3) -> wp.vec3:
-    ls = pooled_sample(pool, u[0])
+    ls = pooled_sample(pool, wp.vec2(u[0], u[1]))
     return ls.radiance / ls.pdf
 
 
@@ -173,7 +179,7 @@ def set_bodies(key) -> dict:
 
     @wp.func
     def sample_body(data: SetInputs, u: wp.vec3) -> wp.vec3:
-        s = sample(data.lights, data.tex, FLOOR_POINT, u[2], wp.vec2(u[0], u[1]), 0)
+        s = sample(data.lights, data.tex, FLOOR_POINT, u[2], wp.vec2(u[0], u[1]))
         return s.direction * s.pdf
 
     @wp.func
@@ -415,16 +421,21 @@ def main() -> int:
     race_shapes = load_scene(ROOT / "usd_scenes" / "race.usda").shapes
     assert shape_kinds(race_shapes) == RACE_KINDS
     shapes = upload_shapes(race_shapes, "cpu")
-    materials = {
-        "Lambert": make_surface_params(base_color=(0.5, 0.5, 0.5), use_specular_workflow=True, alpha=1.0),
-        "coated diffuse": make_surface_params(base_color=(0.5, 0.5, 0.5), alpha=0.25),
-        "rough gold": make_surface_params(base_color=(1.0, 0.71, 0.29), metallic=1.0, alpha=0.2),
-        "smooth glass": make_surface_params(base_color=(1, 1, 1), alpha=0.0, dielectric=True),
+    glass = dict(base_color=(1, 1, 1), dielectric=True)
+    materials = {  # name: (parameters, the scene has a coat, the scene has thin walls)
+        "Lambert": (make_surface_params(base_color=(0.5, 0.5, 0.5), use_specular_workflow=True, alpha=1.0), 0, 0),
+        "coated diffuse": (make_surface_params(base_color=(0.5, 0.5, 0.5), alpha=0.25), 0, 0),
+        "rough gold": (make_surface_params(base_color=(1.0, 0.71, 0.29), metallic=1.0, alpha=0.2), 0, 0),
+        "smooth glass": (make_surface_params(**glass, alpha=0.0), 0, 0),
+        "clear coat 0.05 over rough diffuse": (make_surface_params(alpha=0.25, coat=1.0, coat_alpha=0.05), 1, 0),
+        "thin-walled smooth glass": (make_surface_params(**glass, alpha=0.0, thin_walled=True), 0, 1),
+        "thin-walled rough glass (alpha 0.1)": (make_surface_params(**glass, alpha=0.1, thin_walled=True), 0, 1),
     }
     rows = [("random direction (baseline)", time_kernel(loop_kernel(int, baseline_body), [0]))]
-    for name, s in materials.items():
-        rows.append((f"bsdf_sample, {name}", time_kernel(loop_kernel(SurfaceParams, bsdf_sample_body), [s])))
-        rows.append((f"bsdf_eval_pdf, {name}", time_kernel(loop_kernel(SurfaceParams, bsdf_eval_pdf_body), [s])))
+    for name, (s, coat, thin) in materials.items():
+        sample_body, eval_pdf_body = bsdf_bodies(bool(coat), bool(thin))
+        rows.append((f"bsdf_sample, {name}", time_kernel(loop_kernel(SurfaceParams, sample_body), [s])))
+        rows.append((f"bsdf_eval_pdf, {name}", time_kernel(loop_kernel(SurfaceParams, eval_pdf_body), [s])))
     rows.append((f"env_sample ({env_desc.name})", time_kernel(loop_kernel(EnvData, env_sample_body), [env])))
     pool = light_pool(env, seed=1)
     pool_type = wp.array(dtype=wp.vec4)
