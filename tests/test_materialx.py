@@ -536,3 +536,30 @@ def test_mtlx_references_inside_instanced_prototypes_are_found_and_applied(tmp_p
     load_scene(stage)
     assert stage.GetPrimAtPath("/World/A").IsInstance() and stage.GetPrimAtPath("/World/B").IsInstance()
     assert len(stage.GetPrototypes()) == 1
+
+
+def test_a_variant_that_switches_mtlx_documents_prints_no_usd_noise(tmp_path):
+    """Selecting a variant whose arm references another .mtlx recomposes the stage: USD's 'Cannot determine file
+    format' warnings about the documents are dropped there too, and the selected document's material binds."""
+    (tmp_path / "looks.mtlx").write_text(_DOC)
+    (tmp_path / "more.mtlx").write_text(_MORE)
+    stage = Usd.Stage.CreateNew(str(tmp_path / "scene.usda"))
+    looks = stage.DefinePrim("/World/Looks")
+    vset = looks.GetVariantSets().AddVariantSet("look")
+    for name, doc in (("a", "./looks.mtlx"), ("b", "./more.mtlx")):
+        vset.AddVariant(name)
+        vset.SetVariantSelection(name)
+        with vset.GetVariantEditContext():
+            looks.GetReferences().AddReference(doc, "/MaterialX/Materials")
+    vset.SetVariantSelection("a")
+    ball = UsdGeom.Sphere.Define(stage, "/World/Ball")
+    UsdShade.MaterialBindingAPI.Apply(ball.GetPrim()).GetDirectBindingRel().SetTargets(["/World/Looks/Red"])
+    stage.GetRootLayer().Save()
+    code = (f"import warp_ibl; s = warp_ibl.load_scene({str(tmp_path / 'scene.usda')!r}, variants=['look=b']); "
+            f"print(repr((s.warnings, s.materials[s.shapes[0].material].diffuse_color)))")  # fmt: skip
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert "Cannot determine file format" not in out.stderr and "_ReportErrors" not in out.stderr, out.stderr
+    warnings, colour = eval(out.stdout)  # noqa: S307 - our own repr of a tuple
+    assert warnings == []
+    np.testing.assert_allclose(colour, (0.9, 0.1, 0.1), rtol=1e-6)  # more.mtlx's Red, from variant b

@@ -128,7 +128,9 @@ def open_stage(path, variants=()) -> Usd.Stage:
 def apply_variants(stage: Usd.Stage, source: str, variants) -> None:
     """``render_settings.select_variants``, then the composition check of the recomposed stage."""
     if variants:
-        select_variants(stage, variants, source)
+        with Tf.DiagnosticTrap() as trap:  # recomposing repeats USD's warnings about MaterialX arcs: drop those
+            select_variants(stage, variants, source)
+            trap.EraseMatching(lambda d: _is_mtlx_arc(" ".join(str(d.commentary).split())))
         error = _composition_error(stage, source)
         if error is not None:
             raise error
