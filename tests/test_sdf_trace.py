@@ -385,3 +385,33 @@ def test_relaxed_steps_grow_with_the_field_slope():
     flat = np.all(np.abs(face[:, 1:]) < 0.35, axis=1)
     assert flat.sum() > 10
     np.testing.assert_allclose(t[flat], ((3.5 - ro[:, 0]) / rd[:, 0])[flat], rtol=1e-5)
+
+
+def test_normals_of_tubes_thinner_than_the_pixel_footprint_face_the_ray():
+    """Three parallel tubes of radius 0.002, 0.008 apart, seen with a cone whose footprint (the normal's
+    finite-difference step) is 0.05: the taps straddle the tubes and the first gradient can point anywhere
+    (without the second look, 742 of 1121 hits here had normals facing away from the ray, and secondary rays
+    spawned along them started inside a tube). Every hit's normal opposes the ray and points away from its
+    tube's axis."""
+
+    def tube(y, z):
+        pts = np.array([[-1.0, y, z], [0.0, y, z], [1.0, y, z]])
+        params = {"points": pts, "basis": "bspline", "degree": 2, "wrap": "nonperiodic", "mode": "tube"}
+        params.update(curve_vertex_counts=np.array([3]), radii=np.full(3, 0.002))
+        return SdfNode("curve", params=params)
+
+    axes = np.array([[0.0, 0.0], [0.008, 0.0], [-0.008, 0.004]])  # (y, z) of each tube's axis
+    solid = SdfSolid(SdfNode("union", children=[tube(y, z) for y, z in axes]))
+    rng = np.random.default_rng(3)
+    n = 2000
+    ro = np.stack([rng.uniform(-0.4, 0.4, n), rng.uniform(-0.011, 0.011, n), np.full(n, 5.0)], axis=1)
+    rd = np.tile([0.0, 0.0, -1.0], (n, 1))
+    t, nrm, _ = trace([solid], ro, rd, cone=0.01)  # footprint 0.01 * 5
+    hit = t < 1e29
+    assert hit.mean() > 0.4
+    p = (ro + rd * t[:, None])[hit][:, 1:]
+    off = p[:, None, :] - axes[None]  # from each axis to the hit, in (y, z)
+    near = np.argmin(np.linalg.norm(off, axis=2), axis=1)
+    radial = _unit(off[np.arange(len(p)), near])
+    assert np.all(np.sum(nrm[hit] * rd[hit], axis=1) < 0.0)
+    assert np.all(np.sum(nrm[hit][:, 1:] * radial, axis=1) > 0.99)

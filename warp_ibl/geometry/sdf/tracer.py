@@ -68,6 +68,7 @@ MAX_STEPS = 1024
 EPS_REL = 2.0e-6  # float32 noise band of the field relative to the coordinate magnitude (~16 float32 ulps)
 SKIN_REL = 1.0e-6  # a crossing needs the field below -SKIN_REL * scale (beyond rounding noise)
 BAND_STEP = 2.0  # first stride through the noise band, in noise-band widths (doubling while in the band)
+GRADIENT_SLACK = 0.1  # a tetrahedron gradient whose length is off 1 by more than this is taken again, finer
 NORMAL_REL = 1.0e-4  # tetrahedron step floor relative to the coordinate magnitude (float32 noise: ~0.03 deg)
 PROBES = 24  # doubling probes after the step cap (strides up to 2^24 times the last distance)
 ANY_HIT = wp.constant(2)  # march mode (the want_normal argument) for shadow rays: any crossing, unrefined
@@ -87,6 +88,7 @@ class TraceResult:
     steps: int  # sphere-tracing iterations and probes, over all solids whose box the ray entered
     evals: int  # field evaluations including start-side tests, hit refinement and normal taps
     visits: int  # marches started (BVH items, or solids, the ray was tested against)
+    side: float  # 1: the hit enters the solid, -1: it leaves it (the ray started inside)
     point: wp.vec3  # the hit in the solid's object frame, the normal's finite-difference step, the block
     h: float
     block: int
@@ -121,7 +123,24 @@ def _max_abs(v: wp.vec3) -> float:
 
 
 def make_normal(field):
-    """Fill in a hit's normals: the tetrahedron technique at its object-space point, step ``h``."""
+    """Fill in a hit's normals: the tetrahedron technique at its object-space point, step ``h``. The gradient
+    must oppose the crossing (the field falls along a ray entering, rises along one leaving) and have about the
+    unit length of an exact field; where it does not, the taps straddled a feature thinner than ``h`` (tubes
+    far thinner than the pixel footprint) or an edge: again with the float-precision step."""
+
+    def tetra(data: SdfData, c: int, b: int, p: wp.vec3, h: float) -> wp.vec3:
+        k0 = wp.vec3(1.0, -1.0, -1.0)
+        k1 = wp.vec3(-1.0, -1.0, 1.0)
+        k2 = wp.vec3(-1.0, 1.0, -1.0)
+        k3 = wp.vec3(1.0, 1.0, 1.0)
+        return (
+            k0 * field(data, c, b, p + k0 * h)
+            + k1 * field(data, c, b, p + k1 * h)
+            + k2 * field(data, c, b, p + k2 * h)
+            + k3 * field(data, c, b, p + k3 * h)
+        )
+
+    tetra = wp.func(tetra)
 
     def with_normal(data: SdfData, res: TraceResult, rd_w: wp.vec3) -> TraceResult:
         if res.h <= 0.0:  # a closed-form hit: its normal is already there
@@ -130,20 +149,15 @@ def make_normal(field):
         so = res.block * SOLID_BLOCK
         c = int(P[so + BLOCK_CLASS])
         b = int(P[so + BLOCK_BASE])
-        p = res.point
-        h = res.h
-        k0 = wp.vec3(1.0, -1.0, -1.0)
-        k1 = wp.vec3(-1.0, -1.0, 1.0)
-        k2 = wp.vec3(-1.0, 1.0, -1.0)
-        k3 = wp.vec3(1.0, 1.0, 1.0)
-        g = (
-            k0 * field(data, c, b, p + k0 * h)
-            + k1 * field(data, c, b, p + k1 * h)
-            + k2 * field(data, c, b, p + k2 * h)
-            + k3 * field(data, c, b, p + k3 * h)
-        )
         out = res
+        g = tetra(data, c, b, res.point, res.h)
         out.evals = res.evals + 4
+        h_fine = NORMAL_REL * wp.max(_max_abs(res.point), 1.0)
+        slope = wp.length(g) / (4.0 * res.h)  # |grad f| as the taps see it: 1 for an exact field
+        opposes = wp.dot(g, affine_vector(P, so + BLOCK_XFORM, rd_w)) * res.side < 0.0
+        if (not opposes or wp.abs(slope - 1.0) > GRADIENT_SLACK) and h_fine < res.h:
+            g = tetra(data, c, b, res.point, h_fine)
+            out.evals = out.evals + 4
         nw = affine_transpose_vector(P, so + BLOCK_XFORM, g)
         ln = wp.length(nw)
         n = -rd_w
@@ -399,6 +413,7 @@ def make_march(field, with_normal, interval=None):
         res.point = base + rd * s
         res.h = wp.max(eps, NORMAL_REL * wp.max(scale, s))
         res.block = solid
+        res.side = sgn
         if want_normal != 0:
             res = with_normal(data, res, rd_w)
         return res
@@ -420,6 +435,7 @@ def _start() -> TraceResult:
     r.steps = 0
     r.evals = 0
     r.visits = 0
+    r.side = 1.0
     r.point = wp.vec3(0.0)
     r.h = 0.0
     r.block = 0
