@@ -38,6 +38,7 @@ Warp's queries have no t_min (any t >= 0 counts): callers offset secondary origi
 from __future__ import annotations
 
 import functools
+import hashlib
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -145,56 +146,60 @@ def _unit_rows(v: np.ndarray) -> np.ndarray:
 
 
 def _clean(mesh: TriangleMesh) -> dict:
-    """Validated float64 copies of the mesh's arrays plus object-space winding normals ("gn").
+    """Validated compact copies of the mesh's arrays (float32 / int32, computed in float64 where it matters) plus
+    object-space winding normals ("gn").
 
     Triangles with non-finite vertices are dropped ("dropped" counts them), then vertices no triangle uses
     (so that the points give the bounds).
     """
-    pts = np.asarray(mesh.points, dtype=np.float64).reshape(-1, 3)
-    tri = np.asarray(mesh.triangles, dtype=np.int64).reshape(-1, 3)
+    pts = np.asarray(mesh.points, dtype=np.float32).reshape(-1, 3)
+    tri = np.asarray(mesh.triangles).reshape(-1, 3)
     n_tri = len(tri)
     if n_tri and (tri.min() < 0 or tri.max() >= len(pts)):
         raise ValueError(f"mesh {mesh.name!r}: triangle index out of range (0..{len(pts) - 1})")
-    cn = np.asarray(mesh.corner_normals, dtype=np.float64).reshape(-1, 3)
+    tri = tri.astype(np.int32, copy=False)
+    cn = np.asarray(mesh.corner_normals).reshape(-1, 3)
     if len(cn) != 3 * n_tri:
         raise ValueError(f"mesh {mesh.name!r}: corner_normals has {len(cn)} rows, expected {3 * n_tri}")
     if mesh.corner_uvs is None:
-        uv = np.zeros((3 * n_tri, 2))
+        uv = np.zeros((3 * n_tri, 2), np.float32)
     else:
-        uv = np.asarray(mesh.corner_uvs, dtype=np.float64).reshape(-1, 2)
+        uv = np.asarray(mesh.corner_uvs, dtype=np.float32).reshape(-1, 2)
         if len(uv) != 3 * n_tri:
             raise ValueError(f"mesh {mesh.name!r}: corner_uvs has {len(uv)} rows, expected {3 * n_tri}")
-        uv = np.where(np.isfinite(uv), uv, 0.0)
+        uv = np.where(np.isfinite(uv), uv, np.float32(0.0))
     if mesh.triangle_materials is None:
-        mat = np.full(n_tri, -1, dtype=np.int64)
+        mat = np.full(n_tri, -1, dtype=np.int32)
     else:
-        mat = np.asarray(mesh.triangle_materials, dtype=np.int64).reshape(-1)
+        mat = np.asarray(mesh.triangle_materials).reshape(-1).astype(np.int32)
         if len(mat) != n_tri:
             raise ValueError(f"mesh {mesh.name!r}: triangle_materials has {len(mat)} rows, expected {n_tri}")
-    keep = np.all(np.isfinite(pts[tri]), axis=(1, 2)) if n_tri else np.zeros(0, dtype=bool)
-    ck = np.repeat(keep, 3)
-    tri, cn = tri[keep], _unit_rows(cn[ck])
+    keep = np.all(np.isfinite(pts), axis=1)[tri].all(axis=1) if n_tri else np.zeros(0, dtype=bool)
+    all_kept = bool(keep.all())
+    ck = None if all_kept else np.repeat(keep, 3)
+    if not all_kept:
+        tri, cn, uv, mat = tri[keep], cn[ck], uv[ck], mat[keep]
+    cn = _unit_rows(cn).astype(np.float32)
     used = np.unique(tri)
-    remap = np.full(len(pts), -1, dtype=np.int64)
-    remap[used] = np.arange(len(used))
-    pts, tri = pts[used], remap[tri]
-    p = pts[tri]
-    size = float(np.linalg.norm(p - p[:, [1, 2, 0]], axis=2).max()) if len(tri) else 0.0
+    if len(used) < len(pts):
+        remap = np.full(len(pts), -1, dtype=np.int32)
+        remap[used] = np.arange(len(used), dtype=np.int32)
+        pts, tri = pts[used], remap[tri]
     return {
         "points": pts,
         "tri": tri,
         "cn": cn,
-        "uv": uv[ck],
-        "mat": mat[keep],
-        "gn": _geo_normals(pts, tri, cn),
+        "uv": uv,
+        "mat": mat,
+        "gn": _geo_normals(pts, tri, cn).astype(np.float32),
         "dropped": int(n_tri - len(tri)),
-        "size": size,  # longest edge
+        "size": float(_edges_and_boxes(pts, tri)[0].max()) if len(tri) else 0.0,  # longest edge
     }
 
 
 def _geo_normals(pts: np.ndarray, tri: np.ndarray, cn: np.ndarray) -> np.ndarray:
     """Unit winding normals per triangle, float64; zero-area ones use their mean corner normal, then +y."""
-    p = pts[tri]
+    p = pts[tri].astype(np.float64)
     g = _unit_rows(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]))
     bad = ~np.any(g != 0.0, axis=1)
     if np.any(bad):
@@ -253,6 +258,20 @@ def _offset_near(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     bound over a box is its largest per-axis distance from 0."""
     gap = np.where(lo > 0.0, lo, np.where(hi < 0.0, -hi, 0.0)).max(axis=-1)
     return OFFSET_ABS + OFFSET_REL * gap
+
+
+def _edges_and_boxes(pts: np.ndarray, tri: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per triangle: longest edge and box (float64), computed a corner at a time (no (T, 3, 3) temporaries)."""
+    size = np.zeros(len(tri))
+    lo = np.full((len(tri), 3), np.inf)
+    hi = np.full((len(tri), 3), -np.inf)
+    for i, j in ((0, 1), (1, 2), (2, 0)):
+        p, q = pts[tri[:, i]].astype(np.float64), pts[tri[:, j]]
+        np.minimum(lo, p, out=lo)
+        np.maximum(hi, p, out=hi)
+        d = q - p
+        np.maximum(size, np.sqrt(np.einsum("ij,ij->i", d, d)), out=size)
+    return size, lo, hi
 
 
 def _needs_float64(size: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
@@ -328,11 +347,11 @@ def _placements(scene: Scene, cleaned: list[dict], left: _LeftOut) -> dict[int, 
 
 
 class _Structures:
-    """The ``wp.Mesh`` (``TriangleBvh`` on the CPU) / ``wp.Bvh`` objects of one build by role, with the float32 host
-    arrays they hold. A build given the previous frame's (``build_meshes(..., previous=)``) reuses an object whose
-    topology (triangle indices, box count) is unchanged: as it is when its points or boxes are too, else refitted
-    (``TriangleBvh.refit``, ``wp.Mesh.refit``, ``wp.Bvh.refit``); only a new topology builds a new one.
-    ``builds``/``refits`` count."""
+    """The ``wp.Mesh`` (``TriangleBvh`` on the CPU) / ``wp.Bvh`` objects of one build by role, with digests of the
+    float32 host arrays they were built from (not the arrays: a large mesh would keep a copy). A build given the
+    previous frame's (``build_meshes(..., previous=)``) reuses an object whose topology (triangle indices, box
+    count) is unchanged: as it is when its points or boxes are too, else refitted (``TriangleBvh.refit``,
+    ``wp.Mesh.refit``, ``wp.Bvh.refit``); only a new topology builds a new one. ``builds``/``refits`` count."""
 
     def __init__(self, previous: _Structures | None, device):
         self.previous = previous.items if previous is not None else {}
@@ -362,21 +381,21 @@ class _Structures:
         self.baked[key] = (c, out)
         return out
 
-    def _reused(self, role, kind, a: np.ndarray, b: np.ndarray, same_topology):
+    def _reused(self, role, kind, a: np.ndarray, b: np.ndarray, topology: bool):
+        """(previous object, whether a or b changed), None when there is none or (``topology``) b changed."""
+        key = (a.shape, _digest(a), _digest(b))
+        self.digests = key
         old = self.previous.get(role)
-        if old is None or not isinstance(old[0], kind) or old[1].shape != a.shape or not same_topology(old):
+        if old is None or not isinstance(old[0], kind) or old[1][0] != a.shape or (topology and old[1][2] != key[2]):
             return None
-        obj = old[0]
-        if not (np.array_equal(old[1], a) and np.array_equal(old[2], b)):
-            return obj, True
-        return obj, False
+        return old[0], old[1] != key
 
     def mesh(self, role, points: np.ndarray, indices: np.ndarray):
         points = np.ascontiguousarray(points, dtype=np.float32)
         indices = np.ascontiguousarray(indices, dtype=np.int32).reshape(-1)
         wide = _wide(self.device)
         kind = TriangleBvh if wide else wp.Mesh
-        found = self._reused(role, kind, points, indices, lambda old: np.array_equal(old[2], indices))
+        found = self._reused(role, kind, points, indices, True)
         if found is None:
             if wide:
                 obj = TriangleBvh(points, indices)
@@ -395,13 +414,13 @@ class _Structures:
                     obj.points.assign(points)
                     obj.refit()
                 self.refits += 1
-        self.items[role] = (obj, points, indices)
+        self.items[role] = (obj, self.digests)
         return obj
 
     def bvh(self, role, lo: np.ndarray, hi: np.ndarray):
         lo = np.ascontiguousarray(lo, dtype=np.float32)
         hi = np.ascontiguousarray(hi, dtype=np.float32)
-        found = self._reused(role, wp.Bvh, lo, hi, lambda old: True)
+        found = self._reused(role, wp.Bvh, lo, hi, False)
         if found is None:
             device = self.device
             obj = wp.Bvh(wp.array(lo, dtype=wp.vec3, device=device), wp.array(hi, dtype=wp.vec3, device=device))
@@ -413,8 +432,12 @@ class _Structures:
                 obj.uppers.assign(hi)
                 obj.refit()
                 self.refits += 1
-        self.items[role] = (obj, lo, hi)
+        self.items[role] = (obj, self.digests)
         return obj
+
+
+def _digest(a: np.ndarray) -> bytes:
+    return hashlib.blake2b(np.ascontiguousarray(a), digest_size=16).digest()
 
 
 def _wide(device) -> bool:
@@ -432,7 +455,7 @@ def _same_array(a, b) -> bool:
 
 def _bake(c: dict, m: np.ndarray, mat: int) -> tuple:
     """One baked placement of cleaned mesh ``c``: world points, triangles (from 0), geometric and corner normals,
-    corner uvs, resolved materials, and the points' box."""
+    corner uvs, resolved materials (float32 / int32, transformed in float64), and the points' box (float64)."""
     a = m[:3, :3]
     tri = c["tri"]
     cn = c["cn"].reshape(-1, 3, 3)
@@ -444,12 +467,13 @@ def _bake(c: dict, m: np.ndarray, mat: int) -> tuple:
         cn = cn[:, [0, 2, 1]]
         uv = uv[:, [0, 2, 1]]
     pts = _transform_points(m, c["points"])
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
     # not renormalized: blending these equals blending in object space, as the instanced path does
-    cn = cn.reshape(-1, 3) @ ntw.T
+    cn = (cn.reshape(-1, 3) @ ntw.T).astype(np.float32)
     # an affine map turns the winding normal n into det(A) A^-T n; the winding flip above cancels the sign of det(A)
-    gn = _unit_rows(c["gn"] @ ntw.T)
-    materials = np.where(c["mat"] >= 0, c["mat"], mat)
-    return pts, tri, gn, cn, uv.reshape(-1, 2), materials, pts.min(axis=0), pts.max(axis=0)
+    gn = _unit_rows(c["gn"] @ ntw.T).astype(np.float32)
+    materials = np.where(c["mat"] >= 0, c["mat"], mat).astype(np.int32)
+    return pts.astype(np.float32), tri, gn, cn, uv.reshape(-1, 2), materials, lo, hi
 
 
 def build_meshes(
@@ -551,18 +575,19 @@ def build_meshes(
     v = np.zeros((0, 3, 3))
     world_arrays = ([], [], [], [])
     if w_tri:
-        pts32 = cat(w_pts).astype(np.float32)
+        pts32 = cat(w_pts).astype(np.float32, copy=False)
         tri = cat(w_tri)
-        gn, cn, uv, mat = cat(w_gn), cat(w_cn).reshape(-1, 3, 3), cat(w_uv).reshape(-1, 3, 2), cat(w_mat)
-        # The triangles as stored (float32), in float64: what both levels below trace.
-        v = pts32[tri].astype(np.float64)
-        big = _needs_float64(np.linalg.norm(v - v[:, [1, 2, 0]], axis=2).max(axis=1), v.min(axis=1), v.max(axis=1))
-        order = np.concatenate([np.flatnonzero(~big), np.flatnonzero(big)])
+        gn, cn, uv, mat = cat(w_gn), cat(w_cn), cat(w_uv), cat(w_mat)
+        # the triangles as stored (float32): longest edge and box in float64, one corner at a time
+        big = _needs_float64(*_edges_and_boxes(pts32, tri))
         n_big = int(big.sum())
         n_world_tri = len(tri) - n_big
-        tri, v, gn, cn, uv, mat = tri[order], v[order], gn[order], cn[order], uv[order], mat[order]
-        v_all = v
-        world_arrays = (gn, cn.reshape(-1, 3), uv.reshape(-1, 2), mat)
+        if n_big:
+            order = np.concatenate([np.flatnonzero(~big), np.flatnonzero(big)])
+            tri, gn, mat = tri[order], gn[order], mat[order]
+            corners = (3 * order[:, None] + np.arange(3)).reshape(-1)
+            cn, uv = cn[corners], uv[corners]
+        world_arrays = (gn, cn, uv, mat)
         if n_world_tri:
             world = structures.mesh("world", pts32, tri[:n_world_tri])
             keep_alive.append(world)
@@ -570,12 +595,12 @@ def build_meshes(
                 world_bvhs.append(world)
             else:
                 data.world_mesh = world.id
-        v = v[n_world_tri:]
+        v = pts32[tri[n_world_tri:]].astype(np.float64)
     data.world_geo_normal = _vec_array(world_arrays[0], wp.vec3, device, 3)
     data.world_normal = _vec_array(world_arrays[1], wp.vec3, device, 3)
     data.world_uv = _vec_array(world_arrays[2], wp.vec2, device, 2)
     data.world_material = _int_array(world_arrays[3], device)
-    world_tan = _tangents(v_all, world_arrays[2], world_arrays[0]) if tangents and len(world_arrays[0]) else []
+    world_tan = _tangents(pts32[tri], world_arrays[2], world_arrays[0]) if tangents and len(world_arrays[0]) else []
     data.world_tangent = _vec_array(world_tan, wp.vec4, device, 4)
 
     # --- float64 triangles: faces n_world_tri.. of the world arrays, found through their own BVH
