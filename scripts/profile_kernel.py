@@ -2,12 +2,13 @@
 
     python scripts/profile_kernel.py [SCENE] [--env HDR] [--size 256] [--spp 32] [--top 25] [--threads 1]
 
-SCENE is a USD stage (default usd_scenes/race.usda); ``teapot_studio`` / ``teapot_city`` name the shared Teapot
-under that HDRI. The trace kernel is compiled with debug line tables (``-g``, same optimization, so a separate
-kernel-cache entry), the render is sampled by ``perf record`` (Linux perf, at 1999 Hz), and every sample in the
-JIT-loaded kernel is mapped back through the object file's DWARF line table (``addr2line -i``) to the generated
-C++ line, and from there to the Python line the code generator wrote beside it (``<L n>`` comments). Samples
-outside the kernel (Python, the light-pool fill, libm, the OS) are reported as such.
+SCENE is a USD stage (default usd_scenes/race.usda) or the name of a scene of ``scripts/bench_error.py``'s suite
+(``furnace``, ``teapot_studio``, ``lights_100``, ...). The trace kernel is compiled with debug line tables
+(clang's line-tables-only debug info, same optimization, so a separate kernel-cache entry), the render is
+sampled by ``perf record`` (Linux perf, at 1999 Hz), and every sample in the JIT-loaded kernel is mapped back
+through the object file's DWARF line table (``addr2line -i``) to the generated C++ line, and from there to the
+Python line the code generator wrote beside it (``<L n>`` comments). Samples outside the kernel (Python, the
+light-pool fill, libm, the OS) are reported as such.
 
 Printed: the share of samples per category (BVH traversal and triangle tests, SDF marching, shapes, BSDF,
 lights and the environment, textures, sampler, camera, the path loop itself, libm, outside the kernel), then
@@ -65,9 +66,14 @@ def load_scene(name: str, env: str | None):
     from warp_ibl.api import with_environment
     from warp_ibl.usd.loader import load_scene as load
 
-    if name.startswith("teapot_"):
-        scene = load(SHARED / "usd_assets" / "Teapot" / "Teapot.usd")
-        return with_environment(scene, SHARED / "hdri" / f"{name.split('_', 1)[1]}.exr")
+    if not Path(name).suffix:  # a scene of scripts/bench_error.py's suite (furnace, teapot_studio, ...)
+        sys.path.insert(0, str(ROOT / "scripts"))
+        import bench_error
+
+        suite = {bs.name: bs for bs in bench_error.suite()}
+        if name not in suite:
+            raise SystemExit(f"{name}: not a stage file nor one of {', '.join(suite)}")
+        return suite[name].build()
     scene = load(Path(name))
     return with_environment(scene, env) if env else scene
 
