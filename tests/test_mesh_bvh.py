@@ -237,3 +237,29 @@ def test_combined_bvhs_answer_for_each_base():
         bvh.refit(p + np.float32(0.5))
         got, _ = query(data, ro + np.float32(0.5), rd, base=base)
         np.testing.assert_array_equal(got[:, 3], alone[:, 3])
+
+
+def test_per_vertex_normals_and_uvs_are_stored_once_per_vertex(monkeypatch):
+    """A mesh whose corner normals and uvs agree at each vertex is uploaded with them per vertex (``world_corner``
+    indexing them), and shades exactly as with per-corner arrays; one differing corner keeps them per corner."""
+    from test_meshes import random_rays, trace
+
+    from warp_ibl.geometry import meshes
+    from warp_ibl.scene.description import MeshInstance, Scene
+
+    mesh = uv_sphere(1.0, 12, 24)
+    scene = Scene(meshes=[mesh], instances=[MeshInstance(0)])
+    geo = meshes.build_meshes(scene, "cpu")
+    assert geo.vertex_shading and geo.data.world_normal.shape[0] == len(mesh.points)
+    ro, rd = random_rays(np.random.default_rng(10), mesh.points.min(axis=0), mesh.points.max(axis=0), 2000)
+    got = trace(geo, ro, rd)
+    monkeypatch.setattr(meshes, "_per_vertex", lambda *args: None)
+    corner = meshes.build_meshes(scene, "cpu")
+    assert not corner.vertex_shading and corner.data.world_normal.shape[0] == 3 * len(mesh.triangles)
+    ref = trace(corner, ro, rd)
+    for key in ("t", "n", "uv"):
+        np.testing.assert_allclose(got[key], ref[key], rtol=1e-6, atol=1e-6)
+    monkeypatch.undo()
+    mesh.corner_normals = mesh.corner_normals.copy()
+    mesh.corner_normals[5] = -mesh.corner_normals[5]
+    assert not meshes.build_meshes(scene, "cpu").vertex_shading

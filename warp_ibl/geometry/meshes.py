@@ -72,8 +72,10 @@ class MeshesData:
 
     world_mesh: wp.uint64
     world_geo_normal: wp.array(dtype=wp.vec3)  # (T,) unit
-    world_normal: wp.array(dtype=wp.vec3)  # (3T,) unit or zero (zero -> geometric normal)
-    world_uv: wp.array(dtype=wp.vec2)  # (3T,)
+    world_normal: wp.array(dtype=wp.vec3)  # (3T,) unit or zero (zero -> geometric normal); (V,) per vertex
+    world_uv: wp.array(dtype=wp.vec2)  # (3T,); (V,) per vertex
+    # with per-vertex normals and uvs (``vertex_shading``): each corner's vertex (3T,), else unused
+    world_corner: wp.array(dtype=wp.int32)
     world_material: wp.array(dtype=wp.int32)  # (T,)
     world_tangent: wp.array(dtype=wp.vec4)  # (T,) dp/du and handedness (Hit.tangent), where a normal map needs it
 
@@ -115,6 +117,7 @@ class MeshGeometry:
     has_big_triangles: bool = False
     has_tangents: bool = False  # hits carry tangents (the scene has a normal map)
     wide_bvh: bool = False  # traced through ``mesh_bvh`` (CPU) rather than wp.Mesh
+    vertex_shading: bool = False  # the baked mesh's normals and uvs are stored per vertex (``world_corner``)
     num_world_triangles: int = 0  # in the baked wp.Mesh
     num_big_triangles: int = 0  # baked, traced in float64
     num_instances: int = 0
@@ -124,10 +127,17 @@ class MeshGeometry:
     structures: _Structures | None = None  # the BVHs by role, which the next frame's build refits
 
     @property
-    def flags(self) -> tuple[bool, bool, bool, bool, bool]:
+    def flags(self) -> tuple[bool, bool, bool, bool, bool, bool]:
         """``make_mesh_funcs``' specialization: (has_world_mesh, has_instances, has_big_triangles, has_tangents,
-        wide_bvh)."""
-        return self.has_world_mesh, self.has_instances, self.has_big_triangles, self.has_tangents, self.wide_bvh
+        wide_bvh, vertex_shading)."""
+        return (
+            self.has_world_mesh,
+            self.has_instances,
+            self.has_big_triangles,
+            self.has_tangents,
+            self.wide_bvh,
+            self.vertex_shading,
+        )
 
     @property
     def drawn(self) -> bool:
@@ -260,18 +270,25 @@ def _offset_near(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     return OFFSET_ABS + OFFSET_REL * gap
 
 
+def _per_vertex(corner_values: np.ndarray, corner_vertex: np.ndarray, n_vertices: int) -> np.ndarray | None:
+    """Values (3T, k) given per triangle corner as (V, k) per vertex, when every corner of a vertex has the same
+    value (vertex-interpolated normals and uvs, expanded by the loader); None otherwise."""
+    out = np.zeros((n_vertices, corner_values.shape[1]), corner_values.dtype)
+    out[corner_vertex] = corner_values
+    return out if np.array_equal(out[corner_vertex], corner_values) else None
+
+
 def _edges_and_boxes(pts: np.ndarray, tri: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Per triangle: longest edge and box (float64), computed a corner at a time (no (T, 3, 3) temporaries)."""
-    size = np.zeros(len(tri))
-    lo = np.full((len(tri), 3), np.inf)
-    hi = np.full((len(tri), 3), -np.inf)
+    """Per triangle of float32 points: longest edge and box, as float64 (T,) and (T, 3) arrays; computed in float32
+    a corner at a time (no (T, 3, 3) temporaries; the box is exact, the edge to float32 rounding)."""
+    c = [pts[tri[:, k]] for k in range(3)]
+    lo = np.minimum(np.minimum(c[0], c[1]), c[2]).astype(np.float64)
+    hi = np.maximum(np.maximum(c[0], c[1]), c[2]).astype(np.float64)
+    size2 = np.zeros(len(tri), np.float32)
     for i, j in ((0, 1), (1, 2), (2, 0)):
-        p, q = pts[tri[:, i]].astype(np.float64), pts[tri[:, j]]
-        np.minimum(lo, p, out=lo)
-        np.maximum(hi, p, out=hi)
-        d = q - p
-        np.maximum(size, np.sqrt(np.einsum("ij,ij->i", d, d)), out=size)
-    return size, lo, hi
+        d = c[j] - c[i]
+        np.maximum(size2, np.einsum("ij,ij->i", d, d), out=size2)
+    return np.sqrt(size2.astype(np.float64)), lo, hi
 
 
 def _needs_float64(size: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
@@ -574,6 +591,9 @@ def build_meshes(
     n_world_tri = n_big = 0
     v = np.zeros((0, 3, 3))
     world_arrays = ([], [], [], [])
+    vertex_shading = False
+    world_tan = []
+    world_corner = []
     if w_tri:
         pts32 = cat(w_pts).astype(np.float32, copy=False)
         tri = cat(w_tri)
@@ -587,6 +607,13 @@ def build_meshes(
             tri, gn, mat = tri[order], gn[order], mat[order]
             corners = (3 * order[:, None] + np.arange(3)).reshape(-1)
             cn, uv = cn[corners], uv[corners]
+        corner_vertex = tri.reshape(-1)
+        if tangents:
+            world_tan = _tangents(pts32[tri], uv, gn)
+        vn, vuv = _per_vertex(cn, corner_vertex, len(pts32)), _per_vertex(uv, corner_vertex, len(pts32))
+        vertex_shading = vn is not None and vuv is not None
+        if vertex_shading:
+            cn, uv = vn, vuv
         world_arrays = (gn, cn, uv, mat)
         if n_world_tri:
             world = structures.mesh("world", pts32, tri[:n_world_tri])
@@ -596,11 +623,15 @@ def build_meshes(
             else:
                 data.world_mesh = world.id
         v = pts32[tri[n_world_tri:]].astype(np.float64)
+        if vertex_shading:
+            # the BVH's own copy of the triangles when it holds them all
+            shared = wide and n_big == 0
+            world_corner = world.triangles if shared else _int_array(corner_vertex, device)
     data.world_geo_normal = _vec_array(world_arrays[0], wp.vec3, device, 3)
     data.world_normal = _vec_array(world_arrays[1], wp.vec3, device, 3)
     data.world_uv = _vec_array(world_arrays[2], wp.vec2, device, 2)
     data.world_material = _int_array(world_arrays[3], device)
-    world_tan = _tangents(pts32[tri], world_arrays[2], world_arrays[0]) if tangents and len(world_arrays[0]) else []
+    data.world_corner = world_corner if vertex_shading else _int_array([], device)
     data.world_tangent = _vec_array(world_tan, wp.vec4, device, 4)
 
     # --- float64 triangles: faces n_world_tri.. of the world arrays, found through their own BVH
@@ -651,7 +682,7 @@ def build_meshes(
     )
 
     has_world, has_big = n_world_tri > 0, n_big > 0
-    intersect, occluded = make_mesh_funcs(has_world, has_inst, has_big, tangents, wide)
+    intersect, occluded = make_mesh_funcs(has_world, has_inst, has_big, tangents, wide, vertex_shading)
     return MeshGeometry(
         data=data,
         intersect=intersect,
@@ -662,6 +693,7 @@ def build_meshes(
         has_big_triangles=has_big,
         has_tangents=tangents,
         wide_bvh=wide,
+        vertex_shading=vertex_shading,
         num_world_triangles=n_world_tri,
         num_big_triangles=n_big,
         num_instances=len(i_lo),
@@ -722,13 +754,29 @@ def instance_tangent(data: MeshesData, inst: int, f: int) -> wp.vec4:
 
 
 @wp.func
-def world_mesh_hit(data: MeshesData, t: float, face: int, u: float, v: float) -> Hit:
+def vertex_lerp3(a: wp.array(dtype=wp.vec3), corner: wp.array(dtype=wp.int32), c0: int, u: float, v: float) -> wp.vec3:
+    """``corner_lerp3`` of per-vertex values: corner c's value is a[corner[c]]."""
+    return u * a[corner[c0]] + v * a[corner[c0 + 1]] + (1.0 - u - v) * a[corner[c0 + 2]]
+
+
+@wp.func
+def vertex_lerp2(a: wp.array(dtype=wp.vec2), corner: wp.array(dtype=wp.int32), c0: int, u: float, v: float) -> wp.vec2:
+    return u * a[corner[c0]] + v * a[corner[c0 + 1]] + (1.0 - u - v) * a[corner[c0 + 2]]
+
+
+@wp.func
+def world_mesh_hit(data: MeshesData, t: float, face: int, u: float, v: float, per_vertex: bool) -> Hit:
+    """A hit on the baked mesh; ``per_vertex`` (a compile-time constant): normals and uvs per vertex."""
     h = Hit()
     g = data.world_geo_normal[face]
     h.t = t
     h.geo_normal = g
-    h.normal = unit_or(corner_lerp3(data.world_normal, 3 * face, u, v), g)
-    h.uv = corner_lerp2(data.world_uv, 3 * face, u, v)
+    if per_vertex:
+        h.normal = unit_or(vertex_lerp3(data.world_normal, data.world_corner, 3 * face, u, v), g)
+        h.uv = vertex_lerp2(data.world_uv, data.world_corner, 3 * face, u, v)
+    else:
+        h.normal = unit_or(corner_lerp3(data.world_normal, 3 * face, u, v), g)
+        h.uv = corner_lerp2(data.world_uv, 3 * face, u, v)
     h.material = data.world_material[face]
     return h
 
@@ -809,11 +857,16 @@ def big_triangles_nearest(data: MeshesData, ro: wp.vec3, rd: wp.vec3, t_max: flo
 
 @functools.cache
 def make_mesh_funcs(
-    has_world_mesh: bool, has_instances: bool, has_big: bool = False, has_tangents: bool = False, wide: bool = False
+    has_world_mesh: bool,
+    has_instances: bool,
+    has_big: bool = False,
+    has_tangents: bool = False,
+    wide: bool = False,
+    vertex_shading: bool = False,
 ):
     """(intersect, occluded) wp.funcs specialized at compile time: absent levels generate no code; hits carry
     tangents only ``has_tangents``; ``wide``: the meshes are traced through ``MeshesData.bvh`` (the CPU's 4-wide
-    BVH), else through wp.Mesh."""
+    BVH), else through wp.Mesh; ``vertex_shading``: the baked mesh's normals and uvs are per vertex."""
 
     @wp.func
     def closest(
@@ -897,7 +950,7 @@ def make_mesh_funcs(
                     inst = i
         if wp.static(has_world_mesh or has_big):
             if found == 1:
-                h = world_mesh_hit(data, best_t, face, bu, bv)
+                h = world_mesh_hit(data, best_t, face, bu, bv, vertex_shading)
                 if wp.static(has_tangents):
                     h.tangent = data.world_tangent[face]
                 return h
@@ -930,11 +983,9 @@ def make_mesh_funcs(
 
 
 @functools.cache
-def mesh_queries(
-    has_world_mesh: bool, has_instances: bool, has_big: bool = False, has_tangents: bool = False, wide: bool = False
-):
-    """``make_mesh_funcs`` in the geometry interface's signature ``(data, ro, rd, t_max, cone)``."""
-    intersect, occluded = make_mesh_funcs(has_world_mesh, has_instances, has_big, has_tangents, wide)
+def mesh_queries(*flags: bool):
+    """``make_mesh_funcs(*flags)`` in the geometry interface's signature ``(data, ro, rd, t_max, cone)``."""
+    intersect, occluded = make_mesh_funcs(*flags)
 
     @wp.func
     def meshes_intersect(data: MeshesData, ro: wp.vec3, rd: wp.vec3, t_max: float, cone: float) -> Hit:
