@@ -10,7 +10,8 @@ end, central-difference normals; it calls the same generated field code.
 
 ``--throughput``: M paths/s of full renders (``render_prepared``, all threads) of race and the SDF scenes,
 plus two synthetic ones (``grid1000``: 1000 small CSG solids; ``curve10k``: a tube through 10,000 control
-points), in alternating rounds, medians, and each scene's ratio to race in the same rounds.
+points), in alternating rounds, medians, and each scene's ratio to race in the same rounds, by wall time and by
+the process's CPU time (steadier on a shared machine).
 ``--breakdown``: per scene and ray type (primary, diffuse secondary from the primary hits, shadow), CPU time
 per ray on one thread, marching steps, field evaluations and marches started (BVH items visited) per ray.
 ``--start``: cold (empty temporary Warp kernel cache) and warm (same cache) start to the end of the first
@@ -389,16 +390,23 @@ def throughput(names: list[str], size: int, spp: int, rounds: int) -> None:
         prepared[name].compile()
         print(f"{name}: prepared and compiled in {time.perf_counter() - t0:.1f} s", flush=True)
     rates = {n: [] for n in names}
+    cpu = {n: [] for n in names}  # paths per CPU second of the process (all threads): steadier under load
     for r in range(rounds):
         for name in names:
+            t0 = time.process_time()
             res = render_prepared(prepared[name], RenderSettings(width=size, height=size, spp=spp, seed=r))
+            cpu[name].append(res.paths / max(time.process_time() - t0, 1e-9) / 1e6)
             rates[name].append(res.paths_per_second / 1e6)
-    race = rates.get("race")
+    race, race_cpu = rates.get("race"), cpu.get("race")
     print(f"\n{size}x{size}, {spp} spp, max depth 8, {rounds} rounds, all threads (median; ratio to race per round)")
-    print("| scene | M paths/s | of race |\n|---|---|---|")
+    print("| scene | M paths/s | of race | M paths per CPU s | of race (CPU time) |\n|---|---|---|---|---|")
     for name in names:
         ratio = np.median(np.array(rates[name]) / np.array(race)) if race else float("nan")
-        print(f"| {name} | {np.median(rates[name]):.2f} | {100 * ratio:.0f}% |")
+        ratio_cpu = np.median(np.array(cpu[name]) / np.array(race_cpu)) if race else float("nan")
+        print(
+            f"| {name} | {np.median(rates[name]):.2f} | {100 * ratio:.0f}% | {np.median(cpu[name]):.2f} | "
+            f"{100 * ratio_cpu:.0f}% |"
+        )
 
 
 def start_probe(scene: str) -> None:
