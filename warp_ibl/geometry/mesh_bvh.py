@@ -773,19 +773,24 @@ class TriangleBvh:
         wp.launch(refit_kernel, 1, [d.box, d.child, d.tri, d.face], device="cpu")
 
 
-def combine(bvhs: list[TriangleBvh]) -> tuple[TriangleBvhData, np.ndarray]:
+def combine(bvhs: list[TriangleBvh], device="cpu") -> tuple[TriangleBvhData, np.ndarray]:
     """One ``TriangleBvhData`` holding all of ``bvhs`` and their (node, leaf) bases (N, 2) in it; each BVH's
-    ``data`` then points into the shared arrays (so its refits write there)."""
-    out = TriangleBvhData()
+    ``data`` then points into the shared arrays (so its refits write there). One BVH is its own data; none gives
+    placeholder arrays on ``device`` (the BVHs themselves are on the CPU)."""
     bases = np.zeros((len(bvhs), 2), dtype=np.int32)
+    if len(bvhs) == 1:
+        return bvhs[0].data, bases
+    if bvhs:
+        device = "cpu"
+    out = TriangleBvhData()
     for i, b in enumerate(bvhs[:-1]):
         bases[i + 1] = bases[i] + (b.num_nodes, b.num_leaves)
     n_nodes = sum(b.num_nodes for b in bvhs)
     n_leaves = sum(b.num_leaves for b in bvhs)
-    out.box = wp.empty(max(6, 6 * n_nodes), dtype=wp.vec4, device="cpu")
-    out.child = wp.empty(max(1, n_nodes), dtype=wp.vec4i, device="cpu")
-    out.tri = wp.zeros(max(9, 9 * n_leaves), dtype=wp.vec4, device="cpu")
-    out.face = wp.full(max(1, n_leaves), wp.vec4i(-1), dtype=wp.vec4i, device="cpu")
+    out.box = wp.zeros(max(6, 6 * n_nodes), dtype=wp.vec4, device=device)
+    out.child = wp.zeros(max(1, n_nodes), dtype=wp.vec4i, device=device)
+    out.tri = wp.zeros(max(9, 9 * n_leaves), dtype=wp.vec4, device=device)
+    out.face = wp.full(max(1, n_leaves), wp.vec4i(-1), dtype=wp.vec4i, device=device)
     for b, (node, leaf) in zip(bvhs, bases.tolist(), strict=True):
         d = b.data
         views = []

@@ -661,7 +661,7 @@ def build_meshes(
         data.inst_bvh_base = _vec_array([bases[i] for i in i_mesh], wp.vec2i, device, 2, np.int32)
         i_mesh = []
     else:
-        data.bvh, _ = combine([])
+        data.bvh, _ = combine([], device)
         data.inst_bvh_base = _vec_array([], wp.vec2i, device, 2, np.int32)
     data.inst_mesh = _int_array(i_mesh, device, dtype=wp.uint64, np_dtype=np.uint64)
     data.inst_local_from_world = wp.array(
