@@ -1,7 +1,7 @@
 """Denoising against time: raw renders at 1 s and 20 s against the 1 s render denoised by Open Image Denoise.
 
     python scripts/bench_denoise.py [--size 256] [--ref-spp 8192] [--scenes race teapot] [--configs]
-                                    [--timing-size 512] [--rounds 5] [--maps DIR] [--doc]
+                                    [--sweep SPP ...] [--timing-size 512] [--rounds 5] [--maps DIR] [--doc]
 
 For the race scene and the shared Teapot under ``studio.exr`` (skipped when ``../shared`` lacks it), at
 256x256: the raw image at 1 s and at 20 s, and the 1 s render (with its albedo and normal AOVs) denoised
@@ -11,12 +11,13 @@ render's FLIP on the Teapot): relMSE, the same without the 0.1% worst pixels, an
 ``scripts/bench_error.py`` does. Denoised rows are biased: their error does not go to 0 with time.
 The denoised row is what ``--denoise`` does (``warp_ibl.denoise.denoise_render``: quality high, the
 auxiliaries taken as clean, prefiltered below 4 spp); ``--configs`` adds a row per other OIDN
-configuration (quality x auxiliary mode) for the same 1 s render. ``--maps DIR`` writes, per scene, a PNG
-of the raw 1 s, denoised 1 s, raw 20 s and reference images above their FLIP error maps.
+configuration (quality x auxiliary mode) for the same 1 s render. ``--sweep 16 64 256`` adds raw and
+denoised rows at those sample counts (what the denoiser is worth in samples). ``--maps DIR`` writes, per
+scene, a PNG of the raw 1 s, denoised 1 s, raw 20 s and reference images above their FLIP error maps.
 
 The denoise step is timed apart at ``--timing-size`` (512x512), with clean and with prefiltered
 auxiliaries: the median of ``--rounds`` calls on a 4 spp render of the race scene, after one untimed call
-that creates the filters. ``--doc`` appends the tables, with the command, to docs/benchmarking.md.
+that creates the filters. ``--doc`` appends the tables, with the command, to docs/denoise/README.md.
 """
 
 from __future__ import annotations
@@ -57,7 +58,7 @@ from warp_ibl.denoise import (  # noqa: E402
 )
 from warp_ibl.renderer.passes import PreparedScene, render_prepared  # noqa: E402
 
-DOC = ROOT / "docs" / "benchmarking.md"
+DOC = ROOT / "docs" / "denoise" / "README.md"
 RAW_BUDGETS = (1.0, 20.0)  # seconds of rendering for the raw rows
 DENOISE_BUDGET = 1.0  # seconds of rendering before the denoised rows
 TIMING_SPP = 4
@@ -80,7 +81,8 @@ def row(label: str, res, metrics: dict, denoise_s: float | None = None) -> dict:
     return {"label": label, "spp": res.spp, "render_s": res.seconds, "denoise_s": denoise_s, **metrics}
 
 
-def bench_scene(name: str, size: int, ref_spp: int, configs: bool, refresh: bool, maps: Path | None) -> list[dict]:
+def bench_scene(name: str, size: int, ref_spp: int, configs: bool, refresh: bool, maps: Path | None,
+                sweep=()) -> list[dict]:  # fmt: skip
     build, files = SCENES[name]
     prepared = PreparedScene(build(), "cpu")
     key = reference_key(f"denoise_{name}", files, "warp_ibl", size, ref_spp, None)
@@ -108,6 +110,12 @@ def bench_scene(name: str, size: int, ref_spp: int, configs: bool, refresh: bool
         rows.append(row(label, res, error_metrics(image, ref), seconds))
         rows[-1]["default"] = (quality, mode) == default
         log(f"{name}: {label}: FLIP {rows[-1]['flip']:.4f}, denoise {seconds:.2f} s")
+    for spp in sweep:  # equal samples: what the denoiser is worth in samples per pixel
+        res = render_prepared(prepared, settings(size, spp=spp, seed=SEED + 100 + spp, aovs=AUX_AOVS))
+        rows.append(row(f"raw {spp} spp", res, error_metrics(res.image, ref)))
+        image, seconds = timed_denoise(res.image, res.aovs["albedo"], res.aovs["normal"], aux=aux_mode(spp))
+        rows.append(row(f"raw {spp} spp + OIDN (as --denoise; biased)", res, error_metrics(image, ref), seconds))
+        log(f"{name}: {spp} spp: FLIP raw {rows[-2]['flip']:.4f}, denoised {rows[-1]['flip']:.4f}")
     rows.append({"label": "reference", "spp": ref.spp, "render_s": ref.seconds, "floor": ref.floor})
     if maps is not None:
         write_maps(maps / f"denoise_{name}_flip.png", images, ref)
@@ -233,12 +241,20 @@ def main() -> int:
     ap.add_argument("--size", type=int, default=256)
     ap.add_argument("--ref-spp", type=int, default=8192)
     ap.add_argument("--scenes", nargs="*", default=list(SCENES), choices=list(SCENES))
-    ap.add_argument("--configs", action="store_true", help="every OIDN quality, with and without prefiltering")
+    ap.add_argument("--configs", action="store_true", help="every OIDN quality with every auxiliary mode")
+    ap.add_argument(
+        "--sweep",
+        type=int,
+        nargs="*",
+        default=[],
+        metavar="SPP",
+        help="also raw and denoised rows at these sample counts (what the denoiser is worth in spp)",
+    )
     ap.add_argument("--timing-size", type=int, default=512)
     ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--refresh-refs", action="store_true")
     ap.add_argument("--maps", type=Path, help="write each scene's images and FLIP error maps as a PNG here")
-    ap.add_argument("--doc", action="store_true", help="append the tables to docs/benchmarking.md")
+    ap.add_argument("--doc", action="store_true", help="append the tables to docs/denoise/README.md")
     args = ap.parse_args()
     command = "python scripts/bench_denoise.py " + " ".join(sys.argv[1:])
     results = {}
@@ -247,7 +263,9 @@ def main() -> int:
         if missing:
             log(f"{name}: skipped (missing {', '.join(missing)})")
             continue
-        results[name] = bench_scene(name, args.size, args.ref_spp, args.configs, args.refresh_refs, args.maps)
+        results[name] = bench_scene(
+            name, args.size, args.ref_spp, args.configs, args.refresh_refs, args.maps, args.sweep
+        )
     timing = time_denoise(args.timing_size, args.rounds, args.configs)
     report = markdown(command.strip(), args.size, results, timing, args.timing_size)
     print(report)
