@@ -14,12 +14,15 @@ points), in alternating rounds, medians, and each scene's ratio to race in the s
 the process's CPU time (steadier on a shared machine).
 ``--breakdown``: per scene and ray type (primary, diffuse secondary from the primary hits, shadow), CPU time
 per ray on one thread, marching steps, field evaluations and marches started (BVH items visited) per ray.
+``--ab REV``: CPU time per render of race and the SDF scenes with the working tree against the same tree with
+``warp_ibl/geometry/sdf`` from git revision REV (the same renderer: the SDF code's share of a change).
 ``--start``: cold (empty temporary Warp kernel cache) and warm (same cache) start to the end of the first
 pass of each scene, each in a fresh process: load, upload, compile or load kernels, one 1-spp pass at 64x64.
 
     python scripts/bench_sdf.py --throughput [--size 256 --spp 4 --rounds 3] [scenes...]
     python scripts/bench_sdf.py --start [scenes...]
     python scripts/bench_sdf.py --breakdown [--width 160 --height 120 --repeats 3] [scenes...]
+    python scripts/bench_sdf.py --ab REV [--size 128 --rounds 3] [scenes...]
 """
 
 import argparse
@@ -409,6 +412,57 @@ def throughput(names: list[str], size: int, spp: int, rounds: int) -> None:
         )
 
 
+_AB_CHILD = r"""
+import json, sys, time
+sys.path.insert(0, sys.argv[2])
+import bench_sdf
+from warp_ibl.renderer.passes import PreparedScene, RenderSettings, render_prepared
+out = {}
+for name in sys.argv[1].split(","):
+    prepared = PreparedScene(bench_sdf.scene_by_name(name), "cpu")
+    prepared.compile()
+    render_prepared(prepared, RenderSettings(width=32, height=32, spp=1))
+    times = []
+    for r in range(3):
+        t0 = time.process_time()
+        render_prepared(prepared, RenderSettings(width=int(sys.argv[3]), height=int(sys.argv[3]), spp=4, seed=r))
+        times.append(time.process_time() - t0)
+    out[name] = min(times)
+print(json.dumps(out))
+"""
+
+
+def sdf_ab(rev: str, names: list[str], size: int, rounds: int) -> None:
+    """The working tree against the same tree with ``warp_ibl/geometry/sdf`` taken from ``rev``: the same
+    renderer, so the ratio is the SDF code's alone. Fresh processes alternate (the two packages cannot share
+    one), each rendering every scene; CPU time of the process per render (min of 3), median ratio over rounds."""
+    import shutil
+
+    with tempfile.TemporaryDirectory() as tmp:
+        trees = {"new": Path(tmp) / "new", "old": Path(tmp) / "old"}
+        for tree in trees.values():
+            shutil.copytree(ROOT / "warp_ibl", tree / "warp_ibl", ignore=shutil.ignore_patterns("__pycache__"))
+        sdf = trees["old"] / "warp_ibl" / "geometry" / "sdf"
+        shutil.rmtree(sdf)
+        archive = subprocess.run(
+            ["git", "archive", rev, "warp_ibl/geometry/sdf"], cwd=ROOT, capture_output=True, check=True
+        )
+        subprocess.run(["tar", "-x", "-C", str(trees["old"])], input=archive.stdout, check=True)
+        times = {k: [] for k in trees}
+        for _ in range(rounds):
+            for key, tree in trees.items():
+                cmd = [sys.executable, "-c", _AB_CHILD, ",".join(names), str(ROOT / "scripts"), str(size)]
+                env = dict(os.environ, PYTHONPATH=str(tree))
+                p = subprocess.run(cmd, env=env, cwd=tmp, capture_output=True, text=True, check=True)
+                times[key].append(json.loads(p.stdout.strip().splitlines()[-1]))
+    print(f"{size}x{size}, 4 spp, all threads; CPU s per render, median of {rounds} alternated rounds")
+    print("| scene | SDF at rev | now | now / rev |\n|---|---|---|---|")
+    for name in names:
+        old = np.array([t[name] for t in times["old"]])
+        new = np.array([t[name] for t in times["new"]])
+        print(f"| {name} | {np.median(old):.3f} | {np.median(new):.3f} | {np.median(new / old):.2f} |")
+
+
 def start_probe(scene: str) -> None:
     """Child process: load + prepare + compile + first 1-spp pass at 64x64, timed from after the imports."""
     t_import = time.perf_counter()
@@ -439,6 +493,7 @@ def main(argv=None) -> int:
     p.add_argument("scenes", nargs="*", default=SCENES)
     p.add_argument("--throughput", action="store_true")
     p.add_argument("--start", action="store_true")
+    p.add_argument("--ab", metavar="REV", help="render time now against the SDF code of git revision REV")
     p.add_argument("--breakdown", action="store_true", help="work and CPU time per primary, secondary, shadow ray")
     p.add_argument("--size", type=int, default=256)
     p.add_argument("--spp", type=int, default=4)
@@ -459,6 +514,10 @@ def main(argv=None) -> int:
     if args.throughput:
         names = ["race"] + [n for n in (args.scenes if args.scenes != SCENES else SCENES + SYNTHETIC)]
         throughput([n for i, n in enumerate(names) if n not in names[:i]], args.size, args.spp, args.rounds)
+        return 0
+    if args.ab:
+        names = ["race"] + [n for n in (args.scenes if args.scenes != SCENES else SCENES + SYNTHETIC)]
+        sdf_ab(args.ab, names, args.size, args.rounds)
         return 0
     if args.breakdown:
         import warp as wp

@@ -3,12 +3,15 @@
 Per solid, in its object frame (rays are transformed, so objects far from the origin keep float32
 precision near their surface):
 
-1. slab test against the solid's object-space box (dilated for smooth blends): skip empty space and
-   start the march at the box entry, re-based so coordinates stay small;
+0. a root with a closed-form interval (sphere, sharp box, half-space, hard intersection of them:
+   ``intervals.py``) is answered without marching;
+1. slab test against the solid's object-space box (dilated for smooth blends; for a span group, also its
+   chord capsules): skip empty space and start the march at the entry, re-based so coordinates stay small;
 2. the sign of the field at the start picks the side: a ray starting inside traces the negated field
    (refraction inside glass CSG);
-3. over-relaxed sphere tracing (omega = 1.6, falling back to plain steps when consecutive unbounding
-   spheres do not overlap, after Keinert et al. 2014). A hit is a crossing: the field must go below
+3. over-relaxed sphere tracing (a step of 2 / (1 - slope) field values, scaled by 0.9 and capped, from the
+   field's slope along the ray; plain steps once consecutive unbounding spheres fail to overlap, after
+   Keinert et al. 2014). A hit is a crossing: the field must go below
    ``-SKIN_REL * scale`` (beyond float32 rounding) after a point where it was positive. A ray that comes
    within the noise band ``EPS_REL * scale`` of the surface without crossing it (a tangent ray, or a
    zero-thickness skin such as a cutter's face lying in the solid's face: regularized CSG, docs/sdf.md)
