@@ -197,7 +197,8 @@ def test_mix_multiply_normalmap_and_place2d_reduce_to_one_texture_lookup(tmp_pat
     surface.CreateInput("normal", V3).ConnectToSource(normal.CreateOutput("out", V3))
     _ball(stage, "/Ball", material)
     scene = load_scene(stage)
-    assert scene.warnings == []
+    # The material is read whole; only its normal map cannot apply to a sphere (no uv tangents).
+    assert [support.kind_of(w).key for w in scene.warnings] == ["normal-map-on-shape"], scene.warnings
     mat = _mat(scene, "/Look")
     tex = scene.textures[mat.diffuse_texture]
     np.testing.assert_allclose(tex.scale[:3], [0.125] * 3)
