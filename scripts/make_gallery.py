@@ -60,12 +60,16 @@ ENTRIES = [
     Entry("shader_ball_mtlx_gold", SSB, [f"{SSB_MEDIA}/mtlx_gold.jpg"],
           ["example_material=mtlx_gold", "material_model=standard_surface"]),
     Entry("shader_ball_mtlx_glass", SSB, [f"{SSB_MEDIA}/mtlx_glass.jpg"],
-          ["example_material=mtlx_glass", "material_model=OpenPBRSurface"]),
+          ["example_material=mtlx_glass", "material_model=OpenPBRSurface"],
+          note="the stage has no DomeLight (five RectLights light it) and its ground texture is absent from the "
+          "shared copy: the smooth glass refracts dark surroundings where the reference shows a lit studio"),
     Entry("shader_ball_mtlx_bubblegum", SSB, [f"{SSB_MEDIA}/mtlx_bubblegum.jpg"],
           ["example_material=mtlx_bubblegum", "material_model=OpenPBRSurface"]),
     Entry("teapot", "Teapot/Teapot.usd", ["Teapot/screenshots/FancyTeapot.png"]),
     Entry("texcoord", "TextureCoordinateTest/TextureCoordinateTest.usda", [TEXCOORD]),
-    Entry("texcoord_mtlx", "TextureCoordinateTest/TextureCoordinateTestMaterialX.usda", [TEXCOORD]),
+    Entry("texcoord_mtlx", "TextureCoordinateTest/TextureCoordinateTestMaterialX.usda", [TEXCOORD],
+          note="TextureCoordinateTest.mtlx gives every card the same untinted template image, so the cards are "
+          "white; the screenshot is of the UsdPreviewSurface version, whose cards are tinted"),
     Entry("texture_formats", "TextureFileFormatTests/all_files.usda",
           ["TextureFileFormatTests/screenshots/all_files.png"]),
     Entry("texture_transform", "TextureTransformTest/TextureTransformTest.usd",
