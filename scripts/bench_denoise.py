@@ -10,14 +10,16 @@ halves, cached in ``.bench_cache/``; at 2048 spp the reference's own noise was a
 render's FLIP on the Teapot): relMSE, the same without the 0.1% worst pixels, and FLIP, computed as
 ``scripts/bench_error.py`` does. Denoised rows are biased: their error does not go to 0 with time.
 The denoised row is what ``--denoise`` does (``warp_ibl.denoise.denoise_render``: quality high, the
-auxiliaries taken as clean, prefiltered below 4 spp); ``--configs`` adds a row per other OIDN
-configuration (quality x auxiliary mode) for the same 1 s render. ``--sweep 16 64 256`` adds raw and
-denoised rows at those sample counts (what the denoiser is worth in samples). ``--maps DIR`` writes, per
-scene, a PNG of the raw 1 s, denoised 1 s, raw 20 s and reference images above their FLIP error maps.
+auxiliaries prefiltered below 4 spp, taken as clean below 8 and as noisy from 8 on); ``--configs`` adds a
+row per other OIDN configuration (quality x auxiliary mode) for the same 1 s render. ``--sweep 16 64 256``
+adds raw and denoised rows at those sample counts (what the denoiser is worth in samples). ``--maps DIR``
+writes, per scene, a PNG of the raw 1 s, denoised 1 s, raw 20 s and reference images above their FLIP
+error maps.
 
-The denoise step is timed apart at ``--timing-size`` (512x512), with clean and with prefiltered
-auxiliaries: the median of ``--rounds`` calls on a 4 spp render of the race scene, after one untimed call
-that creates the filters. ``--doc`` appends the tables, with the command, to docs/denoise/README.md.
+The denoise step is timed apart at ``--timing-size`` (512x512) at quality high with each auxiliary mode
+(every quality with ``--configs``): the median of ``--rounds`` calls on a 4 spp render of the race scene,
+after one untimed call that creates the filters. ``--doc`` appends the tables, with the command, to
+docs/denoise/README.md.
 """
 
 from __future__ import annotations
@@ -52,6 +54,7 @@ from warp_ibl.denoise import (  # noqa: E402
     AUX_MODES,
     CLEAN_AUX_FROM_SPP,
     DEFAULT_QUALITY,
+    NOISY_AUX_FROM_SPP,
     QUALITIES,
     aux_mode,
     timed_denoise,
@@ -64,6 +67,11 @@ DENOISE_BUDGET = 1.0  # seconds of rendering before the denoised rows
 TIMING_SPP = 4
 STEP_GOAL_S = 0.5  # the issue's goal for the denoise step at 512x512
 MAP_MAX = 0.3  # FLIP error drawn white in the --maps images
+USED_AT = {  # the sample counts at which --denoise uses each auxiliary mode
+    "prefiltered": f"below {CLEAN_AUX_FROM_SPP} spp",
+    "clean": f"from {CLEAN_AUX_FROM_SPP} to {NOISY_AUX_FROM_SPP - 1} spp",
+    "noisy": f"from {NOISY_AUX_FROM_SPP} spp",
+}
 SEED = 7
 RACE = ROOT / "usd_scenes" / "race.usda"
 TEAPOT = SHARED / "usd_assets" / "Teapot" / "Teapot.usd"
@@ -99,9 +107,10 @@ def bench_scene(name: str, size: int, ref_spp: int, configs: bool, refresh: bool
         log(f"{name}: {rows[-1]['label']}: {res.spp} spp, FLIP {rows[-1]['flip']:.4f}")
     res = render_prepared(prepared, settings(size, time_limit=DENOISE_BUDGET, seed=SEED + 10, aovs=AUX_AOVS))
     default = (DEFAULT_QUALITY, aux_mode(res.spp))  # what --denoise does with this render
-    timed_denoise(res.image, res.aovs["albedo"], res.aovs["normal"])  # device and filters, outside the clock
     for quality, mode in variants(configs, default):
-        image, seconds = timed_denoise(res.image, res.aovs["albedo"], res.aovs["normal"], quality=quality, aux=mode)
+        inputs = (res.image, res.aovs["albedo"], res.aovs["normal"])
+        timed_denoise(*inputs, quality=quality, aux=mode)  # the device and this variant's filters, outside the clock
+        image, seconds = timed_denoise(*inputs, quality=quality, aux=mode)
         how = f"{quality}, {mode} aux"
         if (quality, mode) == default:
             how += ", as --denoise"
@@ -113,7 +122,9 @@ def bench_scene(name: str, size: int, ref_spp: int, configs: bool, refresh: bool
     for spp in sweep:  # equal samples: what the denoiser is worth in samples per pixel
         res = render_prepared(prepared, settings(size, spp=spp, seed=SEED + 100 + spp, aovs=AUX_AOVS))
         rows.append(row(f"raw {spp} spp", res, error_metrics(res.image, ref)))
-        image, seconds = timed_denoise(res.image, res.aovs["albedo"], res.aovs["normal"], aux=aux_mode(spp))
+        inputs = (res.image, res.aovs["albedo"], res.aovs["normal"])
+        timed_denoise(*inputs, aux=aux_mode(spp))  # filters outside the clock
+        image, seconds = timed_denoise(*inputs, aux=aux_mode(spp))
         rows.append(row(f"raw {spp} spp + OIDN (as --denoise; biased)", res, error_metrics(image, ref), seconds))
         log(f"{name}: {spp} spp: FLIP raw {rows[-2]['flip']:.4f}, denoised {rows[-1]['flip']:.4f}")
     rows.append({"label": "reference", "spp": ref.spp, "render_s": ref.seconds, "floor": ref.floor})
@@ -151,13 +162,13 @@ def variants(configs: bool, default: tuple[str, str]) -> list[tuple[str, str]]:
 
 def time_denoise(size: int, rounds: int, configs: bool) -> list[dict]:
     """Median seconds of the denoise step on a TIMING_SPP render of the race scene at size x size, with clean
-    and with prefiltered auxiliaries (what --denoise does from and below CLEAN_AUX_FROM_SPP samples per pixel)."""
+    with each auxiliary mode at quality high (what --denoise does at each sample count), every quality with configs."""
     build, _ = SCENES["race"]
     prepared = PreparedScene(build(), "cpu")
     res = render_prepared(prepared, settings(size, spp=TIMING_SPP, seed=SEED, aovs=AUX_AOVS))
-    pairs = variants(configs, (DEFAULT_QUALITY, "clean"))
+    pairs = variants(configs, (DEFAULT_QUALITY, "noisy"))
     if not configs:
-        pairs.append((DEFAULT_QUALITY, "prefiltered"))
+        pairs += [(DEFAULT_QUALITY, "clean"), (DEFAULT_QUALITY, "prefiltered")]
     out = []
     for quality, mode in pairs:
         args = (res.image, res.aovs["albedo"], res.aovs["normal"])
@@ -209,8 +220,8 @@ def markdown(command: str, size: int, results: dict, timing: list[dict], timing_
     ]
     for t in timing:
         aux = f"{t['aux']} ({3 if t['aux'] == 'prefiltered' else 1} filter{'s' if t['aux'] == 'prefiltered' else ''})"
-        if t["quality"] == DEFAULT_QUALITY and t["aux"] != "noisy":
-            aux += f", as --denoise {'below' if t['aux'] == 'prefiltered' else 'from'} {CLEAN_AUX_FROM_SPP} spp"
+        if t["quality"] == DEFAULT_QUALITY:
+            aux += ", as --denoise " + USED_AT[t["aux"]]
         lines.append(
             f"| {t['quality']} | {aux} | {t['first_s']:.2f} | {t['median_s']:.2f} | {t['min_s']:.2f} | "
             f"{t['max_s']:.2f} |"
@@ -229,7 +240,7 @@ def goals(results: dict, timing: list[dict], timing_size: int) -> list[str]:
         out.append(f"- {name}: FLIP denoised at {DENOISE_BUDGET:g} s {denoised['flip']:.4f} against raw at "
                    f"{RAW_BUDGETS[-1]:g} s {raw['flip']:.4f}: {verdict}")  # fmt: skip
     for t in timing:
-        if t["quality"] == DEFAULT_QUALITY and t["aux"] != "noisy":
+        if t["quality"] == DEFAULT_QUALITY:
             verdict = "met" if t["median_s"] < STEP_GOAL_S else "not met"
             out.append(f"- denoise step at {timing_size}x{timing_size}, {t['aux']} aux: {t['median_s']:.2f} s "
                        f"against {STEP_GOAL_S} s: {verdict}")  # fmt: skip

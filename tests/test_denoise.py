@@ -87,9 +87,10 @@ def test_inputs_are_checked_and_left_alone():
         denoise.denoise(beauty, aux="prefilter")
 
 
-def test_only_the_lowest_sample_counts_prefilter_the_auxiliaries():
+def test_the_auxiliary_mode_follows_the_sample_count():
     assert denoise.aux_mode(1) == denoise.aux_mode(denoise.CLEAN_AUX_FROM_SPP - 1) == "prefiltered"
-    assert denoise.aux_mode(denoise.CLEAN_AUX_FROM_SPP) == denoise.aux_mode(4096) == "clean"
+    assert denoise.aux_mode(denoise.CLEAN_AUX_FROM_SPP) == denoise.aux_mode(denoise.NOISY_AUX_FROM_SPP - 1) == "clean"
+    assert denoise.aux_mode(denoise.NOISY_AUX_FROM_SPP) == denoise.aux_mode(4096) == "noisy"
 
 
 def test_clean_auxiliaries_denoise_like_prefiltered_ones_with_one_filter(noisy_race, race_reference):

@@ -8,10 +8,13 @@ is biased (it converges to the reference only as the noise goes), so the raw ima
 
 The first-hit auxiliaries are box-filtered over the same jittered camera rays as the beauty, so their only
 noise is the anti-aliasing of edges and textures: at 16 spp their mean absolute error against 512 spp is
-5e-4 (albedo) and 1e-3 to 3e-3 (normal), against the beauty's 10-40% (race, Teapot). ``denoise_render``
-(the command line's and ``warp_ibl.render``'s step) therefore calls them clean from ``CLEAN_AUX_FROM_SPP``
-samples per pixel on, which scores the FLIP of prefiltering (within 1%) with one filter instead of three
-(0.4 s against 2.6 s at 512x512 on 2 cores), and prefilters only below it.
+5e-4 (albedo) and 1e-3 to 3e-3 (normal), against the beauty's 10-40% (race, Teapot). Taken as clean they
+score the FLIP of prefiltering within 1% from 4 spp on, with one filter instead of three; but OIDN's
+``high`` quality runs a larger network for clean auxiliaries, 2.4x the cost of the one that takes them
+noisy (0.38 s at 512x512 on 2 cores). ``denoise_render`` (the command line's and ``warp_ibl.render``'s
+step) therefore prefilters below ``CLEAN_AUX_FROM_SPP`` spp, takes them as clean up to
+``NOISY_AUX_FROM_SPP`` (5-10% less FLIP than noisy at 4 spp) and as noisy from there on, where the large
+network gains 0-7% FLIP (race 2% worse at 16 spp, the Teapot 7% better) for the 2.4x.
 
 Pixels that no sample's camera ray saw a surface in (normal and albedo both zero) show the environment,
 whose only noise is anti-aliasing too: the network would blur it as noise, so they keep the raw value.
@@ -37,7 +40,8 @@ EXPOSURE_KEY = 0.18  # the mid-grey OIDN's own auto-exposure maps the geometric 
 LUMINANCE = np.array([0.2126, 0.7152, 0.0722], np.float32)  # Rec. 709
 MIN_LUMINANCE = 1e-8  # darker pixels are left out of the geometric mean
 AUX_MODES = ("clean", "prefiltered", "noisy")  # how denoise treats the auxiliary images
-CLEAN_AUX_FROM_SPP = 4  # denoise_render calls the auxiliaries of renders with this many spp or more clean
+CLEAN_AUX_FROM_SPP = 4  # denoise_render prefilters the auxiliaries of renders with fewer samples per pixel,
+NOISY_AUX_FROM_SPP = 8  # takes them as clean below this many and as noisy from here on
 
 
 class DenoiserUnavailable(RuntimeError):
@@ -219,7 +223,9 @@ def timed_denoise(*args, **kwargs) -> tuple[np.ndarray, float]:
 
 def aux_mode(spp: int) -> str:
     """How ``denoise_render`` treats the auxiliaries of a render of ``spp`` samples per pixel."""
-    return "clean" if spp >= CLEAN_AUX_FROM_SPP else "prefiltered"
+    if spp < CLEAN_AUX_FROM_SPP:
+        return "prefiltered"
+    return "clean" if spp < NOISY_AUX_FROM_SPP else "noisy"
 
 
 AUX_DESCRIPTIONS = {
