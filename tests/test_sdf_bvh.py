@@ -274,3 +274,49 @@ def test_span_items_are_marched_only_inside_their_chord_capsules():
     t0, *_ = trace([curve], ro, rd, use_bvh=False)
     assert np.all(t0 < 1e29)
     np.testing.assert_allclose(t, t0, rtol=1e-5, atol=1e-5)
+
+
+def test_hard_unions_at_the_root_are_split_into_their_operands():
+    """A hard union at a solid's root is one BVH item per operand (a sharp box or a sphere operand then has a
+    closed form, no march): the same first hits as marching the union whole, also from inside an operand
+    where another overlaps it (the ray must leave through the union's surface)."""
+    rng = np.random.default_rng(21)
+    solids = []
+    for i in range(30):
+        kids = []
+        for j in range(3):
+            offset = np.eye(4)
+            offset[:3, 3] = rng.uniform(-0.4, 0.4, 3)
+            kid = _piece(rng, (i + j) % 5)
+            kids.append(SdfNode(kid.kind, params=kid.params, children=kid.children, parent_from_local=offset))
+        solids.append(SdfSolid(SdfNode("union", children=kids), _xf(rng, 5.0), i, f"u{i}"))
+    geom = make_sdf_geometry(solids, "cpu")
+    assert len(geom.data.items) == 3 * len(solids)  # the operands, not the unions
+    centres = np.array([s.world_from_object[:3, 3] for s in solids])
+    ro = rng.uniform(-9, 9, size=(2000, 3))
+    rd = _unit_rows(centres[rng.integers(0, len(solids), 2000)] + rng.normal(scale=0.5, size=(2000, 3)) - ro)
+    o_in = centres  # near the operands' overlap
+    o_in = np.repeat(o_in, 20, axis=0) + rng.normal(scale=0.1, size=(20 * len(o_in), 3))
+    d_in = _unit_rows(rng.normal(size=o_in.shape))
+    ro, rd = np.concatenate([ro, o_in]), np.concatenate([rd, d_in])
+    t, n, mat, ev = trace(solids, ro, rd, use_bvh=True)
+    t0, n0, mat0, ev0 = trace(solids, ro, rd, use_bvh=False)
+    hit = t0 < 1e29
+    np.testing.assert_array_equal(t < 1e29, hit)
+    np.testing.assert_array_equal(mat[hit], mat0[hit])
+    # Marching a union whole, a probe past a grazed operand can bracket that operand's entry and exit and the
+    # next operand's entry together, and the refinement may settle on the later crossing (docs/sdf.md); its
+    # pieces marched apart do not: where the two differ, the split's hit is earlier and is a crossing.
+    same = np.isclose(t, t0, rtol=1e-5, atol=1e-5)
+    assert same[hit].mean() > 0.995
+    other = np.flatnonzero(hit & ~same)
+    assert np.all(t[other] < t0[other])
+    for eps in (-1e-3, 1e-3):
+        f = evaluate_fields(solids, ro[other] + rd[other] * (t[other] + eps)[:, None]).min(axis=0)
+        assert np.all(np.sign(f) == -np.sign(eps))  # outside just before, inside just after
+    assert np.mean(np.sum(n[hit & same] * n0[hit & same], axis=1) > 0.999) > 0.999
+    inside = slice(len(ro) - len(o_in), None)
+    exits = ro[inside] + rd[inside] * t[inside, None]
+    left = hit[inside]
+    f = evaluate_fields(solids, exits[left])[mat[inside][left], np.arange(left.sum())]  # the solid hit (material i)
+    assert np.max(np.abs(f)) < 1e-4  # on its union's surface, not on an operand's inside another

@@ -461,11 +461,12 @@ def _nearer(best: TraceResult, r: TraceResult) -> TraceResult:
 def _tracers(classes: tuple, use_bvh: bool, split: bool = False):
     """intersect / occluded / intersect_stats for a set of solid structures (cached by the set).
 
-    With ``use_bvh`` a ray visits only the items whose world box it meets (``wp.Bvh`` over the solids' boxes
-    and the spans of split curves, traversal pruned at the nearest hit so far); without, every solid whole,
-    in turn (the reference the BVH is tested against). A split curve's first hit from outside is the nearest
-    of its spans' (the tube is their union); a ray starting inside the tube (``split``: found by a point query
-    on the BVH) marches the whole curve instead, and skips its spans."""
+    With ``use_bvh`` a ray visits only the items whose world box it meets (``wp.Bvh`` over the solids' boxes,
+    the spans of split curves and the operands of hard unions at a solid's root, traversal pruned at the
+    nearest hit so far); without, every solid whole, in turn (the reference the BVH is tested against). A
+    split solid's first hit from outside is the nearest of its pieces' (it is their union); a ray starting
+    inside a piece (``split``: found by a point query on the BVH) marches the whole solid instead, and skips
+    its pieces (it leaves through the solid's surface, not through a piece's inside another)."""
     field_any, module = field_dispatch(classes)
     with_normal = wp.func(make_normal(field_any), name="sdf_normal", module=module)
     # Out of line: the integrator calls intersect and occluded from several places, and each would otherwise
@@ -475,7 +476,7 @@ def _tracers(classes: tuple, use_bvh: bool, split: bool = False):
 
     @wp.func
     def inside_split(data: SdfData, ro: wp.vec3) -> wp.vec2i:
-        """(the split curve solid whose tube holds ro, or -1; field evaluations spent)."""
+        """(the split solid, a curve or a hard union, one of whose pieces holds ro, or -1; evaluations spent)."""
         inside = int(-1)
         evals = int(0)
         if wp.static(split):
@@ -617,31 +618,44 @@ def _span_groups(solid: SdfSolid) -> tuple[list[tuple[int, int]], np.ndarray, np
     return groups, glo - pad, ghi + pad
 
 
+def _union_pieces(solid: SdfSolid) -> list[SdfSolid]:
+    """The operands of a hard union at the solid's root as solids of their own (placed where they are in it),
+    or [] for any other root. The union is their union, so its first hit from outside is the nearest of theirs."""
+    root = solid.root
+    if root.kind != "union" or float(root.smoothness) > 0.0 or len(root.children) < 2:
+        return []
+    m = root_matrix(solid)
+    return [SdfSolid(c, m, solid.material, f"{solid.name}/{c.name or c.kind}") for c in root.children]
+
+
 def _pack(solids: list[SdfSolid], split: bool = False) -> tuple[tuple, tuple, list[float], list, list]:
     """(structures, classes, params, curve records, BVH items with their world boxes).
 
-    Solid blocks first, then (with ``split``) one block per span of every solid whose root is a tube curve,
-    then the node numbers. Items: the blocks the BVH holds, as (block, world lo, world hi)."""
+    Solid blocks first, then (with ``split``) one block per span group of every solid whose root is a tube
+    curve and one per operand of every hard union at a solid's root (``BLOCK_PARENT``: that solid), then the
+    node numbers. Items: the blocks the BVH holds, as (block, world lo, world hi): a split solid's pieces
+    instead of the solid."""
     curves: list = []
     planned = [plan_solid(solid, curves) for solid in solids]
     structures = tuple(p[0] for p in planned)
     spans = []  # (solid index, first span record, (span groups, object boxes lo, hi))
+    pieces = []  # (solid index, piece, planned piece)
     if split:
         for i, (solid, (structure, params)) in enumerate(zip(solids, planned, strict=True)):
             if structure == CURVE_ROOT and params[1] > 0:
                 spans.append((i, int(params[0]), _span_groups(solid)))
-    classes = structure_classes(structures + ((SPAN,) if spans else ()))
+            pieces.extend((i, piece, plan_solid(piece, curves)) for piece in _union_pieces(solid))
+    classes = structure_classes(structures + ((SPAN,) if spans else ()) + tuple(p[2][0] for p in pieces))
     index = {c: i for i, c in enumerate(classes)}
-    n_blocks = len(solids) + sum(len(sp[2][0]) for sp in spans)  # a block per span group
+    n_blocks = len(solids) + sum(len(sp[2][0]) for sp in spans) + len(pieces)  # a block per span group, piece
     blocks: list[float] = []
     base = SOLID_BLOCK * n_blocks
     for i, (solid, (structure, params)) in enumerate(zip(solids, planned, strict=True)):
         lo, hi = object_box(solid)
         blocks.extend(solid_block(solid, lo, hi, index[structure], base, i))
         base += len(params)
-    items = [(i, *solid_bounds(solid)) for i, solid in enumerate(solids)]
-    split_solids = {sp[0] for sp in spans}
-    items = [it for it in items if it[0] not in split_solids]
+    split_solids = {sp[0] for sp in spans} | {p[0] for p in pieces}
+    items = [(i, *solid_bounds(solid)) for i, solid in enumerate(solids) if i not in split_solids]
     span_params: list[float] = []
     for i, first, (groups, los, his) in spans:
         m = root_matrix(solids[i])
@@ -649,7 +663,14 @@ def _pack(solids: list[SdfSolid], split: bool = False) -> tuple[tuple, tuple, li
             items.append((len(blocks) // SOLID_BLOCK, *transform_box(m, lo, hi)))
             blocks.extend(solid_block(solids[i], lo, hi, index[SPAN], base + len(span_params), i))
             span_params.extend([float(first + j), float(n)])
+    base += len(span_params)
+    for i, piece, (structure, params) in pieces:
+        items.append((len(blocks) // SOLID_BLOCK, *solid_bounds(piece)))
+        lo, hi = object_box(piece)
+        blocks.extend(solid_block(piece, lo, hi, index[structure], base, i))
+        base += len(params)
     values = blocks + [v for _, params in planned for v in params] + span_params
+    values += [v for *_, (_, params) in pieces for v in params]
     if len(values) >= 2**24:
         raise ValueError("SDF geometry: over 16M parameters (indices are stored as float32)")
     check_finite(values, "SDF geometry")
@@ -692,7 +713,7 @@ def make_sdf_geometry(solids: list[SdfSolid], device=None, use_bvh: bool = True)
     (the reference for the BVH's tests)."""
     solids = list(solids)
     structures, classes, values, curves, items = _pack(solids, split=use_bvh)
-    split = SPAN in classes
+    split = any(it[0] >= len(solids) for it in items)  # curve spans or union operands stand for some solid
     intersect, occluded, stats, field_any, _module = _tracers(classes, use_bvh, split)
     data = _data(values, curves, device)
     data.count = len(solids)
