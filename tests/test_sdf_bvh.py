@@ -305,16 +305,10 @@ def test_hard_unions_at_the_root_are_split_into_their_operands():
     np.testing.assert_array_equal(t < 1e29, hit)
     np.testing.assert_array_equal(mat[hit], mat0[hit])
     # Marching a union whole, a probe past a grazed operand can bracket that operand's entry and exit and the
-    # next operand's entry together, and the refinement may settle on the later crossing (docs/sdf.md); its
-    # pieces marched apart do not: where the two differ, the split's hit is earlier and is a crossing.
+    # next operand's entry together (2 of these 1903 hits): the refinement's gap check finds the first one.
     same = np.isclose(t, t0, rtol=1e-5, atol=1e-5)
-    assert same[hit].mean() > 0.995
-    other = np.flatnonzero(hit & ~same)
-    assert np.all(t[other] < t0[other])
-    for eps in (-1e-3, 1e-3):
-        f = evaluate_fields(solids, ro[other] + rd[other] * (t[other] + eps)[:, None]).min(axis=0)
-        assert np.all(np.sign(f) == -np.sign(eps))  # outside just before, inside just after
-    assert np.mean(np.sum(n[hit & same] * n0[hit & same], axis=1) > 0.999) > 0.999
+    assert np.all(same[hit]), np.flatnonzero(hit & ~same)
+    assert np.mean(np.sum(n[hit] * n0[hit], axis=1) > 0.999) > 0.999
     inside = slice(len(ro) - len(o_in), None)
     exits = ro[inside] + rd[inside] * t[inside, None]
     left = hit[inside]

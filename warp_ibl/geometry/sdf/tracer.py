@@ -76,6 +76,8 @@ NORMAL_REL = 1.0e-4  # tetrahedron step floor relative to the coordinate magnitu
 PROBES = 24  # doubling probes after the step cap (strides up to 2^24 times the last distance)
 ANY_HIT = wp.constant(2)  # march mode (the want_normal argument) for shadow rays: any crossing, unrefined
 REFINE_STEPS = 12
+GAP_CHECKS = 3  # most new brackets a refined hit's uncovered gap may start (see the refinement)
+GAP_SAMPLES = 4  # samples across that gap, evenly spaced
 PROBE_PAST = 1.25  # a near-surface probe looks this far past the crossing the field's slope predicts
 CREEP = 0.25  # the field falling by less than this per unit of march is a grazing approach (probe ahead)
 OMEGA = 1.6  # the first step's over-relaxation (no slope known yet)
@@ -387,28 +389,51 @@ def make_march(field, with_normal, interval=None):
             res.hit.material = int(P[so + BLOCK_MATERIAL])
             return res
         # Regula falsi, Illinois variant, on [sa, sb] with fa > 0 > fb: lands on the surface to float precision.
-        side = int(0)
-        for _j in range(REFINE_STEPS):
-            sm = (sa * fb - sb * fa) / (fb - fa)
-            fm = sgn * field(data, c, b, base + rd * sm)
-            res.evals += 1
-            if fm > 0.0:
-                sa = sm
-                fa = fm
-                if side == 1:
-                    fb = 0.5 * fb
-                side = 1
-            else:
-                sb = sm
-                fb = fm
-                if side == -1:
-                    fa = 0.5 * fa
-                side = -1
-            if wp.abs(fm) < 0.1 * eps_floor:  # far below any origin offset (1e-4 * scale)
+        # A bracket from a probe may hold several crossings (a grazed operand's entry and exit, then the next
+        # one's entry) and the refinement may settle on a later one: where the part of the bracket no
+        # unbounding sphere covered is long, samples across it; one inside starts a new bracket there.
+        s0 = sa
+        gap_lo = sa + fa  # covered up to here by the sphere at the bracket's start
+        s = sa
+        for _v in range(GAP_CHECKS + 1):
+            side = int(0)
+            for _j in range(REFINE_STEPS):
+                sm = (sa * fb - sb * fa) / (fb - fa)
+                fm = sgn * field(data, c, b, base + rd * sm)
+                res.evals += 1
+                if fm > 0.0:
+                    sa = sm
+                    fa = fm
+                    if side == 1:
+                        fb = 0.5 * fb
+                    side = 1
+                else:
+                    sb = sm
+                    fb = fm
+                    if side == -1:
+                        fa = 0.5 * fa
+                    side = -1
+                if wp.abs(fm) < 0.1 * eps_floor:  # far below any origin offset (1e-4 * scale)
+                    break
+            s = sa  # the last point on the ray's own side: the next segment starts outside the surface
+            if wp.abs(fb) < 0.5 * wp.abs(fa):
+                s = sb
+            if s - gap_lo <= 2.0 * (gap_lo - s0):
                 break
-        s = sa  # the last point on the ray's own side: the next segment starts outside the surface
-        if wp.abs(fb) < 0.5 * wp.abs(fa):
-            s = sb
+            fm = float(0.0)
+            sm = gap_lo
+            for k in range(GAP_SAMPLES):
+                sm = gap_lo + (s - gap_lo) * (float(k) + 0.5) / float(GAP_SAMPLES)
+                fm = sgn * field(data, c, b, base + rd * sm)
+                res.evals += 1
+                if fm < -skin:
+                    break
+            if fm >= -skin:
+                break
+            sa = s0  # an earlier crossing: refine [s0, sm] instead
+            fa = gap_lo - s0
+            sb = sm
+            fb = fm
         eps = wp.max(EPS_REL * wp.max(scale, s), cone * (t_start + s))
         t_obj = t_start + s
         res.hit.t = t_obj / rd_len
