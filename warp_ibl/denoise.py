@@ -14,7 +14,7 @@ score the FLIP of prefiltering within 1% from 4 spp on, with one filter instead 
 noisy (0.38 s at 512x512 on 2 cores). ``denoise_render`` (the command line's and ``warp_ibl.render``'s
 step) therefore prefilters below ``CLEAN_AUX_FROM_SPP`` spp, takes them as clean up to
 ``NOISY_AUX_FROM_SPP`` (5-10% less FLIP than noisy at 4 spp) and as noisy from there on, where the large
-network gains 0-7% FLIP (race 2% worse at 16 spp, the Teapot 7% better) for the 2.4x.
+network's FLIP gain is -2% to 7% (race 2% worse at 16 spp, the Teapot 7% better) for the 2.4x.
 
 Pixels that no sample's camera ray saw a surface in (normal and albedo both zero) show the environment,
 whose only noise is anti-aliasing too: the network would blur it as noise, so they keep the raw value.
@@ -204,7 +204,7 @@ def input_scale(color: np.ndarray, seen: np.ndarray | None = None) -> float:
     auto-exposure, but over the ``seen`` pixels (those showing a surface) only; NaN (OIDN's own, over the
     whole image) without a mask or where none shows a surface. A dark environment seen directly drags the
     whole image's mean down: OIDN's own exposure is about 30 on the Teapot under the studio map, 0.5 over
-    its surfaces, and the 1 s render denoised at 0.5 scores 6% less FLIP (race: 0.43 and 0.28, no change)."""
+    its surfaces, and a 16 spp render denoised at 0.5 scores 6% less FLIP (race: 0.43 and 0.28, no change)."""
     if seen is None or not seen.any():
         return float("nan")
     lum = color[seen] @ LUMINANCE
