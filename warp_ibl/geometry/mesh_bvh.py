@@ -28,10 +28,11 @@ LEAF_MAX = 4
 LEAF_BITS = 4
 # SAH bins per axis.
 BINS = 16
-# Nodes deeper than this split at the median (depth then grows by at most log4 of their triangle count, < 16).
+# Nodes deeper than this split at the median (each binary split then halves a range: fewer than 27 more levels).
 SAH_DEPTH = 16
-# Traversal stack entries: each level leaves at most 3 pending, over at most SAH_DEPTH + 16 levels.
-STACK = 96
+# Traversal stack entries (plain C arrays, never cleared: their size costs nothing): a node visit leaves at most 4
+# pending, so 4 x (SAH_DEPTH + 27) < STACK; the build checks its depth against it.
+STACK = 256
 # Pending nodes of the serial build (depth-first: each level leaves at most 3 behind).
 BUILD_STACK = 1024
 # Box slab far distances grow by this factor: the float32 rounding of the slab distances can never make a ray
@@ -742,6 +743,9 @@ class TriangleBvh:
         leaf_tri = np.concatenate([tri_of_lane, np.full((1, 4), -1)]).astype(np.int32)
         child = np.where(child == -1, -1 - n_leaves, child)
         child[is_leaf] = -1 - np.arange(n_leaves)
+        self.depth = _depth(child)
+        if 4 * self.depth > STACK:
+            raise RuntimeError(f"4-wide BVH of depth {self.depth}: deeper than its traversal stack allows")
         self.leaf_tri = wp.array(leaf_tri, dtype=wp.vec4i, device="cpu")
         self.triangles = wp.array(tri.reshape(-1) if n else np.zeros(3, np.int32), dtype=wp.int32, device="cpu")
         d = TriangleBvhData()
@@ -771,6 +775,16 @@ class TriangleBvh:
         self._set_corners(np.ascontiguousarray(points, dtype=np.float32).reshape(-1, 3))
         d = self.data
         wp.launch(refit_kernel, 1, [d.box, d.child, d.tri, d.face], device="cpu")
+
+
+def _depth(child: np.ndarray) -> int:
+    """Levels of nodes below (and including) the root, from the (N, 4) child codes."""
+    depth, level = 0, np.zeros(1, dtype=np.int64)
+    while len(level):
+        depth += 1
+        c = child[level].reshape(-1)
+        level = c[c >= 0]
+    return depth
 
 
 def combine(bvhs: list[TriangleBvh], device="cpu") -> tuple[TriangleBvhData, np.ndarray]:
