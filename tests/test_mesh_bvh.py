@@ -266,16 +266,17 @@ def test_per_vertex_normals_and_uvs_are_stored_once_per_vertex(monkeypatch):
 
 
 def test_a_deep_tree_stays_within_the_traversal_stack():
-    """Triangles at exponentially growing distances (each SAH split cuts off the nearest few): the build stays
-    shallow enough for the traversal stack (it raises otherwise), and every triangle is still found."""
+    """Triangles at exponentially growing distances up to 5e11 (the SAH cuts off the nearest few at a time: 19
+    levels where 400 triangles would take 5): the build stays shallow enough for the traversal stack (it raises
+    otherwise), and every triangle is still found."""
     k = np.arange(400, dtype=np.float64)
-    x = 1.05**k
+    x = 1.07**k
     base = np.stack([x, np.zeros_like(x), np.zeros_like(x)], 1)
     size = (0.01 * x)[:, None]
     p = np.stack([base, base + size * [1, 0, 0], base + size * [0, 1, 0]], 1).reshape(-1, 3).astype(np.float32)
     tris = np.arange(len(p), dtype=np.int32).reshape(-1, 3)
     bvh = TriangleBvh(p, tris)
-    assert 4 * bvh.depth <= mesh_bvh.STACK
+    assert 12 <= bvh.depth and 4 * bvh.depth <= mesh_bvh.STACK
     target = (p[0::3].astype(np.float64) + p[1::3] + p[2::3]) / 3
     ro = (target + [0, 0, 1]).astype(np.float32)
     got, occ = query(bvh.data, ro, np.tile([0.0, 0.0, -1.0], (len(ro), 1)))
