@@ -1,6 +1,6 @@
 """M rays/s of the CPU's 4-wide BVH (warp_ibl.geometry.mesh_bvh) against wp.mesh_query_ray, one thread.
 
-    python scripts/bench_rays.py [--triangles 1000000] [--rays 131072] [--rounds 9] [--paths] [--pairs 6]
+    python scripts/bench_rays.py [--triangles 1000000] [--rays 131072] [--rounds 9] [--paths] [--pairs 6] [--threads 1]
 
 Meshes: the Teapot (../shared/usd_assets, all its placements baked) when present, and a generated bumpy sphere
 of about --triangles triangles. Rays: from a camera-like point 1.5 diagonals away towards random points of the
@@ -9,7 +9,7 @@ Each round launches both queries back to back; rates are medians of the rounds, 
 CPU clock (time.thread_time: other processes on the machine do not count). The hits are compared: hit/miss,
 face and t. Build times (4-wide BVH, wp.Mesh; CPU seconds of the building thread) are printed per mesh.
 
---paths: Teapot under studio.exr rendered by the path tracer (256 px, 4 spp, 1 thread) with the 4-wide BVH and
+--paths: Teapot under studio.exr rendered by the path tracer (256 px, 4 spp, --threads) with the 4-wide BVH and
 with wp.Mesh (``meshes.WIDE_BVH_ON_CPU``), alternated in --pairs pairs: median M paths/s and ratio.
 """
 
@@ -147,7 +147,7 @@ def compare_rays(name: str, points: np.ndarray, tris: np.ndarray, n_rays: int, r
             )
 
 
-def compare_paths(pairs: int) -> None:
+def compare_paths(pairs: int, threads: int) -> None:
     from warp_ibl.api import with_environment
     from warp_ibl.renderer.passes import PreparedScene, RenderSettings, render_prepared
     from warp_ibl.usd.loader import load_scene
@@ -159,7 +159,7 @@ def compare_paths(pairs: int) -> None:
         sides[name] = PreparedScene(scene, "cpu")
         sides[name].compile()
     meshes.WIDE_BVH_ON_CPU = True
-    settings = RenderSettings(width=256, height=256, spp=4, threads=1, max_depth=8)
+    settings = RenderSettings(width=256, height=256, spp=4, threads=threads, max_depth=8)
     rates: dict[str, list[float]] = {k: [] for k in sides}
     for r in range(pairs + 1):
         for name, prepared in sides.items():
@@ -168,7 +168,10 @@ def compare_paths(pairs: int) -> None:
                 rates[name].append(result.paths_per_second / 1e6)
     ratio = statistics.median(a / b for a, b in zip(rates["4-wide BVH"], rates["wp.Mesh"], strict=True))
     medians = ", ".join(f"{k} {statistics.median(v):.3f}" for k, v in rates.items())
-    print(f"Teapot/studio.exr 256 px, 4 spp, depth 8, 1 thread, {pairs} pairs: {medians} M paths/s; ratio {ratio:.2f}")
+    print(
+        f"Teapot/studio.exr 256 px, 4 spp, depth 8, {threads} thread(s), {pairs} pairs: {medians} M paths/s; "
+        f"ratio {ratio:.2f}"
+    )
 
 
 def main() -> None:
@@ -178,6 +181,7 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=9)
     ap.add_argument("--paths", action="store_true", help="also A/B the path tracer on the Teapot")
     ap.add_argument("--pairs", type=int, default=6)
+    ap.add_argument("--threads", type=int, default=1, help="--paths: render threads")
     args = ap.parse_args()
     wp.config.quiet = True
     wp.init()
@@ -188,7 +192,7 @@ def main() -> None:
     if args.triangles:
         compare_rays("bumpy sphere", *bumpy_sphere(args.triangles), args.rays, args.rounds)
     if args.paths and TEAPOT.is_file() and STUDIO.is_file():
-        compare_paths(args.pairs)
+        compare_paths(args.pairs, args.threads)
 
 
 if __name__ == "__main__":
