@@ -11,7 +11,7 @@ noise is the anti-aliasing of edges and textures: at 16 spp their mean absolute 
 5e-4 (albedo) and 1e-3 to 3e-3 (normal), against the beauty's 10-40% (race, Teapot). Taken as clean they
 score the FLIP of prefiltering within 1% from 4 spp on, with one filter instead of three; but OIDN's
 ``high`` quality runs a larger network for clean auxiliaries, 2.4x the cost of the one that takes them
-noisy (0.38 s at 512x512 on 2 cores). ``denoise_render`` (the command line's and ``warp_ibl.render``'s
+noisy (0.35 s at 512x512 on 2 cores). ``denoise_render`` (the command line's and ``warp_ibl.render``'s
 step) therefore prefilters below ``CLEAN_AUX_FROM_SPP`` spp, takes them as clean up to
 ``NOISY_AUX_FROM_SPP`` (5-10% less FLIP than noisy at 4 spp) and as noisy from there on, where the large
 network's FLIP gain is -2% to 7% (race 2% worse at 16 spp, the Teapot 7% better) for the 2.4x.
