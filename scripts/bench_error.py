@@ -429,7 +429,7 @@ DENOISED = "warp_ibl mis + OIDN (biased)"
 def run_denoised_line(prepared, size, times, ref, seed_base) -> list[dict]:
     """The default configuration with its albedo and normal AOVs, denoised by Open Image Denoise after each
     budget; the reported seconds include the denoise step. Biased: reported apart from the unbiased lines."""
-    from warp_ibl.denoise import denoise
+    from warp_ibl.denoise import denoise_render
 
     aovs = {"aovs": ("albedo", "normal")}
     prepared.compile(warp_settings(size, spp=1, cfg=aovs))
@@ -438,7 +438,7 @@ def run_denoised_line(prepared, size, times, ref, seed_base) -> list[dict]:
     for k, t in enumerate(times):
         res = render_prepared(prepared, warp_settings(size, time_limit=t, seed=seed_base + k, cfg=aovs))
         t0 = time.perf_counter()
-        image = denoise(res.image, res.aovs["albedo"], res.aovs["normal"])
+        image = denoise_render(res)[0]  # as --denoise does it (the auxiliaries' handling by spp)
         seconds = res.seconds + time.perf_counter() - t0
         m = error_metrics(image, ref)
         mpaths = res.spp * size * size / max(seconds, 1e-9) / 1e6
