@@ -22,11 +22,11 @@ import numpy as np
 import warp as wp
 
 from warp_ibl.geometry import mesh_bvh, meshes
+from warp_ibl.testing.queries import NO_HIT, mesh_query_closest
 
 ROOT = Path(__file__).resolve().parents[1]
 TEAPOT = ROOT.parent / "shared" / "usd_assets" / "Teapot" / "Teapot.usd"
 STUDIO = ROOT.parent / "shared" / "hdri" / "studio.exr"
-NO_HIT = 1.0e30
 ORIGIN = wp.vec2i(0, 0)
 
 
@@ -37,15 +37,6 @@ def closest_ours(
     i = wp.tid()
     h = mesh_bvh.bvh_closest(b, ORIGIN, o[i], d[i], NO_HIT)
     out[i] = wp.vec4(h.t, h.u, h.v, float(h.face))
-
-
-@wp.kernel(enable_backward=False)
-def closest_warp(m: wp.uint64, o: wp.array(dtype=wp.vec3), d: wp.array(dtype=wp.vec3), out: wp.array(dtype=wp.vec4)):
-    i = wp.tid()
-    q = wp.mesh_query_ray(m, o[i], d[i], NO_HIT)
-    out[i] = wp.vec4(NO_HIT, 0.0, 0.0, -1.0)
-    if q.result:
-        out[i] = wp.vec4(q.t, q.u, q.v, float(q.face))
 
 
 @wp.kernel(enable_backward=False)
@@ -121,7 +112,7 @@ def compare_rays(name: str, points: np.ndarray, tris: np.ndarray, n_rays: int, r
     for rays, (o, d) in ray_sets(points, n_rays).items():
         o = wp.array(o.astype(np.float32), dtype=wp.vec3)
         d = wp.array(d.astype(np.float32), dtype=wp.vec3)
-        for query, k_ours, k_warp in (("closest", closest_ours, closest_warp), ("any-hit", any_ours, any_warp)):
+        for query, k_ours, k_warp in (("closest", closest_ours, mesh_query_closest), ("any-hit", any_ours, any_warp)):
             out_ours, out_warp = wp.zeros(n_rays, dtype=wp.vec4), wp.zeros(n_rays, dtype=wp.vec4)
             times: dict[str, list[float]] = {"ours": [], "warp": []}
             for r in range(rounds + 1):  # the first round compiles and warms up

@@ -8,8 +8,7 @@ from test_meshes import brute_force, uv_sphere
 
 from warp_ibl.geometry import mesh_bvh
 from warp_ibl.geometry.mesh_bvh import TriangleBvh, combine
-
-NO_HIT = 1.0e30
+from warp_ibl.testing.queries import NO_HIT, mesh_query_closest
 
 
 @wp.kernel(enable_backward=False)
@@ -26,15 +25,6 @@ def query_kernel(
     h = mesh_bvh.bvh_closest(b, base, o[i], d[i], t_max[i])
     hits[i] = wp.vec4(h.t, h.u, h.v, float(h.face))
     occluded[i] = wp.where(mesh_bvh.bvh_any(b, base, o[i], d[i], t_max[i]), 1, 0)
-
-
-@wp.kernel(enable_backward=False)
-def warp_kernel(m: wp.uint64, o: wp.array(dtype=wp.vec3), d: wp.array(dtype=wp.vec3), hits: wp.array(dtype=wp.vec4)):
-    i = wp.tid()
-    q = wp.mesh_query_ray(m, o[i], d[i], NO_HIT)
-    hits[i] = wp.vec4(NO_HIT, 0.0, 0.0, -1.0)
-    if q.result:
-        hits[i] = wp.vec4(q.t, q.u, q.v, float(q.face))
 
 
 def query(data, ro, rd, t_max=NO_HIT, base=(0, 0)):
@@ -55,7 +45,7 @@ def warp_query(points, tris, ro, rd):
     )
     hits = wp.zeros(len(ro), dtype=wp.vec4, device="cpu")
     args = [wp.array(np.asarray(a, np.float32), dtype=wp.vec3, device="cpu") for a in (ro, rd)]
-    wp.launch(warp_kernel, len(ro), [mesh.id, *args, hits], device="cpu")
+    wp.launch(mesh_query_closest, len(ro), [mesh.id, *args, hits], device="cpu")
     return hits.numpy()
 
 

@@ -7,6 +7,21 @@ variable (the data struct), which Warp must see as a type, not a string.
 import numpy as np
 import warp as wp
 
+NO_HIT = 1.0e30  # the t of a miss in the (t, u, v, face) records below
+
+
+@wp.kernel(enable_backward=False)
+def mesh_query_closest(
+    m: wp.uint64, o: wp.array(dtype=wp.vec3), d: wp.array(dtype=wp.vec3), out: wp.array(dtype=wp.vec4)
+):
+    """Warp's own ``mesh_query_ray`` per ray as (t, u, v, face), (NO_HIT, 0, 0, -1) on a miss: the reference the
+    4-wide BVH (geometry.mesh_bvh) is checked and timed against."""
+    i = wp.tid()
+    q = wp.mesh_query_ray(m, o[i], d[i], NO_HIT)
+    out[i] = wp.vec4(NO_HIT, 0.0, 0.0, -1.0)
+    if q.result:
+        out[i] = wp.vec4(q.t, q.u, q.v, float(q.face))
+
 
 def query_kernel(data_type, intersect, occluded):
     """A kernel running ``intersect(data, ro, rd, t_max) -> Hit`` and ``occluded(...) -> bool`` per ray."""
