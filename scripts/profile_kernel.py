@@ -118,7 +118,54 @@ def clean_name(func: str) -> str:
     return re.sub(r"_\d+$", "", name)
 
 
+# Category of a @wp.func by the warp_ibl package that defines it (checked before the name patterns).
+PACKAGE_CATEGORIES = (
+    ("warp_ibl.geometry.sdf", "SDF march"),
+    ("warp_ibl.geometry.mesh_bvh", "mesh BVH and triangles"),
+    ("warp_ibl.geometry.meshes", "mesh BVH and triangles"),
+    ("warp_ibl.geometry.shapes", "shapes (ray tests)"),
+    ("warp_ibl.lights", "lights and environment"),
+    ("warp_ibl.materials.textures", "textures and materials"),
+    ("warp_ibl.materials.texture_files", "textures and materials"),
+    ("warp_ibl.materials.normal_map", "textures and materials"),
+    ("warp_ibl.materials", "BSDF"),
+    ("warp_ibl.renderer.sobol", "sampler"),
+    ("warp_ibl.renderer.camera", "camera"),
+)
+
+
+def func_packages() -> dict[str, str]:
+    """Every @wp.func of warp_ibl by name -> its category, from the module that defines it."""
+    import importlib
+    import pkgutil
+
+    from warp._src.context import Function  # Warp's @wp.func object (not re-exported by name)
+
+    import warp_ibl
+
+    out: dict[str, str] = {}
+    for info in pkgutil.walk_packages(warp_ibl.__path__, "warp_ibl."):
+        if any(part in info.name for part in (".viewer", ".cluster", ".testing", "__main__")):
+            continue
+        try:
+            module = importlib.import_module(info.name)
+        except Exception:  # an optional dependency missing: its functions fall back to the name patterns
+            continue
+        cat = next((c for prefix, c in PACKAGE_CATEGORIES if info.name.startswith(prefix)), None)
+        if cat is None:
+            continue
+        for value in vars(module).values():
+            if isinstance(value, Function) and getattr(value.func, "__module__", None) == module.__name__:
+                out.setdefault(value.key.split(".")[-1], cat)
+    return out
+
+
+FUNC_CATEGORY: dict[str, str] = {}
+
+
 def categorize(func: str, file: str) -> str:
+    if func in FUNC_CATEGORY:
+        return FUNC_CATEGORY[func]
     key = f"{func} {Path(file).name}".lower()
     for name, pattern in CATEGORIES:
         if pattern.search(key):
@@ -153,6 +200,7 @@ def main() -> int:
     wp.config.cpu_compiler_flags = (wp.config.cpu_compiler_flags or "-march=native") + DEBUG_LINE_FLAGS
     from warp_ibl.renderer.passes import PassRunner, PreparedScene, RenderSettings, render_prepared
 
+    FUNC_CATEGORY.update(func_packages())
     prepared = PreparedScene(load_scene(args.scene, args.env))
     settings = RenderSettings(width=args.size, height=args.size, spp=args.spp, threads=args.threads)
     render_prepared(prepared, RenderSettings(width=16, height=16, spp=1, threads=args.threads))  # compile
