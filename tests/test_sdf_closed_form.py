@@ -31,7 +31,26 @@ def _solids(rng):
             3,
             "cube cut by a ball",
         ),
+        # operands with translations only (their own transform kind: p - t, directions and normals unchanged)
+        SdfSolid(
+            SdfNode(
+                "intersection",
+                children=[
+                    _box((1.0, 0.8, 1.2), _moved(0.2, -0.1, 0.15)),
+                    SdfNode("sphere", params={"radius": 0.7}, parent_from_local=_moved(-0.1, 0.05, 0.0)),
+                ],
+            ),
+            _xf(rng, 3.0),
+            4,
+            "translated box cut by a translated ball",
+        ),  # fmt: skip
     ]
+
+
+def _moved(x, y, z):
+    m = np.eye(4)
+    m[:3, 3] = (x, y, z)
+    return m
 
 
 def _interval(node: SdfNode, o, d):

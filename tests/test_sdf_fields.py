@@ -232,3 +232,57 @@ def test_smooth_union_formula_is_a_min_not_a_max():
     hard = evaluate_fields(_ops(0.0, 0.0, 0.0), far)
     np.testing.assert_allclose(evaluate_fields(two, far)[0][1], hard[0][1], atol=1e-6)
     np.testing.assert_allclose(hard[0][1], 4.5, atol=1e-6)
+
+
+def _smin(a, b, k):
+    """The documented smooth minimum in float64 (design.md): h = clamp(0.5 - 0.5 (a - b) / k, 0, 1)."""
+    h = np.clip(0.5 - 0.5 * (a - b) / k, 0.0, 1.0)
+    return b + (a - b) * h - k * h * (1.0 - h)
+
+
+def _moved(kind, t, rot=None, **params):
+    node = _prim(kind, **params)
+    node.parent_from_local = np.eye(4)
+    node.parent_from_local[:3, 3] = t
+    if rot is not None:
+        node.parent_from_local[:3, :3] = rot
+    return node
+
+
+def test_smooth_union_matches_the_formula_in_and_out_of_the_blend():
+    """Two spheres smoothly united (k = 0.3) against the float64 formula, where |a - b| < k (the blend) and where
+    it is not (the hard minimum, returned without the blend term): both sides of the threshold are covered."""
+    k, c0, c1 = 0.3, np.array([-0.4, 0.0, 0.0]), np.array([0.5, 0.1, 0.0])
+    kids = [_moved("sphere", c0, radius=0.5), _moved("sphere", c1, radius=0.35)]
+    solid = SdfSolid(root=SdfNode("union", smoothness=k, children=kids))
+    pts = _points(6000, 1.5)
+    a = np.linalg.norm(pts - c0, axis=1) - 0.5
+    b = np.linalg.norm(pts - c1, axis=1) - 0.35
+    gap = np.abs(a - b)
+    assert (gap < k).mean() > 0.1 and (gap >= k).mean() > 0.3
+    np.testing.assert_allclose(evaluate_fields([solid], pts)[0], _smin(a, b, k), atol=2e-6)
+
+
+def test_translated_and_axis_operands_match_their_own_placement():
+    """Operands with a translation, an axial primitive's X or Z axis (a permutation of p - t), and a general
+    rotation: a hard union of them is the minimum of each placed as a solid of its own (whose placement takes the
+    root path, an affine map of the ray), so the shortcuts for rigid translations are checked against it."""
+    from warp_ibl.geometry.sdf.codegen import plan_solid
+    from warp_ibl.geometry.sdf.params import XF_AFFINE, XF_AXIS_X, XF_AXIS_Z, XF_TRANSLATE
+
+    c, s = np.cos(0.7), np.sin(0.7)
+    rot = np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
+    kids = [
+        _moved("box", (0.3, -0.2, 0.1), size=(0.5, 0.3, 0.4), rounding=0.05),
+        _moved("torus", (-0.4, 0.2, 0.3), axis=0, major_radius=0.5, minor_radius=0.12),
+        _moved("capsule", (0.2, 0.5, -0.3), axis=2, height=0.6, radius=0.15),
+        _moved("cone", (-0.1, -0.5, -0.2), axis=0, height=0.5, bottom_radius=0.3, top_radius=0.1),
+        _moved("cylinder", (0.4, 0.1, 0.5), rot, axis=2, height=0.4, radius=0.2),
+    ]
+    union = SdfSolid(root=SdfNode("union", children=kids))
+    kinds = [k[1] for k in plan_solid(union, [])[0][2]]
+    assert kinds == [XF_TRANSLATE, XF_AXIS_X, XF_AXIS_Z, XF_AXIS_X, XF_AFFINE]
+    alone = [SdfSolid(root=_prim(k.kind, **k.params), world_from_object=k.parent_from_local) for k in kids]
+    pts = _points(4000, 1.2)
+    fields = evaluate_fields([union, *alone], pts)
+    np.testing.assert_allclose(fields[0], fields[1:].min(axis=0), atol=2e-6)

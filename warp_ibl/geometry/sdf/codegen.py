@@ -1,6 +1,6 @@
 """CSG trees -> generated Warp code: one nested ``@wp.func`` per node, numbers in a params array.
 
-``plan_solid`` flattens an ``SdfSolid`` into a *structure* (nested tuples: kind, has-transform flag,
+``plan_solid`` flattens an ``SdfSolid`` into a *structure* (nested tuples: kind, transform kind,
 children) plus the float parameters and curve records it reads. ``field_dispatch(classes)`` generates
 the distance functions from the distinct structures alone, reading numbers at offsets from a base index
 into ``SdfData.params`` passed at run time: editing a radius, a transform, a smoothness or a curve's
@@ -12,7 +12,11 @@ Transforms: each non-root node with a non-identity ``parent_from_local`` (times 
 a primitive's ``axis`` to +Y) stores ``local_from_parent`` (3x4) and ``sigma``, the matrix's smallest
 singular value. The node's distance is ``sigma * d_local(local_from_parent p)``: exact for rigid
 motions and uniform scale, and for a non-uniform scale still 1-Lipschitz and never above the true
-distance (a point at distance D in the parent is at most D / sigma away in the local frame).
+distance (a point at distance D in the parent is at most D / sigma away in the local frame). A pure
+translation, alone or with an axial primitive's X or Z axis, is its own transform kind (``xf_kind``): 3
+offsets, the local point ``p - t`` (coordinates permuted for the axis), no sigma: 3 subtractions instead of
+a 3x4 product per evaluation. The kind is part of the structure (a translated node gaining a rotation
+generates new code, as a node gaining a transform did).
 The root's transform is applied to rays instead (the tracer marches in object space).
 """
 
@@ -29,7 +33,22 @@ from ...scene.description import SdfNode, SdfSolid
 from ...scene.errors import SceneError
 from .curves import curve_spans, span_bend, span_bounds, sphere_chain
 from .operations import op_intersection, op_subtraction, op_union
-from .params import NODE_SIGMA, NODE_XFORM, SOLID_BLOCK, XFORM_SIZE, affine_point, pack_affine
+from .params import (
+    NODE_SIGMA,
+    NODE_XFORM,
+    SOLID_BLOCK,
+    TRANSLATE_SIZE,
+    TRANSLATIONS,
+    XF_AFFINE,
+    XF_AXIS_X,
+    XF_AXIS_Z,
+    XF_NONE,
+    XF_TRANSLATE,
+    XFORM_SIZE,
+    affine_point,
+    pack_affine,
+    xf_size,
+)
 from .primitives import (
     dist2_segment,
     dist_bezier2,
@@ -106,6 +125,17 @@ def _is_identity(m: np.ndarray) -> bool:
     return bool(np.allclose(m, np.eye(4), rtol=0.0, atol=1e-12))
 
 
+def xf_kind(m: np.ndarray | None) -> int:
+    """The transform kind (``params.XF_*``) of a node whose parent_from_canonical is ``m`` (None: the root)."""
+    if m is None or _is_identity(m):
+        return XF_NONE
+    lin = np.asarray(m, dtype=np.float64)[:3, :3]
+    for code, rot in ((XF_TRANSLATE, np.eye(3)), (XF_AXIS_X, _AXIS_FROM_CANON[0]), (XF_AXIS_Z, _AXIS_FROM_CANON[2])):
+        if np.allclose(lin, rot, rtol=0.0, atol=1e-12):
+            return code
+    return XF_AFFINE
+
+
 class _Plan:
     """Accumulates params and curve records while walking a tree in the generator's order."""
 
@@ -123,13 +153,15 @@ class _Plan:
 
     def node(self, node: SdfNode, m: np.ndarray | None) -> tuple:
         """Structure of ``node``; ``m`` is parent_from_canonical, or None for the root (its matrix goes to the ray)."""
-        has_xf = m is not None and not _is_identity(m)
-        if has_xf:
+        has_xf = xf_kind(m)
+        if has_xf == XF_AFFINE:
             sigma = min_scale(m)
             if not sigma > 1e-12:
                 raise ValueError(f"SDF node {node.name or node.kind}: singular transform")
             self.params.extend(pack_affine(np.linalg.inv(m)))  # at NODE_XFORM
             self.params.append(sigma)  # at NODE_SIGMA
+        elif has_xf != XF_NONE:  # a rigid translation (and axis permutation): distances are unchanged
+            self.params.extend(np.asarray(m, dtype=np.float64)[:3, 3].tolist())
         kind, p = node.kind, node.params
         if kind == "sphere":
             self.params.append(p["radius"])
@@ -275,7 +307,7 @@ def plan_solid(solid: SdfSolid, curves: list) -> tuple[tuple, list[float]]:
 def node_size(structure: tuple) -> int:
     """Number of params the node block (with its subtree) occupies; a pure function of the structure."""
     kind, has_xf, kids = structure
-    n = XFORM_SIZE if has_xf else 0
+    n = xf_size(has_xf)
     n += {"sphere": 1, "box": 4, "torus": 2, "plane": 4, "cone": 3, "capsule": 2, "cylinder": 2}.get(kind, 0)
     n += {"curve": 2, "chain": 3, "span": 2}.get(kind, 0)
     if kind in OPERATIONS:
@@ -566,14 +598,22 @@ class _Gen:
 
     def _node(self, structure: tuple):
         kind, has_xf, kids = structure
-        if has_xf:
-            inner = self.node((kind, False, kids))
+        if has_xf == XF_AFFINE:
+            inner = self.node((kind, XF_NONE, kids))
 
             def f_xf(data: SdfData, b: int, p: wp.vec3) -> float:
                 P = data.params
                 return P[b + NODE_SIGMA] * inner(data, b + XFORM_SIZE, affine_point(P, b + NODE_XFORM, p))
 
             return self.func(f_xf, "xf")
+        if has_xf != XF_NONE:  # rigid: the local point is p - t (permuted), the distance the same
+            inner = self.node((kind, XF_NONE, kids))
+            to_local = TRANSLATIONS[has_xf]
+
+            def f_move(data: SdfData, b: int, p: wp.vec3) -> float:
+                return inner(data, b + TRANSLATE_SIZE, to_local(data.params, b, p))
+
+            return self.func(f_move, "move")
         if kind in OPERATIONS:
             op = {"union": op_union, "subtraction": op_subtraction, "intersection": op_intersection}[kind]
             items, rel = [], 1  # params[b] is the smoothness; children follow, then the bound records
@@ -695,13 +735,24 @@ def _lower(P: wp.array(dtype=float), o: int, p: wp.vec3) -> float:
 
 
 @wp.func
+def _lower_reaches(P: wp.array(dtype=float), o: int, p: wp.vec3, level: float) -> bool:
+    """``_lower(P, o, p) >= level``, compared squared (no square root): lam |p - c| >= level + R."""
+    u = level + P[o + 3]
+    if u <= 0.0:
+        return True
+    q = p - wp.vec3(P[o], P[o + 1], P[o + 2])
+    lam = P[o + 4]
+    return lam * lam * wp.dot(q, q) >= u * u  # u * u overflows to inf for huge levels: no skip
+
+
+@wp.func
 def _union_skip(P: wp.array(dtype=float), o: int, p: wp.vec3, acc: float, k: float) -> bool:
-    return _lower(P, o, p) >= acc + k
+    return _lower_reaches(P, o, p, acc + k)
 
 
 @wp.func
 def _subtraction_skip(P: wp.array(dtype=float), o: int, p: wp.vec3, acc: float, k: float) -> bool:
-    return _lower(P, o, p) >= k - acc
+    return _lower_reaches(P, o, p, k - acc)
 
 
 @wp.func

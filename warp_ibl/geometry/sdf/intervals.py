@@ -18,7 +18,24 @@ import functools
 import warp as wp
 
 from .codegen import SdfData, _Gen, node_size, structure_key
-from .params import NODE_XFORM, XFORM_SIZE, affine_point, affine_transpose_vector, affine_vector
+from .params import (
+    NODE_XFORM,
+    TRANSLATE_SIZE,
+    TRANSLATIONS,
+    XF_AXIS_X,
+    XF_AXIS_Z,
+    XF_NONE,
+    XF_TRANSLATE,
+    XFORM_SIZE,
+    affine_point,
+    affine_transpose_vector,
+    affine_vector,
+    axis_x_normal,
+    axis_x_vector,
+    axis_z_normal,
+    axis_z_vector,
+    translate_point,
+)
 
 #: Root structures with a closed-form interval (leaves), and the operation that keeps them convex.
 CONVEX_LEAVES = ("sphere", "box", "plane")
@@ -210,8 +227,27 @@ class _IntervalGen(_Gen):
 
     def _node(self, structure: tuple):
         kind, has_xf, kids = structure
+        if has_xf == XF_TRANSLATE:
+            inner = self.node((kind, XF_NONE, kids))
+
+            def f_move(data: SdfData, b: int, ro: wp.vec3, rd: wp.vec3) -> Interval:
+                return inner(data, b + TRANSLATE_SIZE, translate_point(data.params, b, ro), rd)
+
+            return self.func(f_move, "move")
+        if has_xf in (XF_AXIS_X, XF_AXIS_Z):
+            inner = self.node((kind, XF_NONE, kids))
+            to_local = TRANSLATIONS[has_xf]
+            vec, normal = {XF_AXIS_X: (axis_x_vector, axis_x_normal), XF_AXIS_Z: (axis_z_vector, axis_z_normal)}[has_xf]
+
+            def f_axis(data: SdfData, b: int, ro: wp.vec3, rd: wp.vec3) -> Interval:
+                iv = inner(data, b + TRANSLATE_SIZE, to_local(data.params, b, ro), vec(rd))
+                iv.n0 = normal(iv.n0)
+                iv.n1 = normal(iv.n1)
+                return iv
+
+            return self.func(f_axis, "axis")
         if has_xf:
-            inner = self.node((kind, False, kids))
+            inner = self.node((kind, XF_NONE, kids))
 
             def f_xf(data: SdfData, b: int, ro: wp.vec3, rd: wp.vec3) -> Interval:
                 # The parameter t is the same in both frames (rd is mapped, not renormalized).

@@ -10,12 +10,14 @@ def smooth_min(p: float, q: float, k: float) -> float:
     ``h = clamp(0.5 - 0.5 (p - q) / k, 0, 1)`` is the weight of p, so the blend is ``lerp(q, p, h)`` minus
     ``k h (1 - h)`` (at most k/4, where p = q). The seed wrote ``lerp(p, q, h)``, which is a maximum, and
     left h unclamped, which sends the field to -infinity away from the blend. The gradient is
-    ``h grad p + (1 - h) grad q``, so the result is 1-Lipschitz when p and q are.
+    ``h grad p + (1 - h) grad q``, so the result is 1-Lipschitz when p and q are. Where ``|p - q| >= k`` the
+    clamped h is 0 or 1 and the blend term vanishes: the hard minimum is returned without the division.
     """
-    if k <= 0.0:
+    d = p - q
+    if k <= 0.0 or wp.abs(d) >= k:  # h clamps to 0 or 1 there: the blend is exactly the hard minimum
         return wp.min(p, q)
-    h = wp.clamp(0.5 - 0.5 * (p - q) / k, 0.0, 1.0)
-    return q + (p - q) * h - k * h * (1.0 - h)
+    h = 0.5 - 0.5 * d / k
+    return q + d * h - k * h * (1.0 - h)
 
 
 @wp.func

@@ -62,6 +62,7 @@ from .params import (
     BLOCK_SIGMA,
     BLOCK_XFORM,
     SOLID_BLOCK,
+    XF_NONE,
     affine_point,
     affine_transpose_vector,
     affine_vector,
@@ -613,8 +614,8 @@ class SdfGeometry:
 
 
 #: The structure of a group of spans of a split tube curve (its field is those spans' tube).
-SPAN = ("span", False, ())
-CURVE_ROOT = ("curve", False, ())
+SPAN = ("span", XF_NONE, ())
+CURVE_ROOT = ("curve", XF_NONE, ())
 
 
 #: Most consecutive spans in one BVH item of a split curve (spans much shorter than the tube is thick are
