@@ -9,8 +9,8 @@ with ``warp_ibl.denoise``'s defaults, each against a converged reference (8192 s
 halves, cached in ``.bench_cache/``; at 2048 spp the reference's own noise was a third of the raw 20 s
 render's FLIP on the Teapot): relMSE, the same without the 0.1% worst pixels, and FLIP, computed as
 ``scripts/bench_error.py`` does. Denoised rows are biased: their error does not go to 0 with time.
-The denoised row is what ``--denoise`` does (``warp_ibl.denoise.denoise_render``: quality high, the
-auxiliaries prefiltered below 4 spp, taken as clean below 8 and as noisy from 8 on); ``--configs`` adds a
+The denoised row is what ``--denoise`` does (``warp_ibl.denoise.denoise_render``: one filter at quality high,
+the auxiliaries taken as noisy, at every sample count); ``--configs`` adds a
 row per other OIDN configuration (quality x auxiliary mode) for the same 1 s render. ``--sweep 16 64 256``
 adds raw and denoised rows at those sample counts (what the denoiser is worth in samples). ``--maps DIR``
 writes, per scene, a PNG of the raw 1 s, denoised 1 s, raw 20 s and reference images above their FLIP
@@ -52,11 +52,9 @@ from bench_error import (  # noqa: E402
 from warp_ibl.denoise import (  # noqa: E402
     AUX_AOVS,
     AUX_MODES,
-    CLEAN_AUX_FROM_SPP,
+    DEFAULT_AUX,
     DEFAULT_QUALITY,
-    NOISY_AUX_FROM_SPP,
     QUALITIES,
-    aux_mode,
     timed_denoise,
 )
 from warp_ibl.renderer.passes import PreparedScene, render_prepared  # noqa: E402
@@ -67,11 +65,6 @@ DENOISE_BUDGET = 1.0  # seconds of rendering before the denoised rows
 TIMING_SPP = 4
 STEP_GOAL_S = 0.5  # the issue's goal for the denoise step at 512x512
 MAP_MAX = 0.3  # FLIP error drawn white in the --maps images
-USED_AT = {  # the sample counts at which --denoise uses each auxiliary mode
-    "prefiltered": f"below {CLEAN_AUX_FROM_SPP} spp",
-    "clean": f"from {CLEAN_AUX_FROM_SPP} to {NOISY_AUX_FROM_SPP - 1} spp",
-    "noisy": f"from {NOISY_AUX_FROM_SPP} spp",
-}
 SEED = 7
 RACE = ROOT / "usd_scenes" / "race.usda"
 TEAPOT = SHARED / "usd_assets" / "Teapot" / "Teapot.usd"
@@ -106,7 +99,7 @@ def bench_scene(name: str, size: int, ref_spp: int, configs: bool, refresh: bool
         images[f"raw {budget:g} s"] = res.image
         log(f"{name}: {rows[-1]['label']}: {res.spp} spp, FLIP {rows[-1]['flip']:.4f}")
     res = render_prepared(prepared, settings(size, time_limit=DENOISE_BUDGET, seed=SEED + 10, aovs=AUX_AOVS))
-    default = (DEFAULT_QUALITY, aux_mode(res.spp))  # what --denoise does with this render
+    default = (DEFAULT_QUALITY, DEFAULT_AUX)  # what --denoise does
     for quality, mode in variants(configs, default):
         inputs = (res.image, res.aovs["albedo"], res.aovs["normal"])
         timed_denoise(*inputs, quality=quality, aux=mode)  # the device and this variant's filters, outside the clock
@@ -123,8 +116,8 @@ def bench_scene(name: str, size: int, ref_spp: int, configs: bool, refresh: bool
         res = render_prepared(prepared, settings(size, spp=spp, seed=SEED + 100 + spp, aovs=AUX_AOVS))
         rows.append(row(f"raw {spp} spp", res, error_metrics(res.image, ref)))
         inputs = (res.image, res.aovs["albedo"], res.aovs["normal"])
-        timed_denoise(*inputs, aux=aux_mode(spp))  # filters outside the clock
-        image, seconds = timed_denoise(*inputs, aux=aux_mode(spp))
+        timed_denoise(*inputs)  # filters outside the clock
+        image, seconds = timed_denoise(*inputs)
         rows.append(row(f"raw {spp} spp + OIDN (as --denoise; biased)", res, error_metrics(image, ref), seconds))
         log(f"{name}: {spp} spp: FLIP raw {rows[-2]['flip']:.4f}, denoised {rows[-1]['flip']:.4f}")
     rows.append({"label": "reference", "spp": ref.spp, "render_s": ref.seconds, "floor": ref.floor})
@@ -161,21 +154,25 @@ def variants(configs: bool, default: tuple[str, str]) -> list[tuple[str, str]]:
 
 
 def time_denoise(size: int, rounds: int, configs: bool) -> list[dict]:
-    """Median seconds of the denoise step on a TIMING_SPP render of the race scene at size x size, with clean
-    with each auxiliary mode at quality high (what --denoise does at each sample count), every quality with configs."""
+    """Seconds of the denoise step on a TIMING_SPP render of the race scene at size x size, at quality high with
+    each auxiliary mode (every quality with configs), alternated over ``rounds``: each round calls every variant
+    twice, the first call building its filters (the denoiser keeps one variant's), the second timed alone."""
     build, _ = SCENES["race"]
     prepared = PreparedScene(build(), "cpu")
     res = render_prepared(prepared, settings(size, spp=TIMING_SPP, seed=SEED, aovs=AUX_AOVS))
-    pairs = variants(configs, (DEFAULT_QUALITY, "noisy"))
+    pairs = variants(configs, (DEFAULT_QUALITY, DEFAULT_AUX))
     if not configs:
-        pairs += [(DEFAULT_QUALITY, "clean"), (DEFAULT_QUALITY, "prefiltered")]
+        pairs += [(DEFAULT_QUALITY, m) for m in AUX_MODES if m != DEFAULT_AUX]
+    args = (res.image, res.aovs["albedo"], res.aovs["normal"])
+    firsts, times = ({pair: [] for pair in pairs} for _ in range(2))
+    for _ in range(rounds):
+        for quality, mode in pairs:
+            firsts[(quality, mode)].append(timed_denoise(*args, quality=quality, aux=mode)[1])
+            times[(quality, mode)].append(timed_denoise(*args, quality=quality, aux=mode)[1])
     out = []
-    for quality, mode in pairs:
-        args = (res.image, res.aovs["albedo"], res.aovs["normal"])
-        first = timed_denoise(*args, quality=quality, aux=mode)[1]
-        times = [timed_denoise(*args, quality=quality, aux=mode)[1] for _ in range(rounds)]
-        out.append({"quality": quality, "aux": mode, "first_s": first, "median_s": statistics.median(times),
-                    "min_s": min(times), "max_s": max(times)})  # fmt: skip
+    for (quality, mode), t in times.items():
+        out.append({"quality": quality, "aux": mode, "first_s": statistics.median(firsts[(quality, mode)]),
+                    "median_s": statistics.median(t), "min_s": min(t), "max_s": max(t)})  # fmt: skip
         log(f"denoise {size}x{size} {quality} {mode} aux: median {out[-1]['median_s']:.3f} s")
     return out
 
@@ -212,16 +209,16 @@ def markdown(command: str, size: int, results: dict, timing: list[dict], timing_
     )
     lines += ["", f"References: {refs}.", ""]
     lines += [
-        f"The denoise step at {timing_size}x{timing_size} (race, {TIMING_SPP} spp; seconds; the first call "
-        "builds the filters for the size, the device already made):",
+        f"The denoise step at {timing_size}x{timing_size} (race, {TIMING_SPP} spp; seconds, medians of the rounds; "
+        "the first call builds the variant's filters, the device already made):",
         "",
         "| quality | auxiliaries | first call | median | min | max |",
         "| --- | --- | --- | --- | --- | --- |",
     ]
     for t in timing:
         aux = f"{t['aux']} ({3 if t['aux'] == 'prefiltered' else 1} filter{'s' if t['aux'] == 'prefiltered' else ''})"
-        if t["quality"] == DEFAULT_QUALITY:
-            aux += ", as --denoise " + USED_AT[t["aux"]]
+        if (t["quality"], t["aux"]) == (DEFAULT_QUALITY, DEFAULT_AUX):
+            aux += ", as --denoise"
         lines.append(
             f"| {t['quality']} | {aux} | {t['first_s']:.2f} | {t['median_s']:.2f} | {t['min_s']:.2f} | "
             f"{t['max_s']:.2f} |"
@@ -240,10 +237,10 @@ def goals(results: dict, timing: list[dict], timing_size: int) -> list[str]:
         out.append(f"- {name}: FLIP denoised at {DENOISE_BUDGET:g} s {denoised['flip']:.4f} against raw at "
                    f"{RAW_BUDGETS[-1]:g} s {raw['flip']:.4f}: {verdict}")  # fmt: skip
     for t in timing:
-        if t["quality"] == DEFAULT_QUALITY:
+        if (t["quality"], t["aux"]) == (DEFAULT_QUALITY, DEFAULT_AUX):  # what --denoise runs at every spp
             verdict = "met" if t["median_s"] < STEP_GOAL_S else "not met"
-            out.append(f"- denoise step at {timing_size}x{timing_size}, {t['aux']} aux: {t['median_s']:.2f} s "
-                       f"against {STEP_GOAL_S} s: {verdict}")  # fmt: skip
+            out.append(f"- denoise step at {timing_size}x{timing_size} (--denoise: {t['aux']} aux at every spp): "
+                       f"{t['median_s']:.2f} s against {STEP_GOAL_S} s: {verdict}")  # fmt: skip
     return out
 
 

@@ -87,25 +87,42 @@ def test_inputs_are_checked_and_left_alone():
         denoise.denoise(beauty, aux="prefilter")
 
 
-def test_the_auxiliary_mode_follows_the_sample_count():
-    assert denoise.aux_mode(1) == denoise.aux_mode(denoise.CLEAN_AUX_FROM_SPP - 1) == "prefiltered"
-    assert denoise.aux_mode(denoise.CLEAN_AUX_FROM_SPP) == denoise.aux_mode(denoise.NOISY_AUX_FROM_SPP - 1) == "clean"
-    assert denoise.aux_mode(denoise.NOISY_AUX_FROM_SPP) == denoise.aux_mode(4096) == "noisy"
+def test_the_border_is_mirrored_in_place_as_np_pad_does():
+    """Each input is written once into its padded buffer, sanitized there (NaN and infinities zeroed, clamped to
+    its range) and its border mirrored: the buffer is what ``np.pad`` (reflect; edge when the image is no larger
+    than the border) gives for the sanitized image, the sizes where the bottom and right mirrors start at row 0."""
+    rng = np.random.default_rng(4)
+    pad = denoise.PAD
+    for h, w in [(40, 56), (pad + 1, pad + 7), (pad + 1, pad + 1), (pad, 40), (8, 8)]:
+        image = rng.normal(size=(h, w, 3)).astype(np.float32)
+        image[1, 2, 0], image[3, 1, 1], image[0, 0, 2] = np.nan, np.inf, -np.inf
+        buffer = np.full((h + 2 * pad, w + 2 * pad, 3), 7.0, np.float32)
+        middle = denoise._fill(buffer, image, -1.0, 1.0)
+        clean = np.clip(np.where(np.isfinite(image), image, 0.0), -1.0, 1.0)
+        mode = "reflect" if min(h, w) > pad else "edge"
+        np.testing.assert_array_equal(buffer, np.pad(clean, ((pad, pad), (pad, pad), (0, 0)), mode=mode))
+        assert np.shares_memory(middle, buffer) and middle.shape == image.shape
 
 
-def test_clean_auxiliaries_denoise_like_prefiltered_ones_with_one_filter(noisy_race, race_reference):
-    """The first-hit auxiliaries of a 4 spp render are clean enough to say so: the relMSE of prefiltering
-    them within 10% (seen 0.3-2%), with one OIDN filter where prefiltering runs three."""
+def test_one_filter_at_every_sample_count_reused_by_the_next_call(noisy_race, race_reference):
+    """``denoise_render`` (--denoise) runs one filter, the auxiliaries taken as noisy, whatever the sample count
+    (prefiltering runs three, each as costly); a second call of the same size keeps the filters. Taking the
+    first-hit auxiliaries as clean, or prefiltering them, comes within 10% of the relMSE of taking them noisy
+    and is another network."""
     args = (noisy_race.image, noisy_race.aovs["albedo"], noisy_race.aovs["normal"])
-    clean = denoise.denoise(*args, aux="clean")
-    assert len(denoise._DENOISER._filters.filters) == 1
+    noisy = denoise.denoise(*args)  # the default
+    filters = denoise._DENOISER._filters
+    assert len(filters.filters) == 1 and filters.main is filters.filters[0]
+    np.testing.assert_array_equal(noisy_race.denoised, noisy)  # what denoise_render did at 4 spp
+    again = denoise.denoise(*args, aux=denoise.DEFAULT_AUX)
+    assert denoise._DENOISER._filters is filters  # not rebuilt
+    np.testing.assert_array_equal(again, noisy)
     prefiltered = denoise.denoise(*args, aux="prefiltered")
     assert len(denoise._DENOISER._filters.filters) == 3
-    noisy = denoise.denoise(*args, aux="noisy")
-    errors = [relmse(image, race_reference) for image in (clean, prefiltered, noisy)]
-    assert abs(errors[0] / errors[1] - 1.0) < 0.1, errors
+    clean = denoise.denoise(*args, aux="clean")
+    errors = [relmse(image, race_reference) for image in (noisy, prefiltered, clean)]
+    assert max(errors) < 1.1 * min(errors), errors
     assert not np.array_equal(clean, noisy)  # the hint reaches OIDN: another network
-    np.testing.assert_array_equal(noisy_race.denoised, clean)  # what denoise_render does at 4 spp
 
 
 def test_the_exposure_is_taken_over_the_surfaces_only():

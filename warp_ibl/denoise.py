@@ -8,20 +8,23 @@ is biased (it converges to the reference only as the noise goes), so the raw ima
 
 The first-hit auxiliaries are box-filtered over the same jittered camera rays as the beauty, so their only
 noise is the anti-aliasing of edges and textures: at 16 spp their mean absolute error against 512 spp is
-5e-4 (albedo) and 1e-3 to 3e-3 (normal), against the beauty's 10-40% (race, Teapot). Taken as clean they
-score the FLIP of prefiltering within 1% from 4 spp on, with one filter instead of three; but OIDN's
-``high`` quality runs a larger network for clean auxiliaries, 2.4x the cost of the one that takes them
-noisy (0.35 s at 512x512 on 2 cores). ``denoise_render`` (the command line's and ``warp_ibl.render``'s
-step) therefore prefilters below ``CLEAN_AUX_FROM_SPP`` spp, takes them as clean up to
-``NOISY_AUX_FROM_SPP`` (5-10% less FLIP than noisy at 4 spp) and as noisy from there on, where the large
-network's FLIP gain is -2% to 7% (race 2% worse at 16 spp, the Teapot 7% better) for the 2.4x.
+5e-4 (albedo) and 1e-3 to 3e-3 (normal), against the beauty's 10-40% (race, Teapot). ``denoise_render``
+(the command line's and ``warp_ibl.render``'s step) runs one filter at every sample count, with the
+auxiliaries taken as noisy (``DEFAULT_AUX``): 0.29 s at 512x512 on 2 cores. Every filter costs about that
+(OIDN has no smaller network for the auxiliaries: ``fast`` and ``balanced`` prefilters take the same time),
+so prefiltering (three filters, 0.86 s at balanced, 2.1 s at high) cannot meet a 0.5 s step, nor can the
+large network ``high`` runs for clean auxiliaries (0.72 s). What that costs in error below 8 spp, where the
+earlier defaults used them (against 8192 spp, 256x256, two seeds): race FLIP 4-13% more than prefiltered
+(most at 1-2 spp), the Teapot 2% less to 2% more; relMSE equal or lower on both. For noisy auxiliaries
+``high`` and ``balanced`` run the same network (bit-identical output), so the beauty stays at ``high``.
 
 Pixels that no sample's camera ray saw a surface in (normal and albedo both zero) show the environment,
 whose only noise is anti-aliasing too: the network would blur it as noise, so they keep the raw value.
 
-One OIDN device serves the whole process, and the filters for the last image size are kept (creating and
-committing a filter costs more than running it). Every image is padded by mirroring ``PAD`` pixels on
-each side before filtering, which keeps the network's zero padding from darkening or tinting the corners.
+One OIDN device serves the whole process, and the filters for the last image size and options are kept with
+their buffers (a second call of that size rebuilds nothing). Every image is written once, sanitized in
+place, into the middle of its float32 buffer, whose ``PAD`` pixels on each side are then mirrored from it:
+that border keeps the network's zero padding from darkening or tinting the corners.
 """
 
 from __future__ import annotations
@@ -40,8 +43,8 @@ EXPOSURE_KEY = 0.18  # the mid-grey OIDN's own auto-exposure maps the geometric 
 LUMINANCE = np.array([0.2126, 0.7152, 0.0722], np.float32)  # Rec. 709
 MIN_LUMINANCE = 1e-8  # darker pixels are left out of the geometric mean
 AUX_MODES = ("clean", "prefiltered", "noisy")  # how denoise treats the auxiliary images
-CLEAN_AUX_FROM_SPP = 4  # denoise_render prefilters the auxiliaries of renders with fewer samples per pixel,
-NOISY_AUX_FROM_SPP = 8  # takes them as clean below this many and as noisy from here on
+DEFAULT_AUX = "noisy"  # what denoise_render (--denoise) does at every sample count: one filter, the 0.5 s step
+RANGES = {"color": (0.0, None), "albedo": (0.0, 1.0), "normal": (-1.0, 1.0)}  # each input clamped to its range
 
 
 class DenoiserUnavailable(RuntimeError):
@@ -65,8 +68,28 @@ def available() -> bool:
     return True
 
 
-def _padded(image: np.ndarray) -> np.ndarray:
-    return np.pad(image, ((PAD, PAD), (PAD, PAD), (0, 0)), mode="reflect" if min(image.shape[:2]) > PAD else "edge")
+def _fill(buffer: np.ndarray, image: np.ndarray, low: float, high: float | None) -> np.ndarray:
+    """Write ``image`` into the middle of the (H + 2 PAD, W + 2 PAD, 3) float32 ``buffer`` with NaN and
+    infinities zeroed and values clamped to [low, high], and mirror the border from it (``np.pad``'s
+    ``reflect``; ``edge`` for images no larger than the border); returns the middle (a view)."""
+    h, w = image.shape[:2]
+    middle = buffer[PAD : PAD + h, PAD : PAD + w]
+    np.copyto(middle, image)
+    middle[~np.isfinite(middle)] = 0.0
+    np.clip(middle, low, high, out=middle)
+    if min(h, w) <= PAD:
+        buffer[...] = np.pad(middle, ((PAD, PAD), (PAD, PAD), (0, 0)), mode="edge")
+        return middle
+    buffer[:PAD, PAD : PAD + w] = middle[PAD:0:-1]  # padded row PAD - k is row k
+    buffer[PAD + h :, PAD : PAD + w] = middle[_backwards(h - 2)]  # padded row PAD + h - 1 + k is row h - 1 - k
+    buffer[:, :PAD] = buffer[:, 2 * PAD : PAD : -1]  # then the columns, corners included
+    buffer[:, PAD + w :] = buffer[:, _backwards(PAD + w - 2)]
+    return middle
+
+
+def _backwards(start: int) -> slice:
+    """``PAD`` indices from ``start`` down (to 0 at the least)."""
+    return slice(start, start - PAD if start >= PAD else None, -1)
 
 
 class _Filters:
@@ -120,7 +143,8 @@ class _Denoiser:
         if error:
             raise RuntimeError(f"Open Image Denoise failed: {error}")
 
-    def run(self, images: dict[str, np.ndarray], quality: str, mode: str, scale: float) -> np.ndarray:
+    def run(self, images: dict[str, np.ndarray], quality: str, mode: str, keep_background: bool) -> np.ndarray:
+        """Denoise ``images`` ("color" and the ``AUX_AOVS`` given, (H, W, 3) each): see ``denoise``."""
         oidn = _pyoidn()
         with self._lock:
             if self._device is None:
@@ -129,8 +153,8 @@ class _Denoiser:
                 self._device = device
                 self._check()
             aux = tuple(name for name in AUX_AOVS if name in images)
-            padded = {name: _padded(image) for name, image in images.items()}
-            key = (padded["color"].shape[:2], quality, aux, mode)
+            h, w = images["color"].shape[:2]
+            key = ((h + 2 * PAD, w + 2 * PAD), quality, aux, mode)
             if key != self._key:
                 if self._filters is not None:
                     self._filters.release()
@@ -138,30 +162,36 @@ class _Denoiser:
                 self._filters = _Filters(oidn, self._device, key[0], quality, aux, mode)
                 self._key, self._scale = key, float("nan")
                 self._check()
+            buffers = self._filters.buffers
+            inputs = {name: _fill(buffers[name], image, *RANGES[name]) for name, image in images.items()}
+            seen = None  # pixels where some sample's camera ray met a surface
+            if "normal" in inputs:
+                seen = inputs["albedo"].any(axis=2) | inputs["normal"].any(axis=2)
+            scale = input_scale(inputs["color"], seen)
             if not (scale == self._scale or np.isnan(scale) and np.isnan(self._scale)):
                 self._filters.main.set_float("inputScale", scale)
                 self._filters.main.commit()
                 self._scale = scale
-            buffers = self._filters.buffers
-            for name, image in padded.items():
-                buffers[name][...] = image
             for flt in (*self._filters.prefilters, self._filters.main):
                 flt.execute()
                 self._check()
-            h, w = images["color"].shape[:2]
-            return buffers["output"][PAD : PAD + h, PAD : PAD + w].copy()
+            out = buffers["output"][PAD : PAD + h, PAD : PAD + w].copy()
+            if keep_background and seen is not None:
+                out[~seen] = inputs["color"][~seen]
+            return out
 
 
 _DENOISER = _Denoiser()
 
 
 def _rgb(image, name: str, shape=None) -> np.ndarray:
-    a = np.asarray(image, dtype=np.float32)
+    """``image`` as an array (not copied), its shape checked."""
+    a = np.asarray(image)
     if a.ndim != 3 or a.shape[2] != 3 or min(a.shape[:2]) < 1:
         raise ValueError(f"{name} must be an (H, W, 3) image, got shape {np.shape(image)}")
     if shape is not None and a.shape != shape:
         raise ValueError(f"{name} has shape {a.shape}, the beauty {shape}")
-    return np.nan_to_num(a, nan=0.0, posinf=0.0, neginf=0.0)
+    return a
 
 
 def denoise(
@@ -169,7 +199,7 @@ def denoise(
     albedo: np.ndarray | None = None,
     normal: np.ndarray | None = None,
     *,
-    aux: str = "prefiltered",
+    aux: str = DEFAULT_AUX,
     quality: str = DEFAULT_QUALITY,
     keep_background: bool = True,
 ) -> np.ndarray:
@@ -184,19 +214,12 @@ def denoise(
         raise ValueError(f"aux must be one of {AUX_MODES}, got {aux!r}")
     if normal is not None and albedo is None:
         raise ValueError("Open Image Denoise takes a normal image only together with an albedo image")
-    color = np.maximum(_rgb(beauty, "beauty"), 0.0)  # HDR input: non-negative
-    images = {"color": color}
+    images = {"color": _rgb(beauty, "beauty")}
     if albedo is not None:
-        images["albedo"] = np.clip(_rgb(albedo, "albedo", color.shape), 0.0, 1.0)
+        images["albedo"] = _rgb(albedo, "albedo", images["color"].shape)
     if normal is not None:
-        images["normal"] = np.clip(_rgb(normal, "normal", color.shape), -1.0, 1.0)
-    seen = None  # pixels where some sample's camera ray met a surface
-    if normal is not None:
-        seen = images["albedo"].any(axis=2) | images["normal"].any(axis=2)
-    out = _DENOISER.run(images, quality, aux, input_scale(color, seen))
-    if keep_background and seen is not None:
-        out[~seen] = color[~seen]
-    return out
+        images["normal"] = _rgb(normal, "normal", images["color"].shape)
+    return _DENOISER.run(images, quality, aux, keep_background)
 
 
 def input_scale(color: np.ndarray, seen: np.ndarray | None = None) -> float:
@@ -211,7 +234,7 @@ def input_scale(color: np.ndarray, seen: np.ndarray | None = None) -> float:
     lum = lum[lum > MIN_LUMINANCE]
     if lum.size == 0:
         return float("nan")
-    return float(EXPOSURE_KEY / np.exp(np.mean(np.log(lum.astype(np.float64)))))
+    return float(EXPOSURE_KEY / np.exp(np.mean(np.log(lum), dtype=np.float64)))
 
 
 def timed_denoise(*args, **kwargs) -> tuple[np.ndarray, float]:
@@ -219,13 +242,6 @@ def timed_denoise(*args, **kwargs) -> tuple[np.ndarray, float]:
     t0 = time.perf_counter()
     image = denoise(*args, **kwargs)
     return image, time.perf_counter() - t0
-
-
-def aux_mode(spp: int) -> str:
-    """How ``denoise_render`` treats the auxiliaries of a render of ``spp`` samples per pixel."""
-    if spp < CLEAN_AUX_FROM_SPP:
-        return "prefiltered"
-    return "clean" if spp < NOISY_AUX_FROM_SPP else "noisy"
 
 
 AUX_DESCRIPTIONS = {
@@ -245,6 +261,5 @@ def denoise_render(result) -> tuple[np.ndarray, float, str]:
     missing = [name for name in AUX_AOVS if name not in result.aovs]
     if missing:
         raise ValueError(f"denoising needs the {' and '.join(missing)} AOV(s): render with aovs={AUX_AOVS}")
-    mode = aux_mode(result.spp)
-    image, seconds = timed_denoise(result.image, result.aovs["albedo"], result.aovs["normal"], aux=mode)
-    return image, seconds, mode
+    image, seconds = timed_denoise(result.image, result.aovs["albedo"], result.aovs["normal"], aux=DEFAULT_AUX)
+    return image, seconds, DEFAULT_AUX
