@@ -89,7 +89,7 @@ def measure(path: str) -> dict:
         sum(
             a.nbytes
             for m in scene.meshes
-            for a in (m.points, m.triangles, m.corner_normals, m.corner_uvs, m.triangle_materials)
+            for a in (m.points, m.triangles, m.normals, m.uvs, m.triangle_materials)
             if a is not None
         )
         / 2**20

@@ -708,10 +708,10 @@ class TriangleBvh:
             raise ValueError(f"{n} triangles: more than a 4-wide BVH's leaf codes address")
         self.num_triangles = n
         c0, c1, c2 = points[tri[:, 0]], points[tri[:, 1]], points[tri[:, 2]]
-        lo = wp.array(np.minimum(np.minimum(c0, c1), c2), dtype=wp.vec3, device="cpu")
-        hi = wp.array(np.maximum(np.maximum(c0, c1), c2), dtype=wp.vec3, device="cpu")
+        lo = wp.array(np.minimum(np.minimum(c0, c1), c2), dtype=wp.vec3, device="cpu", copy=False)
+        hi = wp.array(np.maximum(np.maximum(c0, c1), c2), dtype=wp.vec3, device="cpu", copy=False)
         del c0, c1, c2
-        order = wp.array(np.arange(n, dtype=np.int32), dtype=wp.int32, device="cpu")
+        order = wp.array(np.arange(n, dtype=np.int32), dtype=wp.int32, device="cpu", copy=False)
         cap = max(1, n)
         box = wp.empty(6 * cap, dtype=wp.vec4, device="cpu")
         child = wp.empty(cap, dtype=wp.vec4i, device="cpu")
@@ -747,7 +747,10 @@ class TriangleBvh:
         if 4 * self.depth > STACK:
             raise RuntimeError(f"4-wide BVH of depth {self.depth}: deeper than its traversal stack allows")
         self.leaf_tri = wp.array(leaf_tri, dtype=wp.vec4i, device="cpu")
-        self.triangles = wp.array(tri.reshape(-1) if n else np.zeros(3, np.int32), dtype=wp.int32, device="cpu")
+        # (host arrays are shared, not copied: the CPU is the device)
+        self.triangles = wp.array(
+            tri.reshape(-1) if n else np.zeros(3, np.int32), dtype=wp.int32, device="cpu", copy=False
+        )
         d = TriangleBvhData()
         d.box = wp.clone(box[: 6 * used])
         del box
@@ -767,7 +770,7 @@ class TriangleBvh:
 
     def _set_corners(self, points: np.ndarray) -> None:
         pts = points if len(points) else np.zeros((1, 3), np.float32)
-        args = [wp.array(pts, dtype=wp.vec3, device="cpu"), self.triangles, self.leaf_tri, self.data.tri]
+        args = [wp.array(pts, dtype=wp.vec3, device="cpu", copy=False), self.triangles, self.leaf_tri, self.data.tri]
         wp.launch(leaf_corners_kernel, self.num_leaves, args, device="cpu")
 
     def refit(self, points: np.ndarray) -> None:

@@ -37,6 +37,7 @@ Warp's queries have no t_min (any t >= 0 counts): callers offset secondary origi
 
 from __future__ import annotations
 
+import ctypes
 import functools
 import hashlib
 from dataclasses import dataclass, field
@@ -57,6 +58,8 @@ EPS32 = 2.0**-24
 # offset_origin's 1e-4 first fails at D ~ 8e3). Triangles where WARP_TEST_ERROR EPS32 D exceeds the offset
 # (a margin of 10) are traced in float64: at the origin, those with D > ~800.
 WARP_TEST_ERROR = 2.0
+# Triangles per block where host arrays are computed a block at a time (bounds the float64 temporaries).
+BLOCK = 1 << 18
 # Trace meshes through ``mesh_bvh`` on CPU devices (False: wp.Mesh everywhere; scripts/bench_rays.py compares both).
 WIDE_BVH_ON_CPU = True
 
@@ -159,8 +162,10 @@ def _clean(mesh: TriangleMesh) -> dict:
     """Validated compact copies of the mesh's arrays (float32 / int32, computed in float64 where it matters) plus
     object-space winding normals ("gn").
 
-    Triangles with non-finite vertices are dropped ("dropped" counts them), then vertices no triangle uses
-    (so that the points give the bounds).
+    Normals and uvs ("cn", "uv") stay per vertex ("per_vertex") where the mesh stores both so (or has no uvs), or
+    where every corner of each vertex has the same values (``_per_vertex``); else they are per corner. Triangles
+    with non-finite vertices are dropped ("dropped" counts them), then vertices no triangle uses (so that the
+    points give the bounds).
     """
     pts = np.asarray(mesh.points, dtype=np.float32).reshape(-1, 3)
     tri = np.asarray(mesh.triangles).reshape(-1, 3)
@@ -168,15 +173,17 @@ def _clean(mesh: TriangleMesh) -> dict:
     if n_tri and (tri.min() < 0 or tri.max() >= len(pts)):
         raise ValueError(f"mesh {mesh.name!r}: triangle index out of range (0..{len(pts) - 1})")
     tri = tri.astype(np.int32, copy=False)
-    cn = np.asarray(mesh.corner_normals).reshape(-1, 3)
-    if len(cn) != 3 * n_tri:
-        raise ValueError(f"mesh {mesh.name!r}: corner_normals has {len(cn)} rows, expected {3 * n_tri}")
-    if mesh.corner_uvs is None:
-        uv = np.zeros((3 * n_tri, 2), np.float32)
+    per_vertex = mesh.normals_per_vertex and (mesh.uvs is None or mesh.uvs_per_vertex)
+    rows, layout = (len(pts), "per vertex") if per_vertex else (3 * n_tri, "per corner")
+    cn = np.asarray(mesh.normals if per_vertex else mesh.corner_normals).reshape(-1, 3)
+    if len(cn) != rows:
+        raise ValueError(f"mesh {mesh.name!r}: normals has {len(cn)} rows, expected {rows} ({layout})")
+    if mesh.uvs is None:
+        uv = np.zeros((rows, 2), np.float32)
     else:
-        uv = np.asarray(mesh.corner_uvs, dtype=np.float32).reshape(-1, 2)
-        if len(uv) != 3 * n_tri:
-            raise ValueError(f"mesh {mesh.name!r}: corner_uvs has {len(uv)} rows, expected {3 * n_tri}")
+        uv = np.asarray(mesh.uvs if per_vertex else mesh.corner_uvs, dtype=np.float32).reshape(-1, 2)
+        if len(uv) != rows:
+            raise ValueError(f"mesh {mesh.name!r}: uvs has {len(uv)} rows, expected {rows} ({layout})")
         uv = np.where(np.isfinite(uv), uv, np.float32(0.0))
     if mesh.triangle_materials is None:
         mat = np.full(n_tri, -1, dtype=np.int32)
@@ -185,39 +192,61 @@ def _clean(mesh: TriangleMesh) -> dict:
         if len(mat) != n_tri:
             raise ValueError(f"mesh {mesh.name!r}: triangle_materials has {len(mat)} rows, expected {n_tri}")
     keep = np.all(np.isfinite(pts), axis=1)[tri].all(axis=1) if n_tri else np.zeros(0, dtype=bool)
-    all_kept = bool(keep.all())
-    ck = None if all_kept else np.repeat(keep, 3)
-    if not all_kept:
-        tri, cn, uv, mat = tri[keep], cn[ck], uv[ck], mat[keep]
+    if not keep.all():
+        tri, mat = tri[keep], mat[keep]
+        if not per_vertex:
+            ck = np.repeat(keep, 3)
+            cn, uv = cn[ck], uv[ck]
     cn = _unit_rows(cn).astype(np.float32)
-    used = np.unique(tri)
-    if len(used) < len(pts):
+    if not per_vertex:
+        vn, vuv = _per_vertex(cn, tri.reshape(-1), len(pts)), _per_vertex(uv, tri.reshape(-1), len(pts))
+        if vn is not None and vuv is not None:
+            cn, uv, per_vertex = vn, vuv, True
+    used = np.zeros(len(pts), dtype=bool)
+    used[tri.reshape(-1)] = True
+    if not used.all():
+        used = np.flatnonzero(used)
         remap = np.full(len(pts), -1, dtype=np.int32)
         remap[used] = np.arange(len(used), dtype=np.int32)
         pts, tri = pts[used], remap[tri]
+        if per_vertex:
+            cn, uv = cn[used], uv[used]
     return {
         "points": pts,
         "tri": tri,
         "cn": cn,
         "uv": uv,
+        "per_vertex": per_vertex,
         "mat": mat,
-        "gn": _geo_normals(pts, tri, cn).astype(np.float32),
+        "gn": _geo_normals(pts, tri, cn, per_vertex),
         "dropped": int(n_tri - len(tri)),
-        "size": float(_edges_and_boxes(pts, tri)[0].max()) if len(tri) else 0.0,  # longest edge
+        "size": max(
+            (float(np.sqrt(np.float64(e.max()))) for e, _, _ in _edge_blocks(pts, tri)), default=0.0
+        ),  # longest edge
     }
 
 
-def _geo_normals(pts: np.ndarray, tri: np.ndarray, cn: np.ndarray) -> np.ndarray:
-    """Unit winding normals per triangle, float64; zero-area ones use their mean corner normal, then +y."""
-    p = pts[tri].astype(np.float64)
-    g = _unit_rows(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]))
-    bad = ~np.any(g != 0.0, axis=1)
-    if np.any(bad):
-        mean = _unit_rows(cn.reshape(-1, 3, 3).sum(axis=1))
-        g[bad] = mean[bad]
-        still = ~np.any(g != 0.0, axis=1)
-        g[still] = (0.0, 1.0, 0.0)
-    return g
+def _per_corner(c: dict, key: str) -> np.ndarray:
+    """A cleaned mesh's normals ("cn") or uvs ("uv") per triangle corner."""
+    return c[key][c["tri"].reshape(-1)] if c["per_vertex"] else c[key]
+
+
+def _geo_normals(pts: np.ndarray, tri: np.ndarray, cn: np.ndarray, per_vertex: bool) -> np.ndarray:
+    """Unit winding normals per triangle (float32, computed in float64 a block of triangles at a time); zero-area
+    ones use their mean corner normal (``cn`` per vertex or per corner), then +y."""
+    out = np.empty((len(tri), 3), np.float32)
+    for s in range(0, len(tri), BLOCK):
+        t = tri[s : s + BLOCK]
+        p0 = pts[t[:, 0]].astype(np.float64)
+        g = _unit_rows(np.cross(pts[t[:, 1]] - p0, pts[t[:, 2]] - p0))
+        bad = ~np.any(g != 0.0, axis=1)
+        if np.any(bad):
+            corners = cn[t[bad]] if per_vertex else cn.reshape(-1, 3, 3)[s : s + BLOCK][bad]
+            g[bad] = _unit_rows(corners.sum(axis=1))
+            still = ~np.any(g != 0.0, axis=1)
+            g[still] = (0.0, 1.0, 0.0)
+        out[s : s + BLOCK] = g
+    return out
 
 
 def _tangents(v: np.ndarray, uv: np.ndarray, gn: np.ndarray) -> np.ndarray:
@@ -249,7 +278,13 @@ def _normal_matrix(a: np.ndarray) -> np.ndarray:
 
 
 def _transform_points(m: np.ndarray, p: np.ndarray) -> np.ndarray:
-    return p @ m[:3, :3].T + m[:3, 3]
+    return _times(p, m[:3, :3]) + m[:3, 3]
+
+
+def _times(rows: np.ndarray, a: np.ndarray) -> np.ndarray:
+    """``rows @ a.T`` in float64 (``np.dot`` of float64 operands: BLAS, where float32 rows times a float64 matrix
+    take NumPy's generic loop, 4x slower)."""
+    return np.dot(np.asarray(rows, dtype=np.float64), np.asarray(a, dtype=np.float64).T)
 
 
 def _box_corners(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
@@ -278,17 +313,25 @@ def _per_vertex(corner_values: np.ndarray, corner_vertex: np.ndarray, n_vertices
     return out if np.array_equal(out[corner_vertex], corner_values) else None
 
 
-def _edges_and_boxes(pts: np.ndarray, tri: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Per triangle of float32 points: longest edge and box, as float64 (T,) and (T, 3) arrays; computed in float32
-    a corner at a time (no (T, 3, 3) temporaries; the box is exact, the edge to float32 rounding)."""
-    c = [pts[tri[:, k]] for k in range(3)]
-    lo = np.minimum(np.minimum(c[0], c[1]), c[2]).astype(np.float64)
-    hi = np.maximum(np.maximum(c[0], c[1]), c[2]).astype(np.float64)
-    size2 = np.zeros(len(tri), np.float32)
-    for i, j in ((0, 1), (1, 2), (2, 0)):
-        d = c[j] - c[i]
-        np.maximum(size2, np.einsum("ij,ij->i", d, d), out=size2)
-    return np.sqrt(size2.astype(np.float64)), lo, hi
+def _edge_blocks(pts: np.ndarray, tri: np.ndarray):
+    """Per block of ``BLOCK`` triangles of float32 points: squared longest edge (float32, to its rounding) and box
+    (exact, float64 (B, 3) lo and hi), computed a corner at a time (no (T, 3, 3) temporaries)."""
+    for s in range(0, len(tri), BLOCK):
+        t = tri[s : s + BLOCK]
+        c = [pts[t[:, k]] for k in range(3)]
+        lo = np.minimum(np.minimum(c[0], c[1]), c[2]).astype(np.float64)
+        hi = np.maximum(np.maximum(c[0], c[1]), c[2]).astype(np.float64)
+        size2 = np.zeros(len(t), np.float32)
+        for i, j in ((0, 1), (1, 2), (2, 0)):
+            d = c[j] - c[i]
+            np.maximum(size2, np.einsum("ij,ij->i", d, d), out=size2)
+        yield size2, lo, hi
+
+
+def _big_triangles(pts: np.ndarray, tri: np.ndarray) -> np.ndarray:
+    """``_needs_float64`` per triangle (T,) of float32 points, a block at a time."""
+    blocks = [_needs_float64(np.sqrt(e.astype(np.float64)), lo, hi) for e, lo, hi in _edge_blocks(pts, tri)]
+    return np.concatenate(blocks) if blocks else np.zeros(0, dtype=bool)
 
 
 def _needs_float64(size: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
@@ -324,17 +367,18 @@ class _LeftOut:
 
 
 def _vec_array(a: np.ndarray, dtype, device, width: int, np_dtype=np.float32):
+    """A read-only device array of rows; on the CPU it shares the (contiguous) host array's memory."""
     a = np.ascontiguousarray(np.asarray(a, dtype=np_dtype).reshape(-1, width))
     if len(a) == 0:  # never read (the flags compile the code out), but struct fields must be arrays
         a = np.zeros((1, width), dtype=np_dtype)
-    return wp.array(a, dtype=dtype, device=device)
+    return wp.array(a, dtype=dtype, device=device, copy=not wp.get_device(device).is_cpu)
 
 
 def _int_array(a, device, dtype=wp.int32, np_dtype=np.int32):
-    a = np.asarray(a, dtype=np_dtype).reshape(-1)
+    a = np.ascontiguousarray(np.asarray(a, dtype=np_dtype).reshape(-1))
     if len(a) == 0:
         a = np.zeros(1, dtype=np_dtype)
-    return wp.array(a, dtype=dtype, device=device)
+    return wp.array(a, dtype=dtype, device=device, copy=not wp.get_device(device).is_cpu)
 
 
 def _placements(scene: Scene, cleaned: list[dict], left: _LeftOut) -> dict[int, list]:
@@ -368,7 +412,12 @@ class _Structures:
     float32 host arrays they were built from (not the arrays: a large mesh would keep a copy). A build given the
     previous frame's (``build_meshes(..., previous=)``) reuses an object whose topology (triangle indices, box
     count) is unchanged: as it is when its points or boxes are too, else refitted (``TriangleBvh.refit``,
-    ``wp.Mesh.refit``, ``wp.Bvh.refit``); only a new topology builds a new one. ``builds``/``refits`` count."""
+    ``wp.Mesh.refit``, ``wp.Bvh.refit``); only a new topology builds a new one. ``builds``/``refits`` count.
+
+    Host work (cleaned meshes, baked placements) is kept for the next frame only by a build given a previous one
+    (an animation past its first frame; a still keeps no host copies), only for meshes that are not
+    ``time_sampled`` (the next frame reads those anew, so their copies could never be reused), and a baked
+    placement only where it did not move since the previous frame (``bake_keys``: every build's placements)."""
 
     def __init__(self, previous: _Structures | None, device):
         self.previous = previous.items if previous is not None else {}
@@ -378,24 +427,34 @@ class _Structures:
         # host-side work reused from the previous build: cleaned meshes by index, baked placements by key
         self.previous_cleaned = previous.cleaned if previous is not None else {}
         self.previous_baked = previous.baked if previous is not None else {}
+        self.keep_host = previous is not None
+        self.previous_bake_keys = previous.bake_keys if previous is not None else set()
         self.cleaned: dict = {}
         self.baked: dict = {}
+        self.bake_keys: set = set()
 
     def clean(self, index: int, mesh: TriangleMesh) -> dict:
         """``_clean(mesh)``, or the previous build's when that mesh index held the same arrays."""
-        arrays = (mesh.points, mesh.triangles, mesh.corner_normals, mesh.corner_uvs, mesh.triangle_materials)
+        arrays = (mesh.points, mesh.triangles, mesh.normals, mesh.uvs, mesh.triangle_materials)
+        layout = (mesh.normals_per_vertex, mesh.uvs_per_vertex)
         old = self.previous_cleaned.get(index)
-        same = old is not None and all(_same_array(a, b) for a, b in zip(old[0], arrays, strict=True))
-        c = old[1] if same else _clean(mesh)
-        self.cleaned[index] = (arrays, c)
+        same = (
+            old is not None and old[1] == layout and all(_same_array(a, b) for a, b in zip(old[0], arrays, strict=True))
+        )
+        c = old[2] if same else _clean(mesh)
+        if self.keep_host and not mesh.time_sampled:
+            self.cleaned[index] = (arrays, layout, c)
         return c
 
-    def bake(self, index: int, c: dict, m: np.ndarray, material: int) -> tuple:
-        """``_bake(c, m, material)``, or the previous build's for the same cleaned mesh, transform and material."""
+    def bake(self, index: int, c: dict, m: np.ndarray, material: int, keep: bool) -> tuple:
+        """``_bake(c, m, material)``, or the previous build's for the same cleaned mesh, transform and material;
+        ``keep``: whether the mesh's host work is kept (``clean``)."""
         key = (index, m.tobytes(), int(material))
         old = self.previous_baked.get(key)
         out = old[1] if old is not None and old[0] is c else _bake(c, m, material)
-        self.baked[key] = (c, out)
+        if keep and self.keep_host and key in self.previous_bake_keys:
+            self.baked[key] = (c, out)
+        self.bake_keys.add(key)
         return out
 
     def _reused(self, role, kind, a: np.ndarray, b: np.ndarray, topology: bool):
@@ -453,6 +512,23 @@ class _Structures:
         return obj
 
 
+@functools.cache
+def _malloc_trim():
+    try:
+        return ctypes.CDLL(None).malloc_trim
+    except (OSError, AttributeError):  # not glibc
+        return None
+
+
+def release_free_heap() -> None:
+    """Hand the heap's free pages back to the system. glibc keeps freed blocks below its (growing) mmap threshold
+    in the heap, so a large build's NumPy temporaries would stay resident (1M triangles: ~80 MB after loading,
+    ~90 after preparing) until ``malloc_trim``; a no-op without glibc."""
+    trim = _malloc_trim()
+    if trim is not None:
+        trim(0)
+
+
 def _digest(a: np.ndarray) -> bytes:
     return hashlib.blake2b(np.ascontiguousarray(a), digest_size=16).digest()
 
@@ -471,26 +547,47 @@ def _same_array(a, b) -> bool:
 
 
 def _bake(c: dict, m: np.ndarray, mat: int) -> tuple:
-    """One baked placement of cleaned mesh ``c``: world points, triangles (from 0), geometric and corner normals,
-    corner uvs, resolved materials (float32 / int32, transformed in float64), and the points' box (float64)."""
+    """One baked placement of cleaned mesh ``c``: world points, triangles (from 0), geometric normals, normals and
+    uvs (per vertex or per corner, as in ``c``), resolved materials (float32 / int32, transformed in float64), and
+    the points' box (float64). An identity placement shares ``c``'s arrays."""
     a = m[:3, :3]
-    tri = c["tri"]
-    cn = c["cn"].reshape(-1, 3, 3)
-    uv = c["uv"].reshape(-1, 3, 2)
-    ntw = _normal_matrix(a)
+    tri, cn, uv = c["tri"], c["cn"], c["uv"]
     if np.linalg.det(a) < 0.0:
         # mirrored: reverse the winding so its normal agrees with the inverse-transposed one
         tri = tri[:, [0, 2, 1]]
-        cn = cn[:, [0, 2, 1]]
-        uv = uv[:, [0, 2, 1]]
-    pts = _transform_points(m, c["points"])
-    lo, hi = pts.min(axis=0), pts.max(axis=0)
-    # not renormalized: blending these equals blending in object space, as the instanced path does
-    cn = (cn.reshape(-1, 3) @ ntw.T).astype(np.float32)
-    # an affine map turns the winding normal n into det(A) A^-T n; the winding flip above cancels the sign of det(A)
-    gn = _unit_rows(c["gn"] @ ntw.T).astype(np.float32)
+        if not c["per_vertex"]:
+            cn = cn.reshape(-1, 3, 3)[:, [0, 2, 1]].reshape(-1, 3)
+            uv = uv.reshape(-1, 3, 2)[:, [0, 2, 1]].reshape(-1, 2)
+    if np.array_equal(m, np.eye(4)):
+        pts, gn = c["points"], c["gn"]
+        lo, hi = pts.min(axis=0).astype(np.float64), pts.max(axis=0).astype(np.float64)
+    else:
+        ntw = _normal_matrix(a)
+        pts = _transform_points(m, c["points"])
+        lo, hi = pts.min(axis=0), pts.max(axis=0)
+        pts = pts.astype(np.float32)
+        # not renormalized: blending these equals blending in object space, as the instanced path does
+        cn = _times(cn, ntw).astype(np.float32)
+        # an affine map turns the winding normal n into det(A) A^-T n; the winding flip above cancels det(A)'s sign
+        gn = _unit_rows(_times(c["gn"], ntw)).astype(np.float32)
     materials = np.where(c["mat"] >= 0, c["mat"], mat).astype(np.int32)
-    return pts.astype(np.float32), tri, gn, cn, uv.reshape(-1, 2), materials, lo, hi
+    return pts, tri, gn, cn, uv, materials, lo, hi
+
+
+def _gather(parts: list[np.ndarray], offsets: list[int] | None = None) -> np.ndarray:
+    """``np.concatenate(parts)`` (``offsets[i]`` added to part i), without a copy when there is one part and no
+    offset."""
+    if len(parts) == 1 and not (offsets and offsets[0]):
+        return parts[0]
+    out = np.empty((sum(len(q) for q in parts), *parts[0].shape[1:]), parts[0].dtype)
+    start = 0
+    for i, q in enumerate(parts):
+        if offsets:
+            np.add(q, offsets[i], out=out[start : start + len(q)])
+        else:
+            out[start : start + len(q)] = q
+        start += len(q)
+    return out
 
 
 def build_meshes(
@@ -524,7 +621,7 @@ def build_meshes(
     keep_alive: list = []
 
     # --- baked level
-    w_pts, w_tri, w_gn, w_cn, w_uv, w_mat = [], [], [], [], [], []
+    w_pts, w_tri, w_gn, w_cn, w_uv, w_mat, w_base, w_per_vertex = [], [], [], [], [], [], [], []
     base = 0
     # --- instanced level
     obj_gn, obj_cn, obj_uv, obj_mat, obj_ids, obj_offset = [], [], [], [], {}, {}
@@ -558,11 +655,11 @@ def build_meshes(
                     obj_offset[mi] = tri_base
                     tri_base += len(tri)
                     obj_gn.append(c["gn"])
-                    obj_cn.append(c["cn"])
-                    obj_uv.append(c["uv"])
+                    obj_cn.append(_per_corner(c, "cn"))
+                    obj_uv.append(_per_corner(c, "uv"))
                     obj_mat.append(c["mat"])
                     if tangents:
-                        obj_tan.append(_tangents(c["points"][c["tri"]], c["uv"], c["gn"]))
+                        obj_tan.append(_tangents(c["points"][c["tri"]], obj_uv[-1], c["gn"]))
                 i_mesh.append(obj_ids[mi])
                 i_lfw.append(np.linalg.inv(m))
                 i_ntw.append(_normal_matrix(m[:3, :3]))
@@ -574,9 +671,13 @@ def build_meshes(
                 lo = np.minimum(lo, blo)
                 hi = np.maximum(hi, bhi)
         for m, mat, _ in bake:
-            pts, tri, gn, cn, uv, materials, p_lo, p_hi = structures.bake(mi, c, m, mat)
+            pts, tri, gn, cn, uv, materials, p_lo, p_hi = structures.bake(
+                mi, c, m, mat, not scene.meshes[mi].time_sampled
+            )
             w_pts.append(pts)
-            w_tri.append(tri + base)
+            w_tri.append(tri)
+            w_base.append(base)
+            w_per_vertex.append(c["per_vertex"])
             w_gn.append(gn)
             w_cn.append(cn)
             w_uv.append(uv)
@@ -588,6 +689,7 @@ def build_meshes(
     data = MeshesData()
     data.world_mesh = wp.uint64(0)
     cat = np.concatenate
+    del cleaned  # (the structures keep what the next frame reuses)
     n_world_tri = n_big = 0
     v = np.zeros((0, 3, 3))
     world_arrays = ([], [], [], [])
@@ -595,25 +697,29 @@ def build_meshes(
     world_tan = []
     world_corner = []
     if w_tri:
-        pts32 = cat(w_pts).astype(np.float32, copy=False)
-        tri = cat(w_tri)
-        gn, cn, uv, mat = cat(w_gn), cat(w_cn), cat(w_uv), cat(w_mat)
+        # normals and uvs per vertex when every baked mesh has them so, else all per corner
+        vertex_shading = all(w_per_vertex)
+        if not vertex_shading:
+            for i, (t, per_vertex) in enumerate(zip(w_tri, w_per_vertex, strict=True)):
+                if per_vertex:
+                    w_cn[i], w_uv[i] = w_cn[i][t.reshape(-1)], w_uv[i][t.reshape(-1)]
+        pts32 = _gather(w_pts)
+        tri = _gather(w_tri, w_base)
+        gn, cn, uv, mat = _gather(w_gn), _gather(w_cn), _gather(w_uv), _gather(w_mat)
+        del w_pts, w_tri, w_gn, w_cn, w_uv, w_mat
         # the triangles as stored (float32): longest edge and box in float64, one corner at a time
-        big = _needs_float64(*_edges_and_boxes(pts32, tri))
+        big = _big_triangles(pts32, tri)
         n_big = int(big.sum())
         n_world_tri = len(tri) - n_big
         if n_big:
             order = np.concatenate([np.flatnonzero(~big), np.flatnonzero(big)])
             tri, gn, mat = tri[order], gn[order], mat[order]
-            corners = (3 * order[:, None] + np.arange(3)).reshape(-1)
-            cn, uv = cn[corners], uv[corners]
+            if not vertex_shading:
+                corners = (3 * order[:, None] + np.arange(3)).reshape(-1)
+                cn, uv = cn[corners], uv[corners]
         corner_vertex = tri.reshape(-1)
         if tangents:
-            world_tan = _tangents(pts32[tri], uv, gn)
-        vn, vuv = _per_vertex(cn, corner_vertex, len(pts32)), _per_vertex(uv, corner_vertex, len(pts32))
-        vertex_shading = vn is not None and vuv is not None
-        if vertex_shading:
-            cn, uv = vn, vuv
+            world_tan = _tangents(pts32[tri], uv[corner_vertex] if vertex_shading else uv, gn)
         world_arrays = (gn, cn, uv, mat)
         if n_world_tri:
             world = structures.mesh("world", pts32, tri[:n_world_tri])
@@ -710,6 +816,7 @@ def upload_mesh_geometry(scene: Scene, device, previous: GeometryUpload | None =
         return None
     before = previous.keep_alive[0] if previous is not None and previous.keep_alive else None
     geo = build_meshes(scene, device, previous=before if isinstance(before, MeshGeometry) else None)
+    release_free_heap()  # the loader's and the build's temporaries
     if not geo.drawn:
         return left_out("meshes", geo.warnings)
     intersect, occluded = mesh_queries(*geo.flags)

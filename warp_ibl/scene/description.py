@@ -110,21 +110,86 @@ class Material:
     coat_roughness_channel: int = 0
 
 
-@dataclass
+@dataclass(init=False)
 class TriangleMesh:
     """Triangles in the mesh's own (object) space.
 
-    Shading data is stored per triangle corner (``3 * len(triangles)`` rows, corner ``3*f + k``), so
-    face-varying primvars need no re-indexing. ``corner_normals`` always exists (computed smooth
-    normals when none are authored); ``corner_uvs`` is None without ``primvars:st``.
+    Shading normals always exist (computed smooth normals when none are authored); uvs are None without
+    ``primvars:st``. Each is stored either per point (``vertex_normals``, ``vertex_uvs``: N rows, what vertex and
+    varying primvars are; the corner ``3*f + k`` takes point ``triangles[f, k]``'s) or per triangle corner
+    (``3 * len(triangles)`` rows, corner ``3*f + k``, so face-varying primvars need no re-indexing). Give one of
+    ``corner_normals`` / ``vertex_normals`` (and at most one of ``corner_uvs`` / ``vertex_uvs``);
+    ``corner_normals`` and ``corner_uvs`` read per corner whichever way they are stored (expanded on demand).
+    ``time_sampled``: the mesh's own attributes may differ between frames (the loader reads it anew each frame).
     """
 
     name: str
     points: np.ndarray  # (N, 3) float32
     triangles: np.ndarray  # (T, 3) int32
-    corner_normals: np.ndarray  # (3T, 3) float32, unit length
-    corner_uvs: np.ndarray | None = None  # (3T, 2) float32
-    triangle_materials: np.ndarray | None = None  # (T,) int32 indices into Scene.materials
+    normals: np.ndarray  # unit length, float32: (N, 3) with ``normals_per_vertex``, else (3T, 3)
+    uvs: np.ndarray | None  # float32: (N, 2) with ``uvs_per_vertex``, else (3T, 2)
+    triangle_materials: np.ndarray | None  # (T,) int32 indices into Scene.materials
+    normals_per_vertex: bool
+    uvs_per_vertex: bool
+    time_sampled: bool
+
+    def __init__(
+        self,
+        name: str,
+        points: np.ndarray,
+        triangles: np.ndarray,
+        corner_normals: np.ndarray | None = None,
+        corner_uvs: np.ndarray | None = None,
+        triangle_materials: np.ndarray | None = None,
+        *,
+        vertex_normals: np.ndarray | None = None,
+        vertex_uvs: np.ndarray | None = None,
+        time_sampled: bool = False,
+    ):
+        if (corner_normals is None) == (vertex_normals is None):
+            raise ValueError(f"mesh {name!r}: give exactly one of corner_normals and vertex_normals")
+        if corner_uvs is not None and vertex_uvs is not None:
+            raise ValueError(f"mesh {name!r}: give at most one of corner_uvs and vertex_uvs")
+        self.name, self.points, self.triangles = name, points, triangles
+        self.normals_per_vertex = vertex_normals is not None
+        self.normals = vertex_normals if self.normals_per_vertex else corner_normals
+        self.uvs_per_vertex = vertex_uvs is not None
+        self.uvs = vertex_uvs if self.uvs_per_vertex else corner_uvs
+        self.triangle_materials = triangle_materials
+        self.time_sampled = time_sampled
+
+    def _corners(self, values: np.ndarray | None, per_vertex: bool) -> np.ndarray | None:
+        if values is None or not per_vertex:
+            return values
+        return np.asarray(values)[np.asarray(self.triangles).reshape(-1)]
+
+    @property
+    def corner_normals(self) -> np.ndarray:
+        """(3T, 3) per corner (a new array when they are stored per vertex)."""
+        return self._corners(self.normals, self.normals_per_vertex)
+
+    @corner_normals.setter
+    def corner_normals(self, value: np.ndarray) -> None:
+        self.normals, self.normals_per_vertex = value, False
+
+    @property
+    def corner_uvs(self) -> np.ndarray | None:
+        """(3T, 2) per corner (a new array when they are stored per vertex), None without uvs."""
+        return self._corners(self.uvs, self.uvs_per_vertex)
+
+    @corner_uvs.setter
+    def corner_uvs(self, value: np.ndarray | None) -> None:
+        self.uvs, self.uvs_per_vertex = value, False
+
+    @property
+    def vertex_normals(self) -> np.ndarray | None:
+        """(N, 3) per point, None when the normals are stored per corner."""
+        return self.normals if self.normals_per_vertex else None
+
+    @property
+    def vertex_uvs(self) -> np.ndarray | None:
+        """(N, 2) per point, None when the uvs are stored per corner or absent."""
+        return self.uvs if self.uvs_per_vertex else None
 
 
 @dataclass

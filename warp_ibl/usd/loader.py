@@ -496,7 +496,8 @@ class _Loader:
             return hit[0]
         start = len(self.warnings.log)
         mesh = self._read_mesh(prim, key, uv_name)
-        if _static_mesh(prim) and key not in self.posed_frames and (mesh is None or mesh.triangle_materials is None):
+        static = _static_mesh(prim) and key not in self.posed_frames if mesh is None else not mesh.time_sampled
+        if static and (mesh is None or mesh.triangle_materials is None):
             cache[(key, uv_name)] = (mesh, self.warnings.log[start:])
         return mesh
 
@@ -563,8 +564,9 @@ class _Loader:
         corner_point = triangles.reshape(-1)
         corner_face = np.repeat(tri_face, 3)
 
-        def expand(values: np.ndarray, interp: str, attr: Usd.Attribute) -> np.ndarray:
-            """Per-corner rows of a primvar of any interpolation."""
+        def expand(values: np.ndarray, interp: str, attr: Usd.Attribute) -> tuple[np.ndarray, bool]:
+            """(rows, per_vertex) of a primvar of any interpolation: one row per point for vertex, varying and
+            constant primvars (``per_vertex``), else one per triangle corner."""
             sizes = {
                 "constant": 1,
                 "uniform": n_faces,
@@ -575,14 +577,18 @@ class _Loader:
             if interp not in sizes:
                 raise SceneError(f"unknown interpolation {interp}", **self._where(prim, attr.GetName()))
             if interp == "constant":
-                return np.repeat(values[:1], len(corner_fv), axis=0)
+                return np.repeat(values[:1], len(points), axis=0), True
             if len(values) < sizes[interp]:
                 raise SceneError(
                     f"{interp} primvar has {len(values)} values, expected {sizes[interp]}",
                     **self._where(prim, attr.GetName()),
                 )
-            index = {"uniform": corner_face, "faceVarying": corner_fv}.get(interp, corner_point)
-            return values[index]
+            if interp in ("vertex", "varying"):
+                return values[: len(points)], True
+            return values[corner_face if interp == "uniform" else corner_fv], False
+
+        used = np.zeros(len(points), dtype=bool)  # the points some triangle uses
+        used[corner_point] = True
 
         # Normals: primvars:normals wins over the normals attribute; unusable rows fall back to smooth normals.
         normals = None
@@ -594,42 +600,58 @@ class _Loader:
                 authored = (values, str(mesh.GetNormalsInterpolation()), attr)
         if self.skel.queries:
             points, authored = self._posed(prim, name, points, authored)
+        normals_per_vertex = True
         if authored is not None:
-            normals, ok = _normalize_rows(expand(authored[0].reshape(-1, 3), authored[1], authored[2]))
+            normals, normals_per_vertex = expand(authored[0].reshape(-1, 3), authored[1], authored[2])
+            normals, ok = _normalize_rows(normals)
+            if normals_per_vertex:
+                ok |= ~used  # a point no triangle uses needs no normal
         else:
-            ok = np.zeros(len(corner_fv), dtype=bool)
+            ok = ~used
         if not ok.all():
             vertex, vertex_ok = _normalize_rows(smooth_vertex_normals(points, triangles))
-            fallback = vertex[corner_point]
-            bad = ~vertex_ok[corner_point]
-            if bad.any():  # normals cancel at a vertex: the triangle's own normal, else +Y (degenerate)
-                t = np.nonzero(bad)[0] // 3
-                p = points[triangles[t]]
-                face, face_ok = _normalize_rows(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]))
-                face[~face_ok] = (0.0, 1.0, 0.0)
-                fallback[bad] = face
-            normals = fallback if normals is None else np.where(ok[:, None], normals, fallback)
+            if normals_per_vertex and np.all(vertex_ok[~ok]):
+                normals = vertex if normals is None else np.where(ok[:, None], normals, vertex)
+            else:
+                if normals_per_vertex:  # normals cancel at a point: its corners differ, stored per corner
+                    normals = None if normals is None else normals[corner_point]
+                    ok = np.zeros(len(corner_fv), dtype=bool) if normals is None else ok[corner_point]
+                    normals_per_vertex = False
+                fallback = vertex[corner_point]
+                bad = ~vertex_ok[corner_point]
+                if bad.any():  # normals cancel at a vertex: the triangle's own normal, else +Y (degenerate)
+                    t = np.nonzero(bad)[0] // 3
+                    p = points[triangles[t]]
+                    face, face_ok = _normalize_rows(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]))
+                    face[~face_ok] = (0.0, 1.0, 0.0)
+                    fallback[bad] = face
+                normals = fallback if normals is None else np.where(ok[:, None], normals, fallback)
 
         # UVs: the material's st primvar, else st, st0, UVMap.
-        uvs = None
+        uvs, uvs_per_vertex = None, False
         names = [uv_name] if uv_name else []
         names += [n for n in ("st", "st0", "UVMap") if n not in names]
         for uv in names:
             found = self._primvar(prim, uv, (2, 3))
             if found is not None:
-                uvs = expand(found[0][:, :2], found[1], found[2])
-                if not np.all(np.isfinite(uvs)):
+                uvs, uvs_per_vertex = expand(found[0][:, :2], found[1], found[2])
+                if not np.all(np.isfinite(uvs[used] if uvs_per_vertex else uvs)):
                     raise SceneError("non-finite texture coordinate", **self._where(prim, found[2].GetName()))
                 break
 
         triangle_materials = self._subset_materials(prim, n_faces, tri_face)
+        normals = normals.astype(np.float32)
+        uvs = None if uvs is None else uvs.astype(np.float32)
         return TriangleMesh(
             name=name,
             points=points.astype(np.float32),
             triangles=triangles.astype(np.int32),
-            corner_normals=normals.astype(np.float32),
-            corner_uvs=None if uvs is None else uvs.astype(np.float32),
+            corner_normals=None if normals_per_vertex else normals,
+            vertex_normals=normals if normals_per_vertex else None,
+            corner_uvs=None if uvs_per_vertex else uvs,
+            vertex_uvs=uvs if uvs_per_vertex else None,
             triangle_materials=triangle_materials,
+            time_sampled=not _static_mesh(prim) or name in self.posed_frames,
         )
 
     def _posed(self, prim: Usd.Prim, key: str, points: np.ndarray, authored):
