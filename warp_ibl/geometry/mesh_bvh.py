@@ -735,7 +735,7 @@ class TriangleBvh:
         code = -1 - child[is_leaf]
         first, count = code >> LEAF_BITS, code & ((1 << LEAF_BITS) - 1)
         n_leaves = len(code)
-        lane = np.arange(4)
+        lane = np.arange(4, dtype=np.int32)
         used_lane = lane[None] < count[:, None]
         slot = np.where(used_lane, first[:, None] + lane[None], 0)
         tri_of_lane = np.where(used_lane, order[slot] if n else 0, -1)  # (L, 4), -1 unused
@@ -746,7 +746,7 @@ class TriangleBvh:
         self.depth = _depth(child)
         if 4 * self.depth > STACK:
             raise RuntimeError(f"4-wide BVH of depth {self.depth}: deeper than its traversal stack allows")
-        self.leaf_tri = wp.array(leaf_tri, dtype=wp.vec4i, device="cpu")
+        self.leaf_tri = wp.array(leaf_tri, dtype=wp.vec4i, device="cpu", copy=False)
         # (host arrays are shared, not copied: the CPU is the device)
         self.triangles = wp.array(
             tri.reshape(-1) if n else np.zeros(3, np.int32), dtype=wp.int32, device="cpu", copy=False
@@ -754,7 +754,7 @@ class TriangleBvh:
         d = TriangleBvhData()
         d.box = wp.clone(box[: 6 * used])
         del box
-        d.child = wp.array(child.astype(np.int32), dtype=wp.vec4i, device="cpu")
+        d.child = wp.array(child.astype(np.int32), dtype=wp.vec4i, device="cpu", copy=False)
         d.tri = wp.empty(9 * len(leaf_tri), dtype=wp.vec4, device="cpu")
         d.face = self.leaf_tri
         self.data = d

@@ -58,6 +58,8 @@ EPS32 = 2.0**-24
 # offset_origin's 1e-4 first fails at D ~ 8e3). Triangles where WARP_TEST_ERROR EPS32 D exceeds the offset
 # (a margin of 10) are traced in float64: at the origin, those with D > ~800.
 WARP_TEST_ERROR = 2.0
+# Slack on the box-diagonal bound of any edge (float32 rounding of the edges that ``_edge_blocks`` measures).
+BOUND_MARGIN = 1.01
 # Triangles per block where host arrays are computed a block at a time (bounds the float64 temporaries).
 BLOCK = 1 << 18
 # Trace meshes through ``mesh_bvh`` on CPU devices (False: wp.Mesh everywhere; scripts/bench_rays.py compares both).
@@ -220,10 +222,16 @@ def _clean(mesh: TriangleMesh) -> dict:
         "mat": mat,
         "gn": _geo_normals(pts, tri, cn, per_vertex),
         "dropped": int(n_tri - len(tri)),
-        "size": max(
-            (float(np.sqrt(np.float64(e.max()))) for e, _, _ in _edge_blocks(pts, tri)), default=0.0
-        ),  # longest edge
     }
+
+
+def _longest_edge(c: dict) -> float:
+    """A cleaned mesh's longest edge (computed once, when an instanced placement needs it)."""
+    if "size" not in c:
+        c["size"] = max(
+            (float(np.sqrt(np.float64(e.max()))) for e, _, _ in _edge_blocks(c["points"], c["tri"])), default=0.0
+        )
+    return c["size"]
 
 
 def _per_corner(c: dict, key: str) -> np.ndarray:
@@ -329,7 +337,13 @@ def _edge_blocks(pts: np.ndarray, tri: np.ndarray):
 
 
 def _big_triangles(pts: np.ndarray, tri: np.ndarray) -> np.ndarray:
-    """``_needs_float64`` per triangle (T,) of float32 points, a block at a time."""
+    """``_needs_float64`` per triangle (T,) of float32 points, a block at a time; none (without looking at each)
+    when even an edge as long as the points' box diagonal would not need it anywhere (every offset is at least
+    OFFSET_ABS)."""
+    if len(pts):
+        diagonal = np.linalg.norm(pts.max(axis=0).astype(np.float64) - pts.min(axis=0))
+        if WARP_TEST_ERROR * EPS32 * diagonal * BOUND_MARGIN <= OFFSET_ABS:
+            return np.zeros(len(tri), dtype=bool)
     blocks = [_needs_float64(np.sqrt(e.astype(np.float64)), lo, hi) for e, lo, hi in _edge_blocks(pts, tri)]
     return np.concatenate(blocks) if blocks else np.zeros(0, dtype=bool)
 
@@ -641,7 +655,7 @@ def build_meshes(
             b_lo, b_hi = _pad(np.array([b.min(axis=0) for b in boxes]), np.array([b.max(axis=0) for b in boxes]))
             # a placement's longest world edge is at most its largest stretch times the longest object edge
             stretch = np.array([np.linalg.norm(m[:3, :3], 2) for m, _, _ in places])
-            big = _needs_float64(stretch * c["size"], b_lo, b_hi)
+            big = _needs_float64(stretch * _longest_edge(c), b_lo, b_hi)
             bake = [p for p, b in zip(places, big, strict=True) if b]
             for (m, mat, _), blo, bhi, b in zip(places, b_lo, b_hi, big, strict=True):
                 if b:

@@ -562,7 +562,6 @@ class _Loader:
         triangles = fvi[tri_fv]
         corner_fv = tri_fv.reshape(-1)
         corner_point = triangles.reshape(-1)
-        corner_face = np.repeat(tri_face, 3)
 
         def expand(values: np.ndarray, interp: str, attr: Usd.Attribute) -> tuple[np.ndarray, bool]:
             """(rows, per_vertex) of a primvar of any interpolation: one row per point for vertex, varying and
@@ -585,7 +584,7 @@ class _Loader:
                 )
             if interp in ("vertex", "varying"):
                 return values[: len(points)], True
-            return values[corner_face if interp == "uniform" else corner_fv], False
+            return values[np.repeat(tri_face, 3) if interp == "uniform" else corner_fv], False
 
         used = np.zeros(len(points), dtype=bool)  # the points some triangle uses
         used[corner_point] = True
