@@ -177,7 +177,7 @@ def test_split_curve_spans_hit_like_the_whole_tube():
     d_in = _unit_rows(rng.normal(size=o_in.shape))
     ro, rd = np.concatenate([ro, o_in, o_in]), np.concatenate([rd, d_in, -d_in])
     geom = make_sdf_geometry(solids, "cpu")
-    assert len(geom.data.items) > len(solids)  # the curve's spans are BVH items
+    assert geom.items > len(solids)  # the curve's spans are BVH items
     t, n, mat, ev = trace(solids, ro, rd, use_bvh=True)
     t0, n0, mat0, ev0 = trace(solids, ro, rd, use_bvh=False)
     hit = t0 < 1e29
@@ -291,7 +291,7 @@ def test_hard_unions_at_the_root_are_split_into_their_operands():
             kids.append(SdfNode(kid.kind, params=kid.params, children=kid.children, parent_from_local=offset))
         solids.append(SdfSolid(SdfNode("union", children=kids), _xf(rng, 5.0), i, f"u{i}"))
     geom = make_sdf_geometry(solids, "cpu")
-    assert len(geom.data.items) == 3 * len(solids)  # the operands, not the unions
+    assert geom.items == 3 * len(solids)  # the operands, not the unions
     centres = np.array([s.world_from_object[:3, 3] for s in solids])
     ro = rng.uniform(-9, 9, size=(2000, 3))
     rd = _unit_rows(centres[rng.integers(0, len(solids), 2000)] + rng.normal(scale=0.5, size=(2000, 3)) - ro)
@@ -314,3 +314,59 @@ def test_hard_unions_at_the_root_are_split_into_their_operands():
     left = hit[inside]
     f = evaluate_fields(solids, exits[left])[mat[inside][left], np.arange(left.sum())]  # the solid hit (material i)
     assert np.max(np.abs(f)) < 1e-4  # on its union's surface, not on an operand's inside another
+
+
+def test_a_ray_meets_its_nearest_item_first():
+    """The BVH walk takes the nearer child first and drops what lies behind the best hit: a ray along a row of 64
+    rounded boxes (marched, not closed-form) spends exactly the field evaluations of the first box alone (a tree of
+    one item, whose second child no ray reaches), from either end: the boxes behind it cost nothing."""
+    row = []
+    for i in range(64):
+        m = np.eye(4)
+        m[:3, 3] = (1.5 * i, 0.0, 0.0)
+        row.append(SdfSolid(SdfNode("box", params={"size": (1.0, 1.0, 1.0), "rounding": 0.1}), m, 0))
+    ro = np.array([[-5.0, 0.1, 0.05], [100.0, -0.1, 0.05]], np.float32)
+    rd = np.array([[1.0, 0.0, 0.0], [-1.0, 0.0, 0.0]], np.float32)
+    t, _, _, evals = trace(row, ro, rd, use_bvh=True)
+    np.testing.assert_allclose(t, [4.5, 100.0 - 94.5 - 0.5], atol=1e-4)
+    first = [trace(row[:1], ro[:1], rd[:1], use_bvh=True)[3][0], trace(row[-1:], ro[1:], rd[1:], use_bvh=True)[3][0]]
+    np.testing.assert_array_equal(evals, first)
+
+
+def _tree_leaves(boxes, children, lo, hi, blocks) -> dict:
+    """Walk an item BVH checking that each child box holds its subtree; returns {item: times it is a leaf}."""
+    from warp_ibl.geometry.sdf import item_bvh
+
+    leaves: dict = {}
+    todo = [(0, np.full(3, -np.inf), np.full(3, np.inf))]
+    while todo:
+        node, box_lo, box_hi = todo.pop()
+        for side in range(2):
+            ref = int(children[node, side])
+            clo, chi = boxes[4 * node + 2 * side], boxes[4 * node + 2 * side + 1]
+            if np.all(clo == item_bvh.FAR_POINT):  # the unreachable second child of a one-item tree
+                assert len(lo) == 1 and side == 1
+                continue
+            assert np.all(clo >= box_lo) and np.all(chi <= box_hi)
+            if ref < 0:
+                k = int(np.flatnonzero(blocks == -1 - ref)[0])
+                leaves[k] = leaves.get(k, 0) + 1
+                assert np.all(clo <= lo[k].astype(np.float32)) and np.all(chi >= hi[k].astype(np.float32))
+            else:
+                todo.append((ref, clo, chi))
+    return leaves
+
+
+def test_item_bvh_holds_every_item():
+    """Build invariants on random boxes (a huge one among them, like a floor): every item is a leaf exactly once,
+    each child box holds its items' boxes, and the depth fits the walk's stack."""
+    from warp_ibl.geometry.sdf import item_bvh
+
+    for n in (1, 2, 3, 17, 500):
+        lo = RNG.uniform(-10, 10, size=(n, 3))
+        hi = lo + RNG.uniform(0.01, 2.0, size=(n, 3))
+        lo[0], hi[0] = (-1e5, -1.0, -1e5), (1e5, 0.0, 1e5)
+        blocks = RNG.permutation(n) + 7
+        boxes, children, depth = item_bvh.build(lo, hi, blocks)
+        assert depth + 2 <= item_bvh.STACK and len(children) == max(n - 1, 1)
+        assert _tree_leaves(boxes, children, lo, hi, blocks) == dict.fromkeys(range(n), 1)

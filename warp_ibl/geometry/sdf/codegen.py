@@ -94,8 +94,10 @@ class SdfData:
     # 1 vec4 per chain sphere: (centre, radius).
     curves: wp.array(dtype=wp.vec4)
     count: int  # number of solids
-    bvh: wp.uint64  # wp.Bvh over the solids' world boxes (0 when the geometry was made without)
-    items: wp.array(dtype=int)  # the block of each BVH item (a solid, or one span of a split curve)
+    # The BVH over the items (solids, span groups of split curves, operands of split unions: item_bvh.py):
+    # 4 boxes per node (its children's lo, hi), and per node its children (>= 0: a node, < 0: block -1 - r).
+    boxes: wp.array(dtype=wp.vec3)
+    children: wp.array(dtype=wp.vec2i)
 
 
 # ------------------------------------------------------------------------------------------ planning

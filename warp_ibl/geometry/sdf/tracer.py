@@ -34,6 +34,7 @@ import warp as wp
 from ...scene.description import Scene, SdfSolid
 from ..hit import Hit, miss
 from ..interface import GeometryUpload, left_out, reach_problem
+from . import item_bvh
 from .codegen import (
     BIG,
     SdfData,
@@ -52,6 +53,7 @@ from .codegen import (
 )
 from .curves import curve_spans
 from .intervals import Interval, interval_dispatch
+from .item_bvh import T_MISS, Dists, Stack, box_entry, holds, safe_inverse
 from .params import (
     BLOCK_BASE,
     BLOCK_BOX_HI,
@@ -507,17 +509,29 @@ def _tracers(classes: tuple, use_bvh: bool, split: bool = False):
         evals = int(0)
         if wp.static(split):
             P = data.params
-            q = wp.bvh_query_aabb(data.bvh, ro, ro)
-            i = int(0)
-            while wp.bvh_query_next(q, i):
-                blk = data.items[i]
-                so = blk * SOLID_BLOCK
-                parent = int(P[so + BLOCK_PARENT])
-                if parent != blk:
-                    p = affine_point(P, so + BLOCK_XFORM, ro)
-                    evals += 1
-                    if field_any(data, int(P[so + BLOCK_CLASS]), int(P[so + BLOCK_BASE]), p) < 0.0:
-                        inside = parent
+            stack = Stack()
+            sp = int(1)  # stack[0] = 0: the root
+            while sp > 0 and inside < 0:
+                sp -= 1
+                ref = stack[sp]
+                if ref < 0:
+                    blk = -1 - ref
+                    so = blk * SOLID_BLOCK
+                    parent = int(P[so + BLOCK_PARENT])
+                    if parent != blk:
+                        p = affine_point(P, so + BLOCK_XFORM, ro)
+                        evals += 1
+                        if field_any(data, int(P[so + BLOCK_CLASS]), int(P[so + BLOCK_BASE]), p) < 0.0:
+                            inside = parent
+                else:
+                    o = 4 * ref
+                    ch = data.children[ref]
+                    if holds(ro, data.boxes[o + 2], data.boxes[o + 3]):
+                        stack[sp] = ch[1]
+                        sp += 1
+                    if holds(ro, data.boxes[o], data.boxes[o + 1]):
+                        stack[sp] = ch[0]
+                        sp += 1
         return wp.vec2i(inside, evals)
 
     if use_bvh:
@@ -530,13 +544,41 @@ def _tracers(classes: tuple, use_bvh: bool, split: bool = False):
             best.evals = start[1]
             if inside >= 0:
                 best = _nearer(best, march(data, inside, ro, rd, t_max, cone, 0))
-            query = wp.bvh_query_ray(data.bvh, ro, rd)
-            i = int(0)
-            while wp.bvh_query_next(query, i, best.hit.t):
-                blk = data.items[i]
-                if inside < 0 or int(data.params[blk * SOLID_BLOCK + BLOCK_PARENT]) != inside:
-                    # the items come in no particular order: normals only for the nearest, at the end
-                    best = _nearer(best, march(data, blk, ro, rd, best.hit.t, cone, 0))
+            inv = safe_inverse(rd)
+            stack = Stack()  # references (nodes >= 0, items < 0) and their entry distances, nearest on top
+            dist = Dists()
+            sp = int(1)  # stack[0] = 0, dist[0] = 0: the root
+            while sp > 0:
+                sp -= 1
+                ref = stack[sp]
+                if dist[sp] < best.hit.t:  # else it lies behind the best hit: drop it
+                    if ref < 0:
+                        blk = -1 - ref
+                        if inside < 0 or int(data.params[blk * SOLID_BLOCK + BLOCK_PARENT]) != inside:
+                            # normals only for the nearest, at the end
+                            best = _nearer(best, march(data, blk, ro, rd, best.hit.t, cone, 0))
+                    else:
+                        # (inlined: a function returning both children as a struct made the walk 1.7x slower)
+                        o = 4 * ref
+                        e0 = box_entry(ro, inv, data.boxes[o], data.boxes[o + 1], best.hit.t)
+                        e1 = box_entry(ro, inv, data.boxes[o + 2], data.boxes[o + 3], best.hit.t)
+                        ch = data.children[ref]
+                        near = ch[0]
+                        far = ch[1]
+                        if e1 < e0:
+                            near = ch[1]
+                            far = ch[0]
+                            e = e0
+                            e0 = e1
+                            e1 = e
+                        if e1 < T_MISS:
+                            stack[sp] = far
+                            dist[sp] = e1
+                            sp += 1
+                        if e0 < T_MISS:
+                            stack[sp] = near
+                            dist[sp] = e0
+                            sp += 1
             if best.hit.t >= t_max:
                 best.hit = miss()
             else:
@@ -548,13 +590,41 @@ def _tracers(classes: tuple, use_bvh: bool, split: bool = False):
             if inside >= 0:
                 if march(data, inside, ro, rd, t_max, cone, ANY_HIT).hit.t < t_max:
                     return True
-            query = wp.bvh_query_ray(data.bvh, ro, rd)
-            i = int(0)
-            while wp.bvh_query_next(query, i, t_max):
-                blk = data.items[i]
-                if inside < 0 or int(data.params[blk * SOLID_BLOCK + BLOCK_PARENT]) != inside:
-                    if march(data, blk, ro, rd, t_max, cone, ANY_HIT).hit.t < t_max:
-                        return True
+            inv = safe_inverse(rd)
+            stack = Stack()
+            sp = int(1)
+            # Items whose box holds the origin (the solid a shadow ray leaves, which it seldom hits) are marched
+            # last, after every other item the ray meets: any hit ends the walk, and those are the likely ones.
+            held = wp.vec2i(0, 0)  # up to 2 such item references (< 0); 0: none
+            while sp > 0:
+                sp -= 1
+                ref = stack[sp]
+                if ref < 0:
+                    blk = -1 - ref
+                    if inside < 0 or int(data.params[blk * SOLID_BLOCK + BLOCK_PARENT]) != inside:
+                        if march(data, blk, ro, rd, t_max, cone, ANY_HIT).hit.t < t_max:
+                            return True
+                else:
+                    o = 4 * ref
+                    e0 = box_entry(ro, inv, data.boxes[o], data.boxes[o + 1], t_max)
+                    e1 = box_entry(ro, inv, data.boxes[o + 2], data.boxes[o + 3], t_max)
+                    ch = data.children[ref]
+                    for side in range(2):
+                        e = e0
+                        if side == 1:
+                            e = e1
+                        if e < T_MISS:
+                            if e <= 0.0 and ch[side] < 0 and held[1] == 0:
+                                held[wp.where(held[0] == 0, 0, 1)] = ch[side]
+                            else:
+                                stack[sp] = ch[side]
+                                sp += 1
+            for k in range(2):
+                if held[k] < 0:
+                    blk = -1 - held[k]
+                    if inside < 0 or int(data.params[blk * SOLID_BLOCK + BLOCK_PARENT]) != inside:
+                        if march(data, blk, ro, rd, t_max, cone, ANY_HIT).hit.t < t_max:
+                            return True
             return False
 
     else:
@@ -610,7 +680,8 @@ class SdfGeometry:
     classes: tuple
     params: wp.array
     curves: wp.array
-    bvh: object  # the wp.Bvh over the solids' world boxes (None without)
+    bvh: object  # the item BVH's (boxes, children) arrays (``item_bvh``; None without)
+    items: int = 0  # BVH items (solids, span groups of split curves, operands of split unions)
 
 
 #: The structure of a group of spans of a split tube curve (its field is those spans' tube).
@@ -714,8 +785,8 @@ def _data(values: list[float], curves: list, device) -> SdfData:
     data.params = wp.array(np.asarray(values if values else [0.0], dtype=np.float32), dtype=float, device=device)
     data.curves = wp.array(_curve_array(curves), dtype=wp.vec4, device=device)
     data.count = 0
-    data.bvh = wp.uint64(0)
-    data.items = wp.zeros(1, dtype=int, device=device)
+    data.boxes = wp.zeros(4, dtype=wp.vec3, device=device)
+    data.children = wp.zeros(1, dtype=wp.vec2i, device=device)
     return data
 
 
@@ -749,10 +820,10 @@ def make_sdf_geometry(solids: list[SdfSolid], device=None, use_bvh: bool = True)
         bounds = (lo.min(axis=0), hi.max(axis=0))
         if use_bvh and items:
             ilo, ihi = _padded(np.array([it[1] for it in items]), np.array([it[2] for it in items]))
-            bvh = wp.Bvh(wp.array(ilo.astype(np.float32), dtype=wp.vec3, device=device),
-                         wp.array(ihi.astype(np.float32), dtype=wp.vec3, device=device))  # fmt: skip
-            data.bvh = bvh.id
-            data.items = wp.array(np.array([it[0] for it in items], np.int32), dtype=int, device=device)
+            boxes, children, _ = item_bvh.build(ilo, ihi, np.array([it[0] for it in items]))
+            data.boxes = wp.array(boxes, dtype=wp.vec3, device=device)
+            data.children = wp.array(children, dtype=wp.vec2i, device=device)
+            bvh = (data.boxes, data.children)
     else:
         bounds = (np.full(3, np.inf), np.full(3, -np.inf))
     return SdfGeometry(
@@ -768,6 +839,7 @@ def make_sdf_geometry(solids: list[SdfSolid], device=None, use_bvh: bool = True)
         params=data.params,
         curves=data.curves,
         bvh=bvh,
+        items=len(items) if use_bvh else 0,
     )
 
 
