@@ -149,27 +149,33 @@ def plane_interval(ro: wp.vec3, rd: wp.vec3, normal: wp.vec3, offset: float) -> 
 
 
 @wp.func
-def capsule_interval(ro: wp.vec3, rd: wp.vec3, a: wp.vec3, c: wp.vec3, radius: float) -> wp.vec2:
-    """(t0, t1) of the ray in the capsule around the segment a-c (t0 > t1: it misses). The capsule is convex
-    and the union of its end balls and its finite cylinder, so its interval spans theirs."""
-    t0 = float(T_INF)
-    t1 = float(-T_INF)
-    for end in range(2):
-        e = a
-        if end == 1:
-            e = c
-        ball = sphere_interval(ro - e, rd, radius)
-        t0 = wp.min(t0, ball.t0)
-        t1 = wp.max(t1, ball.t1)
+def ball_span(ro: wp.vec3, rd: wp.vec3, radius: float) -> wp.vec2:
+    """(t0, t1) of ``sphere_interval`` without its normals (t0 > t1: the ray misses the ball)."""
+    a = wp.dot(rd, rd)
+    out = wp.vec2(T_INF, -T_INF)
+    if a > 0.0:
+        tc = -wp.dot(ro, rd) / a
+        q = ro + rd * tc
+        h2 = (radius * radius - wp.dot(q, q)) / a
+        if h2 > 0.0:
+            h = wp.sqrt(h2)
+            out = wp.vec2(tc - h, tc + h)
+    return out
+
+
+@wp.func
+def cylinder_span(ro: wp.vec3, rd: wp.vec3, a: wp.vec3, c: wp.vec3, radius: float) -> wp.vec2:
+    """(t0, t1) of the ray in the finite cylinder around the segment a-c (t0 > t1: it misses, or a = c)."""
     axis = c - a
     ll = wp.dot(axis, axis)
+    out = wp.vec2(T_INF, -T_INF)
     if ll > 0.0:
         u = axis / wp.sqrt(ll)
         o = ro - a
         # the infinite cylinder: |(o + t rd) - ((o + t rd).u) u| <= radius
         ro_p = o - u * wp.dot(o, u)
         rd_p = rd - u * wp.dot(rd, u)
-        cyl = sphere_interval(ro_p, rd_p, radius)
+        cyl = ball_span(ro_p, rd_p, radius)
         # the slab between the end planes: 0 <= (o + t rd).u <= |axis|
         du = wp.dot(rd, u)
         s0 = float(-T_INF)
@@ -179,29 +185,37 @@ def capsule_interval(ro: wp.vec3, rd: wp.vec3, a: wp.vec3, c: wp.vec3, radius: f
             sb = (wp.sqrt(ll) - wp.dot(o, u)) / du
             s0 = wp.min(sa, sb)
             s1 = wp.max(sa, sb)
-        lo = wp.max(cyl.t0, s0)
-        hi = wp.min(cyl.t1, s1)
-        if lo < hi:
-            t0 = wp.min(t0, lo)
-            t1 = wp.max(t1, hi)
-    return wp.vec2(t0, t1)
+        out = wp.vec2(wp.max(cyl[0], s0), wp.min(cyl[1], s1))
+    return out
+
+
+@wp.func
+def _hull(iv: Interval, span: wp.vec2) -> Interval:
+    out = iv
+    if span[0] < span[1]:
+        out.t0 = wp.min(iv.t0, span[0])
+        out.t1 = wp.max(iv.t1, span[1])
+    return out
 
 
 @wp.func
 def span_group_bound(data: SdfData, b: int, ro: wp.vec3, rd: wp.vec3) -> Interval:
-    """A group of tube spans (first record, count at params[b:]): the hull of the rays' intervals in their
-    chord capsules (radius + bend), which hold the spans' tubes. ``ok = 2``: a bound to march within."""
+    """A group of tube spans (first record, count at params[b:]): the hull of the ray's intervals in their
+    chord capsules (radius + bend), which hold the spans' tubes. ``ok = 2``: a bound to march within. A
+    capsule is convex and the union of its end balls and its finite cylinder, so its interval spans theirs."""
     iv = _empty()
     iv.ok = 2
     start = int(data.params[b])
     for i in range(int(data.params[b + 1])):
         j = 4 * (start + i)
         ra = data.curves[j]
-        rb = data.curves[j + 1]
         rc = data.curves[j + 2]
-        span = capsule_interval(ro, rd, wp.vec3(ra[0], ra[1], ra[2]), wp.vec3(rc[0], rc[1], rc[2]), ra[3] + rb[3])
-        iv.t0 = wp.min(iv.t0, span[0])
-        iv.t1 = wp.max(iv.t1, span[1])
+        a = wp.vec3(ra[0], ra[1], ra[2])
+        c = wp.vec3(rc[0], rc[1], rc[2])
+        r = ra[3] + data.curves[j + 1][3]
+        iv = _hull(iv, ball_span(ro - a, rd, r))
+        iv = _hull(iv, cylinder_span(ro, rd, a, c, r))
+        iv = _hull(iv, ball_span(ro - c, rd, r))
     return iv
 
 
