@@ -150,3 +150,14 @@ def test_a_still_keeps_no_host_copies_and_an_animation_only_what_its_next_frame_
         kept = sorted(names[i] for i in structures(prepared).cleaned)
         assert kept == sorted(n for n in names if n != "/Grid")
         assert not structures(prepared).baked  # the grid deforms, the triangle moves
+
+
+def test_preparing_hands_the_freed_heap_back(monkeypatch):
+    """Each mesh upload ends with ``release_free_heap`` (glibc keeps freed NumPy temporaries resident otherwise:
+    ~80-90 B per triangle, scripts/bench_memory.py), after the build's own arrays are gone."""
+    calls = []
+    monkeypatch.setattr(meshes, "release_free_heap", lambda: calls.append(True))
+    PreparedScene(load_scene(_grid_stage()), "cpu")
+    assert calls == [True]
+    monkeypatch.undo()
+    meshes.release_free_heap()  # the real one (malloc_trim where glibc has it) runs without error
