@@ -166,7 +166,7 @@ class _Denoiser:
             inputs = {name: _fill(buffers[name], image, *RANGES[name]) for name, image in images.items()}
             seen = None  # pixels where some sample's camera ray met a surface
             if "normal" in inputs:
-                seen = inputs["albedo"].any(axis=2) | inputs["normal"].any(axis=2)
+                seen = _nonzero(inputs["albedo"]) | _nonzero(inputs["normal"])
             scale = input_scale(inputs["color"], seen)
             if not (scale == self._scale or np.isnan(scale) and np.isnan(self._scale)):
                 self._filters.main.set_float("inputScale", scale)
@@ -177,8 +177,13 @@ class _Denoiser:
                 self._check()
             out = buffers["output"][PAD : PAD + h, PAD : PAD + w].copy()
             if keep_background and seen is not None:
-                out[~seen] = inputs["color"][~seen]
+                np.copyto(out, inputs["color"], where=~seen[..., None])
             return out
+
+
+def _nonzero(image: np.ndarray) -> np.ndarray:
+    """(H, W) mask of the pixels with a non-zero channel (per channel: faster than ``any(axis=2)`` on a view)."""
+    return (image[..., 0] != 0.0) | (image[..., 1] != 0.0) | (image[..., 2] != 0.0)
 
 
 _DENOISER = _Denoiser()
@@ -230,8 +235,8 @@ def input_scale(color: np.ndarray, seen: np.ndarray | None = None) -> float:
     its surfaces, and a 16 spp render denoised at 0.5 scores 6% less FLIP (race: 0.43 and 0.28, no change)."""
     if seen is None or not seen.any():
         return float("nan")
-    lum = color[seen] @ LUMINANCE
-    lum = lum[lum > MIN_LUMINANCE]
+    lum = sum(float(weight) * color[..., c] for c, weight in enumerate(LUMINANCE))
+    lum = lum[seen & (lum > MIN_LUMINANCE)]
     if lum.size == 0:
         return float("nan")
     return float(EXPOSURE_KEY / np.exp(np.mean(np.log(lum), dtype=np.float64)))
