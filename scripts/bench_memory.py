@@ -1,13 +1,15 @@
 """Memory and time of loading a large mesh stage and building its BVHs, per triangle.
 
-    python scripts/bench_memory.py [--triangles 5000000] [--meshes 4] [--keep DIR]
+    python scripts/bench_memory.py [--triangles 5000000] [--meshes 4] [--keep DIR] [--animated]
 
 Writes a stage (.usdc) of --meshes grid meshes (quads, per-vertex normals and primvars:st, one material) holding
 --triangles triangles in all, then in a fresh process: opens the stage (the stage's own memory), loads it
 (``load_scene``) and prepares it for rendering (``PreparedScene``: mesh cleaning, baking, BVH build, upload; the
 kernels are not compiled). Reports resident memory after each step, the peak (``ru_maxrss``) and the bytes per
 triangle above the opened stage's resident memory, with the seconds of each step. The issue's goal: at most
-200 bytes per triangle above the stage's own memory.
+200 bytes per triangle above the stage's own memory. ``--animated``: the points are sampled at time codes 1 and 2
+(the second moved), and the second frame is loaded and brought up to date too (``update_prepared``: its BVHs
+refit).
 """
 
 import argparse
@@ -22,12 +24,15 @@ from pathlib import Path
 import numpy as np
 
 
-def write_stage(path: Path, triangles: int, meshes: int) -> int:
+def write_stage(path: Path, triangles: int, meshes: int, animated: bool = False) -> int:
     """A stage of ``meshes`` side-by-side grids of quads; returns the number of triangles."""
     from pxr import Gf, Sdf, Usd, UsdGeom, UsdShade, Vt
 
     stage = Usd.Stage.CreateNew(str(path))
     UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+    if animated:
+        stage.SetStartTimeCode(1.0)
+        stage.SetEndTimeCode(2.0)
     material = UsdShade.Material.Define(stage, "/World/Looks/Grey")
     shader = UsdShade.Shader.Define(stage, "/World/Looks/Grey/Surface")
     shader.CreateIdAttr("UsdPreviewSurface")
@@ -45,7 +50,11 @@ def write_stage(path: Path, triangles: int, meshes: int) -> int:
         nrm = np.stack([-np.gradient(h, axis=0) * side, np.ones_like(h), -np.gradient(h, axis=1) * side], -1)
         nrm = (nrm / np.linalg.norm(nrm, axis=-1, keepdims=True)).reshape(-1, 3).astype(np.float32)
         mesh = UsdGeom.Mesh.Define(stage, f"/World/Grid{k}")
-        mesh.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(pts))
+        if animated:
+            for t in (1.0, 2.0):
+                mesh.CreatePointsAttr().Set(Vt.Vec3fArray.FromNumpy(pts + np.float32(0.01 * (t - 1.0))), t)
+        else:
+            mesh.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(pts))
         mesh.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(side * side, 4, np.int32)))
         mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(quads))
         mesh.CreateSubdivisionSchemeAttr("none")
@@ -98,6 +107,16 @@ def measure(path: str) -> dict:
     prepared = PreparedScene(scene, "cpu")
     out["prepare_s"], out["prepare_mb"], out["peak_mb"] = time.perf_counter() - t0, rss_mb(), peak_mb()
     out["triangles"] = sum(len(m.triangles) for m in scene.meshes)
+    animated = any(m.time_sampled for m in scene.meshes)
+    del scene  # (the prepared scene holds it, as a frame loop does)
+    if animated:
+        from warp_ibl.renderer.frames import update_prepared
+
+        t0 = time.perf_counter()
+        second = load_scene(stage, time=2.0)
+        update = update_prepared(prepared, second, 2.0)
+        out["frame_s"], out["frame_mb"], out["frame_peak_mb"] = time.perf_counter() - t0, rss_mb(), peak_mb()
+        out["frame_refits"], out["frame_builds"] = update.mesh_refits, update.mesh_builds
     del prepared
     return out
 
@@ -107,6 +126,7 @@ def main() -> None:
     ap.add_argument("--triangles", type=int, default=5_000_000)
     ap.add_argument("--meshes", type=int, default=4)
     ap.add_argument("--keep", type=Path, default=None, help="write the stage here (and keep it)")
+    ap.add_argument("--animated", action="store_true", help="time-sampled points; measure a second frame too")
     ap.add_argument("--measure", default=None, help=argparse.SUPPRESS)  # the child process
     args = ap.parse_args()
     if args.measure:
@@ -117,7 +137,7 @@ def main() -> None:
         folder.mkdir(parents=True, exist_ok=True)
         path = folder / f"grid_{args.triangles}.usdc"
         t0 = time.perf_counter()
-        n = write_stage(path, args.triangles, args.meshes)
+        n = write_stage(path, args.triangles, args.meshes, args.animated)
         took = time.perf_counter() - t0
         print(f"stage: {n} triangles in {args.meshes} meshes, written in {took:.1f} s ({path.name})")
         child = subprocess.run(
@@ -135,6 +155,11 @@ def main() -> None:
         f"bytes per triangle above the opened stage: peak {per_tri(r['peak_mb']):.0f}, after preparing "
         f"{per_tri(r['prepare_mb']):.0f} (goal: at most 200); load + prepare {r['load_s'] + r['prepare_s']:.2f} s"
     )
+    if "frame_s" in r:
+        print(
+            f"second frame: load + update {r['frame_s']:.2f} s ({r['frame_refits']} refits, {r['frame_builds']} "
+            f"builds), then {per_tri(r['frame_mb']):.0f} B/tri resident, peak {per_tri(r['frame_peak_mb']):.0f}"
+        )
 
 
 if __name__ == "__main__":

@@ -152,12 +152,23 @@ def test_a_still_keeps_no_host_copies_and_an_animation_only_what_its_next_frame_
         assert not structures(prepared).baked  # the grid deforms, the triangle moves
 
 
-def test_preparing_hands_the_freed_heap_back(monkeypatch):
+def test_preparing_and_each_frame_hand_the_freed_heap_back(monkeypatch, tmp_path):
     """Each mesh upload ends with ``release_free_heap`` (glibc keeps freed NumPy temporaries resident otherwise:
-    ~80-90 B per triangle, scripts/bench_memory.py), after the build's own arrays are gone."""
+    ~80-90 B per triangle, scripts/bench_memory.py), and so does each frame's update, once the previous frame's
+    scene is let go."""
+    from test_animation import _animated_stage
+
+    from warp_ibl.renderer import frames
+
     calls = []
-    monkeypatch.setattr(meshes, "release_free_heap", lambda: calls.append(True))
+    monkeypatch.setattr(meshes, "release_free_heap", lambda: calls.append("meshes"))
+    monkeypatch.setattr(frames, "release_free_heap", lambda: calls.append("frame"))
     PreparedScene(load_scene(_grid_stage()), "cpu")
-    assert calls == [True]
+    assert calls == ["meshes"]
+    stage = Usd.Stage.Open(str(_animated_stage(tmp_path / "anim.usda")))
+    prepared = PreparedScene(load_scene(stage, time=1.0), "cpu")
+    calls.clear()
+    update_prepared(prepared, load_scene(stage, time=2.0))
+    assert calls == ["meshes", "frame"]
     monkeypatch.undo()
     meshes.release_free_heap()  # the real one (malloc_trim where glibc has it) runs without error

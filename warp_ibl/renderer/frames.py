@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..geometry.meshes import release_free_heap
 from ..geometry.scene_geometry import upload_geometry
 from ..materials.preview_surface import build_material_array
 from ..materials.textures import upload_textures
@@ -152,6 +153,8 @@ def update_prepared(prepared: PreparedScene, scene: Scene, time: float = 0.0) ->
         prepared.camera = scene.camera  # without one, the first frame's framing stays (no jumping view)
         changed.append("camera")
     prepared.warnings = list(scene.warnings) + prepared.geometry.warnings + prepared.lights().warnings
+    del old
+    release_free_heap()  # the previous frame's scene and this update's temporaries (glibc keeps them resident)
     builds, refits = _mesh_counts(prepared) if "meshes" in kinds else (0, 0)
     new_key = prepared.features().geometry_key, prepared.features().light_key
     seconds = _time.perf_counter() - t0
