@@ -154,8 +154,11 @@ def test_diffuse_plane_matches_summed_irradiance(light_pool, monkeypatch):
         {"strategy": "bsdf"},
         {"strategy": "mis", "env_sampling": "uniform"},
         {"strategy": "mis", "sampler": "sobol"},
+        {"strategy": "mis", "light_samples": 4},
+        {"strategy": "mis", "sampler": "independent", "light_samples": 3},
+        {"strategy": "nee", "light_samples": 2},
     ],
-    ids=lambda f: "-".join(f.values()),
+    ids=lambda f: "-".join(map(str, f.values())),
 )
 def test_every_strategy_converges_to_the_same_irradiance(features):
     """NEE only, BSDF sampling only, uniform environment sampling and the low-discrepancy sampler are
@@ -168,6 +171,24 @@ def test_every_strategy_converges_to_the_same_irradiance(features):
     img = render(plane_scene(image, dome), 24, spp=64, max_depth=2, **features)
     got = img.reshape(-1, 3).mean(axis=0)
     assert np.allclose(got, expected, rtol=0.03), (features, got, expected)
+
+
+@pytest.mark.parametrize("light_pool", [True, False], ids=["light-pool", "direct-nee"])
+def test_several_light_samples_at_the_first_hit_are_unbiased_and_cut_direct_noise(light_pool, monkeypatch):
+    """light_samples = 4 under the sky with a sun: the plane's radiance still matches the summed irradiance
+    (multi-sample MIS: n p_light in both weights, the light samples' sum divided by n), and the per-pixel
+    spread at equal spp is well below one sample's (direct light is all there is at max_depth 2)."""
+    import warp_ibl.renderer.passes as renderer
+
+    monkeypatch.setattr(renderer, "POOL_MIN_PIXELS", 0 if light_pool else 1 << 40)
+    image = sky_with_sun()
+    dome = rotate_y(30.0) @ rotate_x(15.0)
+    expected = 0.6 / np.pi * irradiance(image, dome, np.array([0.0, 1.0, 0.0]))
+    one = render(plane_scene(image, dome), 32, spp=8, max_depth=2)
+    four = render(plane_scene(image, dome), 32, spp=8, max_depth=2, light_samples=4)
+    assert np.allclose(four.reshape(-1, 3).mean(axis=0), expected, rtol=0.02)
+    spread = [float(np.std(img.mean(axis=2)) / np.mean(img)) for img in (one, four)]
+    assert spread[1] < 0.6 * spread[0], spread
 
 
 def gradient_sky(w=128, h=64) -> np.ndarray:

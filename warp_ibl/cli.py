@@ -128,6 +128,13 @@ def add_render_arguments(p: argparse.ArgumentParser) -> None:
                    f"--spp is then the most a pixel takes (default {ADAPTIVE_DEFAULT_SPP}); consistent, not "
                    "unbiased (README, Adaptive sampling)")  # fmt: skip
     p.add_argument(
+        "--light-samples",
+        type=int_option(),
+        metavar="N",
+        help="light (NEE) samples at each camera ray's first hit, combined by multi-sample MIS; a power of two "
+        "keeps them stratified (default 1; at most 64)",
+    )
+    p.add_argument(
         "--adaptive-min-spp",
         type=int_option(),
         metavar="N",
@@ -308,6 +315,7 @@ def _metadata(scene_path: Path, env: Path | None, settings, result) -> dict:
         "warp_ibl:strategy": settings.strategy,
         "warp_ibl:env_sampling": settings.env_sampling,
         "warp_ibl:sampler": settings.sampler,
+        "warp_ibl:light_samples": settings.light_samples,
         "warp_ibl:seconds": result.seconds,
         "warp_ibl:interrupted": result.interrupted,
         "warp_ibl:aovs": ",".join(result.aovs) or None,
@@ -362,6 +370,7 @@ def run_render(args: argparse.Namespace) -> int:
         aovs=tuple(name for name in AOV_NAMES if name in aovs),
         noise_threshold=args.noise_threshold,
         adaptive_min_spp=args.adaptive_min_spp or DEFAULT_MIN_SPP,
+        light_samples=args.light_samples or 1,
     )
     try:
         settings.validate()

@@ -50,8 +50,11 @@ class Features:
     strategy: str = "mis"  # "mis": NEE + BSDF sampling, power heuristic; "nee": NEE only; "bsdf": BSDF only
     sampler: str = "sobol"  # or "independent" (PCG numbers for every dimension)
     aovs: tuple[str, ...] = ()  # the AOV films the kernel fills (renderer.passes.AOV_NAMES), () for none
+    # The albedo and normal AOVs taken through delta (perfectly specular) vertices, at the first non-delta one,
+    # the albedo times the chain's tint (OIDN's advice for mirrors and smooth glass); False: at the first hit.
     materials: MaterialFeatures = MaterialFeatures()  # texture inputs, alpha test, normal maps (preview_surface)
     adaptive: bool = False  # adaptive sampling: retired pixels (frame.active == 0) take no sample (renderer.adaptive)
+    light_samples: int = 1  # NEE samples at the first hit (deeper hits take one), combined by multi-sample MIS
 
 
 STRATEGIES = ("mis", "nee", "bsdf")
@@ -65,6 +68,7 @@ SOBOL_PAIRS_PER_BOUNCE = wp.constant(3)
 # Bounces past this many use independent numbers: a Sobol point costs ~5x a PCG pair, and the deep
 # dimensions of a path gain little from stratification.
 SOBOL_DEPTH = wp.constant(2)
+FIRST_LIGHT_PAIR = wp.constant(1)  # the first bounce's light-sample pair (pair 1 + SOBOL_PAIRS_PER_BOUNCE * depth)
 
 
 @wp.func
@@ -110,6 +114,9 @@ def _path_kernels(features: Features, queries, light_funcs):
     if features.sampler not in SAMPLERS:
         raise ValueError(f"sampler must be one of {SAMPLERS}, got {features.sampler!r}")
     use_nee = features.strategy != "bsdf"
+    if features.light_samples < 1:
+        raise ValueError(f"light_samples must be at least 1, got {features.light_samples}")
+    first_light_samples = features.light_samples if use_nee else 1
     use_mis = features.strategy == "mis"
     # Without NEE, BSDF-sampled rays that escape carry the whole estimate; without MIS, NEE owns direct
     # light after non-delta bounces and escaped BSDF rays only count after delta bounces (or the camera).
@@ -150,7 +157,8 @@ def _path_kernels(features: Features, queries, light_funcs):
 
     @wp.func
     def escaped_weight(prev_delta: int, prev_pdf: float, light_pdf: float) -> float:
-        """Weight of light found by a BSDF-sampled ray (the camera ray counts as delta)."""
+        """Weight of light found by a BSDF-sampled ray (the camera ray counts as delta). ``light_pdf`` is the
+        NEE pdf times the number of light samples taken at the vertex the ray left (Veach's n_i p_i)."""
         if prev_delta != 0:
             return 1.0
         if wp.static(not use_nee):
@@ -194,6 +202,7 @@ def _path_kernels(features: Features, queries, light_funcs):
         eta_scale = float(1.0)  # product of the refractions' 1/eta^2 in throughput (for the roulette only)
         prev_pdf = float(0.0)
         prev_delta = int(1)  # the camera ray is not MIS-weighted
+        prev_light_samples = float(1.0)  # NEE samples taken at the vertex the current ray left
         first_albedo = wp.vec3(0.0)
         first_normal = wp.vec3(0.0)
         first_depth = wp.vec2(0.0)
@@ -210,18 +219,19 @@ def _path_kernels(features: Features, queries, light_funcs):
                 # the pdf NEE had of choosing this light and this direction.
                 lit = light_hit(scene.lights, scene.textures, ro, rd, hit.t)
                 if lit.distance < hit.t:
-                    w = escaped_weight(prev_delta, prev_pdf, lit.pdf)
+                    w = escaped_weight(prev_delta, prev_pdf, lit.pdf * prev_light_samples)
                     radiance += wp.cw_mul(throughput, lit.radiance) * w
                     break
             if hit.t >= T_MISS:
                 if wp.static(has_cones):
                     for j in range(scene.lights.escaped_count):
                         seen = light_escaped(scene.lights, j, rd)
-                        w = escaped_weight(prev_delta, prev_pdf, seen.pdf)
+                        w = escaped_weight(prev_delta, prev_pdf, seen.pdf * prev_light_samples)
                         radiance += wp.cw_mul(throughput, seen.radiance) * w
                 elif wp.static(has_environment):
                     seen = light_escaped(scene.lights, 0, rd)  # radiance and NEE pdf from one texel lookup
-                    radiance += wp.cw_mul(throughput, seen.radiance) * escaped_weight(prev_delta, prev_pdf, seen.pdf)
+                    w = escaped_weight(prev_delta, prev_pdf, seen.pdf * prev_light_samples)
+                    radiance += wp.cw_mul(throughput, seen.radiance) * w
                 break
 
             p = ro + rd * hit.t
@@ -268,36 +278,57 @@ def _path_kernels(features: Features, queries, light_funcs):
                         u_bsdf = wp.vec3(lobe_select[0], direction[0], direction[1])
                         u_select = lobe_select[1]
 
-            # Next-event estimation towards the light.
-            if wp.static(use_nee) and bsdf_has_smooth_lobe(surface) != 0:
-                light = light_sample(scene.lights, scene.textures, p, u_select, u_light)
-                if light.pdf > 0.0:
-                    f, light_bsdf_pdf = bsdf_eval_pdf(surface, n, wo, light.direction)
-                    if wp.static(has_normal_maps):
-                        if not consistent_sides(n, hit.geo_normal, wo, light.direction):
-                            f = wp.vec3(0.0)
-                    # The light must leave on the side the BSDF scatters to, judged by the true
-                    # surface (shading normals must not let light leak through).
-                    if max_component(f) > 0.0:
-                        shadow_origin = spawn_origin(p, hit.geo_normal, light.direction, extent)
-                        # Stop short of the sampled point, which lies on the light itself.
-                        t_shadow = light.distance
-                        if t_shadow < T_MISS:
-                            t_shadow = t_shadow * SHADOW_T_SCALE
-                        shadow_seed = int(0)
-                        if wp.static(has_alpha):
-                            shadow_seed = wp.randi(rng)
-                        blocked = occluded(scene, shadow_origin, light.direction, t_shadow, cone, shadow_seed)
-                        if wp.static(has_area_lights):
+            # Next-event estimation towards the light: one sample, or light_samples at the first hit, where a
+            # shadow ray costs little against the camera path that reached it. With n light samples and one
+            # BSDF sample, multi-sample MIS (Veach 1997, 9.2.2) weighs each by the power heuristic of n p_light
+            # against p_bsdf and divides the light samples' sum by n.
+            n_light = int(1)
+            if wp.static(first_light_samples > 1):
+                if depth == 0:
+                    n_light = wp.static(first_light_samples)
+            nee_scale = float(n_light)
+            for k in range(n_light):
+                if n_light > 1:  # the first hit (depth 0), taking several samples
+                    if wp.static(use_sobol):
+                        # The n samples are points n i .. n i + n - 1 of the light pair's sequence (i: the pass):
+                        # an aligned block, so a (0, log2 n, 2)-net for n a power of two, and the whole
+                        # render's light samples stay one stratified sequence.
+                        u_light = sobol_2d(sobol_seed, FIRST_LIGHT_PAIR, frame.sample_index * n_light + k)
+                    elif k > 0:
+                        u_light = wp.vec2(wp.randf(rng), wp.randf(rng))
+                    if wp.static(multiple_lights):
+                        if k > 0:
+                            u_select = wp.randf(rng)
+                if wp.static(use_nee) and bsdf_has_smooth_lobe(surface) != 0:
+                    light = light_sample(scene.lights, scene.textures, p, u_select, u_light)
+                    if light.pdf > 0.0:
+                        f, light_bsdf_pdf = bsdf_eval_pdf(surface, n, wo, light.direction)
+                        if wp.static(has_normal_maps):
+                            if not consistent_sides(n, hit.geo_normal, wo, light.direction):
+                                f = wp.vec3(0.0)
+                        # The light must leave on the side the BSDF scatters to, judged by the true
+                        # surface (shading normals must not let light leak through).
+                        if max_component(f) > 0.0:
+                            shadow_origin = spawn_origin(p, hit.geo_normal, light.direction, extent)
+                            # Stop short of the sampled point, which lies on the light itself.
+                            t_shadow = light.distance
+                            if t_shadow < T_MISS:
+                                t_shadow = t_shadow * SHADOW_T_SCALE
+                            shadow_seed = int(0)
+                            if wp.static(has_alpha):
+                                shadow_seed = wp.randi(rng)
+                            blocked = occluded(scene, shadow_origin, light.direction, t_shadow, cone, shadow_seed)
+                            if wp.static(has_area_lights):
+                                if not blocked:
+                                    blocked = light_occluded(scene.lights, shadow_origin, light.direction, t_shadow,
+                                                             light.light)  # fmt: skip
                             if not blocked:
-                                blocked = light_occluded(scene.lights, shadow_origin, light.direction, t_shadow,
-                                                         light.light)  # fmt: skip
-                        if not blocked:
-                            weight = float(1.0)
-                            if wp.static(use_mis):
-                                if light.delta == 0:
-                                    weight = power_heuristic(light.pdf, light_bsdf_pdf)
-                            radiance += wp.cw_mul(wp.cw_mul(throughput, f), light.radiance) * (weight / light.pdf)
+                                weight = float(1.0)
+                                if wp.static(use_mis):
+                                    if light.delta == 0:
+                                        weight = power_heuristic(light.pdf * nee_scale, light_bsdf_pdf)
+                                contribution = wp.cw_mul(wp.cw_mul(throughput, f), light.radiance)
+                                radiance += contribution * (weight / (light.pdf * nee_scale))
 
             # Continue the path by sampling the BSDF.
             bs = bsdf_sample(surface, n, wo, u_bsdf)
@@ -310,6 +341,7 @@ def _path_kernels(features: Features, queries, light_funcs):
             eta_scale = eta_scale * bs.eta_scale
             prev_pdf = bs.pdf
             prev_delta = bs.delta
+            prev_light_samples = nee_scale
             ro = spawn_origin(p, hit.geo_normal, bs.wi, extent)
             rd = bs.wi
 

@@ -40,6 +40,7 @@ DEFAULT_MAX_DEPTH = 8
 # Limits of the settings (see RenderSettings.validate). Seeds seed Warp's 32-bit signed PCG streams.
 SEED_MAX = 2**31 - 1
 MAX_DEPTH_LIMIT = 1 << 16  # far past any useful path (Russian roulette ends paths long before)
+MAX_LIGHT_SAMPLES = 64  # NEE samples at the first hit; more would compile a longer unrolled loop for nothing
 MAX_PIXELS = 2**31 - 1  # pixel indices are 32-bit in the kernels
 FILM_BYTES_PER_PIXEL = 3 * 4 * 4  # the float32 film, its host copy, the averaged image and the written one
 
@@ -64,6 +65,7 @@ class RenderSettings:
     aovs: tuple[str, ...] = ()  # arbitrary output variables to fill besides the beauty (AOV_NAMES)
     noise_threshold: float | None = None  # adaptive sampling's relative error goal (renderer.adaptive); None: off
     adaptive_min_spp: int = DEFAULT_MIN_SPP  # samples every pixel takes before it may stop (with noise_threshold)
+    light_samples: int = 1  # NEE samples at the first hit (integrator.Features.light_samples)
 
     @property
     def adaptive(self) -> bool:
@@ -102,6 +104,10 @@ class RenderSettings:
                 raise ValueError(f"noise_threshold must be a positive finite number, got {t!r}")
         if not _is_int(self.adaptive_min_spp) or self.adaptive_min_spp < 1:
             raise ValueError(f"adaptive_min_spp must be a positive integer, got {self.adaptive_min_spp!r}")
+        if not _is_int(self.light_samples) or not 1 <= self.light_samples <= MAX_LIGHT_SAMPLES:
+            raise ValueError(
+                f"light_samples must be an integer from 1 to {MAX_LIGHT_SAMPLES}, got {self.light_samples!r}"
+            )
 
 
 def check_film_memory(width: int, height: int) -> None:
@@ -206,7 +212,7 @@ class PreparedScene:
         self._lights.clear()
 
     def features(self, strategy: str = "mis", env_sampling: str = "importance", sampler=DEFAULT_SAMPLER, aovs=(),
-                 adaptive: bool = False):  # fmt: skip
+                 adaptive: bool = False, light_samples: int = 1):  # fmt: skip
         return Features(
             geometry_key=self.geometry.key,
             light_key=self.lights(env_sampling).key,
@@ -216,13 +222,14 @@ class PreparedScene:
             sampler=sampler,
             aovs=tuple(sorted((set(aovs) | ({"variance"} if adaptive else set())) & KERNEL_AOVS)),
             adaptive=adaptive,
+            light_samples=light_samples,
         )
 
     def kernels(self, strategy: str = "mis", env_sampling: str = "importance", sampler=DEFAULT_SAMPLER, aovs=(),
-                adaptive: bool = False):  # fmt: skip
+                adaptive: bool = False, light_samples: int = 1):  # fmt: skip
         """(trace, coverage) kernels for this scene and these integrator options (built once, then cached).
         ``adaptive``: the trace kernel skips retired pixels and sums squared samples (renderer.adaptive)."""
-        features = self.features(strategy, env_sampling, sampler, aovs, adaptive)
+        features = self.features(strategy, env_sampling, sampler, aovs, adaptive, light_samples)
         return make_trace_kernel(features, make_scene_queries(self.geometry), light_set_funcs(features.light_key))
 
     def has_environment(self) -> bool:
@@ -233,7 +240,7 @@ class PreparedScene:
         """Load the trace kernel's module on the main thread (workers must not compile). Returns seconds."""
         s = settings or RenderSettings()
         t0 = time.perf_counter()
-        kernel = self.kernels(s.strategy, s.env_sampling, s.sampler, s.aovs, s.adaptive)[0]
+        kernel = self.kernels(s.strategy, s.env_sampling, s.sampler, s.aovs, s.adaptive, s.light_samples)[0]
         wp.load_module(kernel.module, device=self.device)
         if self.has_environment():
             wp.load_module(fill_light_pool.module, device=self.device)
@@ -280,7 +287,8 @@ class PassRunner:
         prepared.compile(settings)
         self.settings, self.device = settings, device
         s = settings
-        self.trace_kernel = prepared.kernels(s.strategy, s.env_sampling, s.sampler, s.aovs, s.adaptive)[0]
+        self.trace_kernel = prepared.kernels(s.strategy, s.env_sampling, s.sampler, s.aovs, s.adaptive,
+                                             s.light_samples)[0]  # fmt: skip
         camera = camera or prepared.camera
         self.accum = wp.zeros((height, width), dtype=wp.vec3, device=device)
         self.nonfinite = wp.zeros(1, dtype=int, device=device)
@@ -595,19 +603,21 @@ def render_scene(
     aovs: tuple[str, ...] = (),
     noise_threshold: float | None = None,
     adaptive_min_spp: int = DEFAULT_MIN_SPP,
+    light_samples: int = 1,
 ) -> RenderResult:
     """Render a ``Scene`` once (upload, compile, passes); ``warp_ibl.render`` is the USD-facing wrapper.
     ``noise_threshold``: adaptive sampling (``renderer.adaptive``), ``spp`` then being a pixel's most.
 
     ``strategy`` ("mis", "nee", "bsdf"), ``env_sampling`` ("importance", "uniform") and ``sampler``
-    ("independent", "sobol") pick the integrator variant (see warp_ibl.renderer.integrator).
+    ("independent", "sobol") pick the integrator variant (see warp_ibl.renderer.integrator); ``light_samples``
+    NEE samples at the first hit.
     """
     if not isinstance(scene, Scene):
         raise TypeError(f"render_scene takes a warp_ibl.scene.Scene, got {type(scene).__name__}")
     settings = RenderSettings(
         width=width, height=height, spp=spp, time_limit=time_limit, max_depth=max_depth, seed=seed, threads=threads,
         progress=progress, strategy=strategy, env_sampling=env_sampling, sampler=sampler, aovs=tuple(aovs),
-        noise_threshold=noise_threshold, adaptive_min_spp=adaptive_min_spp,
+        noise_threshold=noise_threshold, adaptive_min_spp=adaptive_min_spp, light_samples=light_samples,
     )  # fmt: skip
     settings.validate()  # before the upload: a bad setting costs nothing
     check_film_memory(width, height)
