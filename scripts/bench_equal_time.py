@@ -35,12 +35,12 @@ MITSUBA_SCENES = ("race", "default", "teapot_studio", "teapot_city", "furnace", 
 
 
 def references(bs, prepared, scene, conv, variant, size):
-    """(warp_ibl reference, Mitsuba reference), rendered once and cached as bench_error.py does."""
+    """(warp_ibl reference, Mitsuba reference), rendered once and cached as bench_error.py does. A scene with an
+    analytic answer (the furnace) is compared with converged renders too: at the benchmark's max depth both
+    renderers share a small bias against the analytic value, which would otherwise floor both errors alike and
+    hide the noise the comparison is about (the analytic value is tested in tests/test_analytic.py)."""
     mode = be.MODES["full"]
     cap = bs.ref_cap_s or mode["ref_cap_s"]
-    if bs.analytic is not None:
-        ref = be.analytic_reference(bs.analytic, size)
-        return ref, ref
     key = be.reference_key(bs.name, bs.files, "warp_ibl", size, mode["ref_spp"], cap)
     wref = be.cached_reference(
         key, lambda n, seed: be.warp_half(prepared, size, n, seed, cap), mode["ref_spp"], refresh=False
@@ -63,6 +63,8 @@ def main() -> int:
     ap.add_argument("--size", type=int, default=be.MODES["full"]["size"])
     ap.add_argument("--mitsuba-samplers", nargs="*", default=["independent"], choices=MITSUBA_SAMPLERS)
     ap.add_argument("--doc", action="store_true", help="write docs/bench/equal_time.md")
+    ap.add_argument("--doc-append", action="store_true",
+                    help="append this run's table to docs/bench/equal_time.md as a new section")  # fmt: skip
     args = ap.parse_args()
 
     from warp_ibl.testing.mitsuba_scene import scene_to_mitsuba, setup_mitsuba
@@ -110,11 +112,17 @@ def main() -> int:
                 )
     table = markdown(rows, args)
     print(table)
-    if args.doc:
-        out = ROOT / "docs" / "bench" / "equal_time.md"
+    out = ROOT / "docs" / "bench" / "equal_time.md"
+    if args.doc or (args.doc_append and not out.is_file()):
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(table)
         be.log(f"wrote {out}")
+    elif args.doc_append:
+        section = table.replace(
+            "# Equal-time error: warp_ibl against Mitsuba 3", f"## Run of {time.strftime('%Y-%m-%d %H:%M')}"
+        )
+        out.write_text(out.read_text().rstrip("\n") + "\n\n" + section)
+        be.log(f"appended to {out}")
     return 0
 
 
