@@ -14,10 +14,12 @@ a time, triangles copied in leaf order, Warp's watertight test; ~2x the rays/s o
 ``TriangleBvhData`` holds the baked mesh's BVH (bases 0, 0) followed by the instanced meshes' (``inst_bvh_base``).
 Other devices trace ``wp.Mesh`` (``world_mesh``, ``inst_mesh``).
 
-Shading data lives per triangle corner (``TriangleMesh`` layout): normals and uvs are interpolated with
-Warp's barycentrics (p = u p0 + v p1 + (1 - u - v) p2). Geometric normals are precomputed per triangle in
-float64 from the winding (a zero-area triangle falls back to its mean corner normal, then to +y), so no
-hit ever carries a NaN normal; a zero-length interpolated shading normal falls back to the geometric one.
+Shading data lives per point or per triangle corner, as ``TriangleMesh`` stores it: the baked mesh keeps normals
+and uvs per point when every baked mesh has them so (``vertex_shading``, read through the corners' point indices),
+the instanced meshes per corner; they are interpolated with Warp's barycentrics (p = u p0 + v p1 + (1 - u - v) p2).
+Geometric normals are precomputed per triangle in float64 from the winding (a zero-area triangle falls back to its
+mean corner normal, then to +y), so no hit ever carries a NaN normal; a zero-length interpolated shading normal
+falls back to the geometric one.
 A mirroring transform (det < 0) is baked with reversed winding, so the baked geometric normal is the
 inverse-transposed object normal, exactly as on the instanced path.
 
