@@ -333,6 +333,8 @@ RECORD = 5  # floats per bound record: centre (3), R, lam
 #: Consecutive children of equal structure folded in a loop (not unrolled) from this many on, in chunks.
 RUN_LOOP = 4
 CHUNK = 8
+#: A hard/smooth union's range of at most this many fold steps is inlined into its caller (longer ones: a call).
+SMALL_FOLD = 4
 
 
 def fold_steps(kids: tuple) -> list[tuple[int, int, bool]]:
@@ -664,7 +666,7 @@ class _Gen:
             mid = (lo + hi) // 2
             left, lrec = build(lo, mid)
             right, rrec = build(mid, hi)
-            return self._both(kind, skip, left, right, rec, lrec, rrec), rec
+            return self._both(kind, skip, left, right, rec, lrec, rrec, lo, hi), rec
 
         rest = build(0, len(steps))[0]
         g0, r0 = items[0]
@@ -706,7 +708,7 @@ class _Gen:
 
         return self.func(loop, "loop")
 
-    def _both(self, kind: str, skip, left, right, rec: int, lrec: int, rrec: int):
+    def _both(self, kind: str, skip, left, right, rec: int, lrec: int, rrec: int, lo: int, hi: int):
         if kind != "union":
 
             def both(data: SdfData, b: int, p: wp.vec3, acc: float) -> float:
@@ -727,7 +729,9 @@ class _Gen:
                 return left(data, b, p, right(data, b, p, acc))
             return right(data, b, p, left(data, b, p, acc))
 
-        return self.func(nearer_first, "fold", inline=False)
+        # Out of line only for long folds (compile time); a short one inlined saves a call and a copy of SdfData
+        # per evaluation (a smooth union of 3 tori in seed_csg).
+        return self.func(nearer_first, "fold", inline=False if hi - lo > SMALL_FOLD else None)
 
 
 @wp.func

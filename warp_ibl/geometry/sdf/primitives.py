@@ -102,6 +102,7 @@ def bezier2_dist2_at(d: wp.vec3, c: wp.vec3, b: wp.vec3, t: float) -> float:
 
 @wp.func
 def cbrt(x: float) -> float:
+    """Real cube root. Through powf: glibc's cbrtf (``wp.cbrt``) made the curve scenes' rays 4-5% slower."""
     return wp.sign(x) * wp.pow(wp.abs(x), 1.0 / 3.0)
 
 
