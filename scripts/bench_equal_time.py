@@ -12,7 +12,9 @@ reference's own noise (the "floor", estimated from the difference of its two hal
 that reaches the reference's spp measures the reference), and the ratio warp_ibl / Mitsuba of (relMSE -
 floor) x seconds computed per pair (below 1: warp_ibl has the lower error at equal time). These machines
 drift by up to 2x within minutes: only the per-pair ratios are meaningful.
-``--doc`` writes the table to docs/bench/equal_time.md.
+``--doc`` writes the table to docs/bench/equal_time.md. ``--warp-adaptive T`` adds a line for warp_ibl with
+adaptive sampling (``noise_threshold=T``, the same time budgets): consistent, not unbiased, so reported apart;
+its ratio is its own over the first Mitsuba sampler's.
 """
 
 from __future__ import annotations
@@ -62,6 +64,8 @@ def main() -> int:
     ap.add_argument("--pairs", type=int, default=3)
     ap.add_argument("--size", type=int, default=be.MODES["full"]["size"])
     ap.add_argument("--mitsuba-samplers", nargs="*", default=["independent"], choices=MITSUBA_SAMPLERS)
+    ap.add_argument("--warp-adaptive", type=float, metavar="T",
+                    help="also warp_ibl with adaptive sampling at this threshold (biased: reported apart)")  # fmt: skip
     ap.add_argument("--doc", action="store_true", help="write docs/bench/equal_time.md")
     ap.add_argument("--doc-append", action="store_true",
                     help="append this run's table to docs/bench/equal_time.md as a new section")  # fmt: skip
@@ -86,21 +90,35 @@ def main() -> int:
         be.log(f"{bs.name}: references")
         wref, mref = references(bs, prepared, scene, convs[args.mitsuba_samplers[0]], variant, args.size)
         lines = {"warp_ibl": []} | {f"mitsuba {s}": [] for s in args.mitsuba_samplers}
+        adaptive_name = f"warp_ibl adaptive {args.warp_adaptive:g} (consistent, biased)"
+        if args.warp_adaptive is not None:
+            lines[adaptive_name] = []
         for pair in range(args.pairs):
             seed = 1000 + 17 * pair
             lines["warp_ibl"].append(be.run_warp_line(prepared, args.size, args.times, wref, {}, seed_base=seed))
             for s, conv in convs.items():
                 lines[f"mitsuba {s}"].append(be.run_mitsuba_line(conv, args.size, args.times, mref, seed_base=seed))
+            if args.warp_adaptive is not None:
+                cfg = {"noise_threshold": args.warp_adaptive}
+                lines[adaptive_name].append(
+                    be.run_warp_line(prepared, args.size, args.times, wref, cfg, seed_base=seed)
+                )
             be.log(f"{bs.name}: pair {pair + 1}/{args.pairs} done")
         for k, budget in enumerate(args.times):
             warp_steps = [p[k] for p in lines["warp_ibl"]]
+            first_mitsuba = [p[k] for p in lines[f"mitsuba {args.mitsuba_samplers[0]}"]]
             for name, pairs in lines.items():
                 steps = [p[k] for p in pairs]
                 ratio = None
-                if name != "warp_ibl":
+                if name.startswith("mitsuba"):
                     ratio = statistics.median(
                         (floored(w) * w["seconds"]) / (floored(m) * m["seconds"])
                         for w, m in zip(warp_steps, steps, strict=True)
+                    )
+                elif name == adaptive_name:
+                    ratio = statistics.median(
+                        (floored(a) * a["seconds"]) / (floored(m) * m["seconds"])
+                        for a, m in zip(steps, first_mitsuba, strict=True)
                     )
                 rows.append((bs.name, name, budget, steps, ratio))
                 med = lambda key, st=steps: statistics.median(s[key] for s in st)  # noqa: E731
