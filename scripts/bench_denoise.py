@@ -1,7 +1,8 @@
 """Denoising against time: raw renders at 1 s and 20 s against the 1 s render denoised by Open Image Denoise.
 
     python scripts/bench_denoise.py [--size 256] [--ref-spp 8192] [--scenes race teapot] [--configs]
-                                    [--sweep SPP ...] [--timing-size 512] [--rounds 5] [--maps DIR] [--doc]
+                                    [--sweep SPP ...] [--experiments SPP ...] [--timing-size 512] [--rounds 5]
+                                    [--maps DIR] [--doc]
 
 For the race scene and the shared Teapot under ``studio.exr`` (skipped when ``../shared`` lacks it), at
 256x256: the raw image at 1 s and at 20 s, and the 1 s render (with its albedo and normal AOVs) denoised
@@ -15,6 +16,12 @@ row per other OIDN configuration (quality x auxiliary mode) for the same 1 s ren
 adds raw and denoised rows at those sample counts (what the denoiser is worth in samples). ``--maps DIR``
 writes, per scene, a PNG of the raw 1 s, denoised 1 s, raw 20 s and reference images above their FLIP
 error maps.
+
+``--experiments 16 64`` compares, at those sample counts (mean of two seeds, FLIP of the whole image and of the
+pixels the guides change): the first-hit guides against ``specular_guides`` (albedo and normal at the first
+non-delta vertex), and denoising the whole image against a light-path split (direct light at the first hit,
+rendered with ``max_depth`` 2 and the same seed, so the same first two vertices, and the rest, the full render
+minus it), each part denoised with the same guides and summed.
 
 The denoise step is timed apart at ``--timing-size`` (512x512) at quality high with each auxiliary mode
 (every quality with ``--configs``): the median of ``--rounds`` calls on a 4 spp render of the race scene,
@@ -30,6 +37,7 @@ import platform
 import statistics
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -74,8 +82,9 @@ SCENES = {
 }
 
 
-def settings(size: int, aovs=(), **kw):
-    return warp_settings(size, cfg={"aovs": aovs}, **kw)
+def settings(size: int, aovs=(), specular_guides=False, **kw):
+    guides = {"specular_guides": True} if specular_guides else {}  # only --experiments asks for them
+    return warp_settings(size, cfg={"aovs": aovs, **guides}, **kw)
 
 
 def row(label: str, res, metrics: dict, denoise_s: float | None = None) -> dict:
@@ -126,17 +135,65 @@ def bench_scene(name: str, size: int, ref_spp: int, configs: bool, refresh: bool
     return rows
 
 
+EXPERIMENT_SEEDS = (21, 22)
+DIRECT_DEPTH = 2  # max_depth of the direct-light part: the camera hit, its NEE and its BSDF ray's emitter
+
+
+def experiments(name: str, size: int, ref_spp: int, sample_counts) -> list[dict]:
+    """First-hit against specular guides, and the whole image against the direct/rest split (see the module)."""
+    build, files = SCENES[name]
+    prepared = PreparedScene(build(), "cpu")
+    ref = cached_reference(reference_key(f"denoise_{name}", files, "warp_ibl", size, ref_spp, None), None, ref_spp,
+                           False)  # fmt: skip
+    rows = []
+    for spp in sample_counts:
+        flips: dict[str, list] = {}
+        for seed in EXPERIMENT_SEEDS:
+            images, guides = {}, {}
+            for specular in (False, True):
+                s = settings(size, spp=spp, seed=seed, aovs=AUX_AOVS, specular_guides=specular)
+                res = render_prepared(prepared, s)
+                guides[specular] = (res.aovs["albedo"], res.aovs["normal"])
+                images.setdefault("raw", res.image)
+                images[f"denoised, {'specular' if specular else 'first-hit'} guides"] = timed_denoise(
+                    res.image, *guides[specular]
+                )[0]
+                if not specular:
+                    direct = render_prepared(prepared, replace(s, max_depth=DIRECT_DEPTH)).image
+                    rest = np.maximum(res.image - direct, 0.0)
+                    images["denoised as direct + rest, first-hit guides"] = (
+                        timed_denoise(direct, *guides[False])[0] + timed_denoise(rest, *guides[False])[0]
+                    )
+            changed = np.abs(guides[True][0] - guides[False][0]).max(axis=2) > 1e-4
+            flips.setdefault("changed", []).append(changed.mean())
+            for label, image in images.items():
+                error = flip_map(image, ref)
+                flips.setdefault(label, []).append((error.mean(), error[changed].mean() if changed.any() else np.nan))
+        for label, values in flips.items():
+            if label != "changed":
+                rows.append({"scene": name, "spp": spp, "label": label, "flip": np.mean([v[0] for v in values]),
+                             "flip_changed": np.mean([v[1] for v in values]),
+                             "changed": np.mean(flips["changed"])})  # fmt: skip
+                log(f"{name} {spp} spp {label}: FLIP {rows[-1]['flip']:.4f}, where the guides differ "
+                    f"{rows[-1]['flip_changed']:.4f}")  # fmt: skip
+    return rows
+
+
+def flip_map(image: np.ndarray, ref) -> np.ndarray:
+    import flip_evaluator as flip
+
+    return np.squeeze(flip.evaluate(ref.tonemapped, tonemap(image), "LDR", inputsRGB=True, applyMagma=False)[0])
+
+
 def write_maps(path: Path, images: dict, ref) -> None:
     """The tone-mapped images side by side (reference last) above their FLIP error maps (black 0, white
     >= MAP_MAX), for seeing where each one's error sits."""
-    import flip_evaluator as flip
     import OpenImageIO as oiio
 
     order = ["raw 1 s", "denoised 1 s", "raw 20 s"]
     tops, bottoms = [], []
     for label in order:
-        error = flip.evaluate(ref.tonemapped, tonemap(images[label]), "LDR", inputsRGB=True, applyMagma=False)[0]
-        t = np.clip(np.squeeze(error) / MAP_MAX, 0.0, 1.0)[..., None]
+        t = np.clip(flip_map(images[label], ref) / MAP_MAX, 0.0, 1.0)[..., None]
         tops.append(tonemap(images[label]))
         bottoms.append(np.concatenate([np.clip(3 * t - i, 0.0, 1.0) for i in range(3)], axis=2))  # black-red-white
     tops.append(ref.tonemapped)
@@ -183,7 +240,7 @@ def fmt(x, digits=3) -> str:
     return f"{x:.{digits}g}" if isinstance(x, float) else str(x)
 
 
-def markdown(command: str, size: int, results: dict, timing: list[dict], timing_size: int) -> str:
+def markdown(command: str, size: int, results: dict, timing: list[dict], timing_size: int, extra=()) -> str:
     load = os.getloadavg()
     lines = [
         f"`{command}` ({time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, {platform.machine()}, "
@@ -223,6 +280,13 @@ def markdown(command: str, size: int, results: dict, timing: list[dict], timing_
             f"| {t['quality']} | {aux} | {t['first_s']:.2f} | {t['median_s']:.2f} | {t['min_s']:.2f} | "
             f"{t['max_s']:.2f} |"
         )
+    if extra:
+        lines += ["", f"Experiments (FLIP, mean of seeds {EXPERIMENT_SEEDS}; the last column over the pixels whose "
+                  "guides the specular chain changes, the fraction of the image in brackets):", "",
+                  "| scene | spp | image | FLIP | FLIP where the guides differ |",
+                  "| --- | --- | --- | --- | --- |"]  # fmt: skip
+        lines += [f"| {r['scene']} | {r['spp']} | {r['label']} | {r['flip']:.4f} | {r['flip_changed']:.4f} "
+                  f"({r['changed']:.3f}) |" for r in extra]  # fmt: skip
     lines += ["", *goals(results, timing, timing_size)]
     return "\n".join(lines) + "\n"
 
@@ -258,6 +322,8 @@ def main() -> int:
         metavar="SPP",
         help="also raw and denoised rows at these sample counts (what the denoiser is worth in spp)",
     )
+    ap.add_argument("--experiments", type=int, nargs="*", default=[], metavar="SPP",
+                    help="specular guides and the direct/rest split against the defaults at these spp")  # fmt: skip
     ap.add_argument("--timing-size", type=int, default=512)
     ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--refresh-refs", action="store_true")
@@ -274,8 +340,9 @@ def main() -> int:
         results[name] = bench_scene(
             name, args.size, args.ref_spp, args.configs, args.refresh_refs, args.maps, args.sweep
         )
+    extra = [r for name in results for r in experiments(name, args.size, args.ref_spp, args.experiments)]
     timing = time_denoise(args.timing_size, args.rounds, args.configs)
-    report = markdown(command.strip(), args.size, results, timing, args.timing_size)
+    report = markdown(command.strip(), args.size, results, timing, args.timing_size, extra)
     print(report)
     if args.doc:
         with open(DOC, "a", encoding="utf-8") as f:

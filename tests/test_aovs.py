@@ -2,11 +2,11 @@
 
 import numpy as np
 import pytest
-from scenes import constant_env, lambert, sphere_scene
+from scenes import constant_env, lambert, rotate_y, sphere_scene, translate
 
 from warp_ibl.renderer.camera import camera_from_fov, look_at, primary_ray
 from warp_ibl.renderer.passes import AOV_NAMES, PreparedScene, RenderSettings, render_prepared
-from warp_ibl.scene.description import Camera, Scene, Shape
+from warp_ibl.scene.description import Camera, Material, Scene, Shape
 
 ALL = AOV_NAMES
 
@@ -99,3 +99,52 @@ def test_kernels_compile_only_the_aovs_asked_for():
     assert prepared.features(aovs=("depth", "albedo")).aovs == ("albedo", "depth")
     with pytest.raises(ValueError, match="aovs must be names"):
         RenderSettings(aovs=("beauty",)).validate()
+    with pytest.raises(ValueError, match="specular_guides must be True or False"):
+        RenderSettings(specular_guides=1).validate()
+
+
+def _mirror_scene(plane: bool, env: float = 0.0) -> Scene:
+    """A smooth metal mirror at the origin turned 45 degrees about Y (normal (sin 45, 0, cos 45)), seen from +Z:
+    it sends the camera's rays to +X, onto a Lambertian plane facing it at x = 3 (``plane``) or into a constant
+    environment."""
+    mirror = Material(diffuse_color=MIRROR, metallic=1.0, roughness=0.0)
+    shapes = [Shape(kind="plane", width=2.0, length=2.0, axis="Z", world_from_object=rotate_y(45.0))]
+    if plane:
+        shapes.append(Shape(kind="plane", width=100.0, length=100.0, axis="X", material=1,
+                            world_from_object=translate(3.0, 0.0, 0.0)))  # fmt: skip
+    return Scene(camera=camera_from_fov((0, 0, 4), (0, 0, 0), 30.0), environment=constant_env(env),
+                 materials=[mirror, lambert(PLANE)], shapes=shapes)  # fmt: skip
+
+
+MIRROR = (0.9, 0.6, 0.3)  # the mirror's base colour: its reflectance at normal incidence (Schlick's F0)
+PLANE = (0.2, 0.5, 0.8)
+
+
+def test_specular_guides_see_the_plane_in_a_mirror_times_its_reflectance():
+    """specular_guides: the albedo AOV of a pixel showing a plane in a mirror is the plane's colour times the
+    mirror's reflectance at that pixel's angle (Schlick, F0 + (1 - F0)(1 - cos)^5, what the metal reflects), the
+    normal the plane's; seen in the mirror, a constant environment L is L / (1 + L) times the reflectance. The
+    first-hit AOVs (the default) stay the mirror's; the beauty is the same bit for bit."""
+    size = 16
+    n = np.array([np.sin(np.radians(45.0)), 0.0, np.cos(np.radians(45.0))])
+    centre = slice(size // 2 - 3, size // 2 + 3)  # inside the mirror's image
+    scene = _mirror_scene(plane=True, env=0.5)
+    cos = np.array([[abs(primary_ray(scene.camera, size, size, px + 0.5, py + 0.5)[1] @ n) for px in range(size)]
+                    for py in range(size)])[centre, centre, None]  # fmt: skip
+    reflectance = np.array(MIRROR) + (1.0 - np.array(MIRROR)) * (1.0 - cos) ** 5
+    prepared = PreparedScene(scene, "cpu")
+    args = dict(width=size, height=size, spp=4, seed=1, aovs=("albedo", "normal"), max_depth=4)
+    guided = render_prepared(prepared, RenderSettings(**args, specular_guides=True))
+    first = render_prepared(prepared, RenderSettings(**args))
+    np.testing.assert_allclose(guided.aovs["albedo"][centre, centre], reflectance * PLANE, rtol=2e-3)
+    np.testing.assert_allclose(guided.aovs["normal"][centre, centre], np.broadcast_to((-1.0, 0.0, 0.0), (6, 6, 3)),
+                               atol=1e-6)  # fmt: skip
+    np.testing.assert_allclose(first.aovs["albedo"][centre, centre], np.broadcast_to(MIRROR, (6, 6, 3)), rtol=1e-6)
+    np.testing.assert_allclose(first.aovs["normal"][centre, centre], np.broadcast_to(n, (6, 6, 3)), atol=1e-5)
+    np.testing.assert_array_equal(guided.image, first.image)
+    assert np.all(guided.aovs["albedo"][0, 0] == 0.0)  # the environment seen directly: no surface, as before
+    sky = 3.0
+    open_sky = render_prepared(PreparedScene(_mirror_scene(plane=False, env=sky), "cpu"),
+                               RenderSettings(**args, specular_guides=True))  # fmt: skip
+    np.testing.assert_allclose(open_sky.aovs["albedo"][centre, centre], reflectance * sky / (1.0 + sky), rtol=2e-3)
+    np.testing.assert_allclose(open_sky.aovs["normal"][centre, centre], np.broadcast_to(n, (6, 6, 3)), atol=1e-5)

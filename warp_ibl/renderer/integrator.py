@@ -52,6 +52,7 @@ class Features:
     aovs: tuple[str, ...] = ()  # the AOV films the kernel fills (renderer.passes.AOV_NAMES), () for none
     # The albedo and normal AOVs taken through delta (perfectly specular) vertices, at the first non-delta one,
     # the albedo times the chain's tint (OIDN's advice for mirrors and smooth glass); False: at the first hit.
+    specular_guides: bool = False
     materials: MaterialFeatures = MaterialFeatures()  # texture inputs, alpha test, normal maps (preview_surface)
     adaptive: bool = False  # adaptive sampling: retired pixels (frame.active == 0) take no sample (renderer.adaptive)
     light_samples: int = 1  # NEE samples at the first hit (deeper hits take one), combined by multi-sample MIS
@@ -125,6 +126,7 @@ def _path_kernels(features: Features, queries, light_funcs):
     want_normal = "normal" in features.aovs
     want_depth = "depth" in features.aovs
     want_first_hit = want_albedo or want_normal or want_depth
+    want_guides = features.specular_guides and (want_albedo or want_normal)
     want_variance = "variance" in features.aovs
     adaptive = features.adaptive
     scene_intersect, scene_occluded = queries
@@ -167,6 +169,15 @@ def _path_kernels(features: Features, queries, light_funcs):
             return power_heuristic(prev_pdf, light_pdf)
         return 0.0
 
+    @wp.func
+    def guide_albedo_escaped(guide_open: int, depth: int, tint: wp.vec3, emitted: wp.vec3, albedo: wp.vec3) -> wp.vec3:
+        """specular_guides: the albedo of a path that left a delta chain for an emitter (the environment): the
+        chain's tint times the emitted radiance mapped into [0, 1) by x / (1 + x), so the denoiser sees what a
+        mirror or glass shows as texture; ``albedo`` where the guides have closed or the camera saw it directly."""
+        if guide_open == 0 or depth == 0:
+            return albedo
+        return wp.cw_mul(tint, wp.cw_div(emitted, emitted + wp.vec3(1.0)))
+
     @wp.kernel(enable_backward=False, module="unique")
     def trace_pass(scene: SceneInputs, frame: PassInputs):
         ty, x = wp.tid()
@@ -206,6 +217,8 @@ def _path_kernels(features: Features, queries, light_funcs):
         first_albedo = wp.vec3(0.0)
         first_normal = wp.vec3(0.0)
         first_depth = wp.vec2(0.0)
+        guide_tint = wp.vec3(1.0)  # specular_guides: the delta chain's weight so far (refraction's 1/eta^2 out)
+        guide_open = int(wp.static(int(want_guides)))  # 1 while the guides look past delta vertices
 
         for depth in range(frame.max_depth):
             # `depth` surface interactions precede this ray, so it is segment depth + 1 of the path.
@@ -221,6 +234,8 @@ def _path_kernels(features: Features, queries, light_funcs):
                 if lit.distance < hit.t:
                     w = escaped_weight(prev_delta, prev_pdf, lit.pdf * prev_light_samples)
                     radiance += wp.cw_mul(throughput, lit.radiance) * w
+                    if wp.static(want_guides):
+                        first_albedo = guide_albedo_escaped(guide_open, depth, guide_tint, lit.radiance, first_albedo)
                     break
             if hit.t >= T_MISS:
                 if wp.static(has_cones):
@@ -232,6 +247,8 @@ def _path_kernels(features: Features, queries, light_funcs):
                     seen = light_escaped(scene.lights, 0, rd)  # radiance and NEE pdf from one texel lookup
                     w = escaped_weight(prev_delta, prev_pdf, seen.pdf * prev_light_samples)
                     radiance += wp.cw_mul(throughput, seen.radiance) * w
+                    if wp.static(want_guides):
+                        first_albedo = guide_albedo_escaped(guide_open, depth, guide_tint, seen.radiance, first_albedo)
                 break
 
             p = ro + rd * hit.t
@@ -253,6 +270,14 @@ def _path_kernels(features: Features, queries, light_funcs):
                         first_normal = -first_normal  # facing the camera
                     forward = wp.normalize(cam.world_from_camera * wp.vec3(0.0, 0.0, -1.0))
                     first_depth = wp.vec2(wp.dot(p - cam.origin, forward), 1.0)
+            if wp.static(want_guides):
+                if guide_open != 0:
+                    if bsdf_has_smooth_lobe(surface) != 0 or depth + 1 >= frame.max_depth:
+                        guide_open = 0  # the first non-delta vertex (or the path's last): the guides' surface
+                        first_albedo = wp.cw_mul(guide_tint, surface.base_color)
+                        first_normal = hit.normal
+                        if wp.dot(first_normal, rd) > 0.0:
+                            first_normal = -first_normal
             if depth + 1 >= frame.max_depth:
                 break
 
@@ -339,6 +364,9 @@ def _path_kernels(features: Features, queries, light_funcs):
                     break  # the mapped normal would send the path through the surface: absorbed
             throughput = wp.cw_mul(throughput, bs.weight)
             eta_scale = eta_scale * bs.eta_scale
+            if wp.static(want_guides):
+                if guide_open != 0:
+                    guide_tint = wp.cw_mul(guide_tint, bs.weight) / bs.eta_scale
             prev_pdf = bs.pdf
             prev_delta = bs.delta
             prev_light_samples = nee_scale

@@ -63,6 +63,7 @@ class RenderSettings:
     env_sampling: str = "importance"
     sampler: str = DEFAULT_SAMPLER
     aovs: tuple[str, ...] = ()  # arbitrary output variables to fill besides the beauty (AOV_NAMES)
+    specular_guides: bool = False  # albedo/normal AOVs at the first non-delta vertex (integrator.Features)
     noise_threshold: float | None = None  # adaptive sampling's relative error goal (renderer.adaptive); None: off
     adaptive_min_spp: int = DEFAULT_MIN_SPP  # samples every pixel takes before it may stop (with noise_threshold)
     light_samples: int = 1  # NEE samples at the first hit (integrator.Features.light_samples)
@@ -98,6 +99,8 @@ class RenderSettings:
                 raise ValueError(f"{name} must be one of {allowed}, got {getattr(self, name)!r}")
         if isinstance(self.aovs, str) or any(a not in AOV_NAMES for a in self.aovs):
             raise ValueError(f"aovs must be names from {AOV_NAMES}, got {self.aovs!r}")
+        if not isinstance(self.specular_guides, bool):
+            raise ValueError(f"specular_guides must be True or False, got {self.specular_guides!r}")
         if self.noise_threshold is not None:
             t = self.noise_threshold
             if isinstance(t, bool) or not isinstance(t, (int, float, np.floating)) or not (0 < t < float("inf")):
@@ -212,7 +215,7 @@ class PreparedScene:
         self._lights.clear()
 
     def features(self, strategy: str = "mis", env_sampling: str = "importance", sampler=DEFAULT_SAMPLER, aovs=(),
-                 adaptive: bool = False, light_samples: int = 1):  # fmt: skip
+                 adaptive: bool = False, light_samples: int = 1, specular_guides: bool = False):  # fmt: skip
         return Features(
             geometry_key=self.geometry.key,
             light_key=self.lights(env_sampling).key,
@@ -223,13 +226,14 @@ class PreparedScene:
             aovs=tuple(sorted((set(aovs) | ({"variance"} if adaptive else set())) & KERNEL_AOVS)),
             adaptive=adaptive,
             light_samples=light_samples,
+            specular_guides=specular_guides,
         )
 
     def kernels(self, strategy: str = "mis", env_sampling: str = "importance", sampler=DEFAULT_SAMPLER, aovs=(),
-                adaptive: bool = False, light_samples: int = 1):  # fmt: skip
+                adaptive: bool = False, light_samples: int = 1, specular_guides: bool = False):  # fmt: skip
         """(trace, coverage) kernels for this scene and these integrator options (built once, then cached).
         ``adaptive``: the trace kernel skips retired pixels and sums squared samples (renderer.adaptive)."""
-        features = self.features(strategy, env_sampling, sampler, aovs, adaptive, light_samples)
+        features = self.features(strategy, env_sampling, sampler, aovs, adaptive, light_samples, specular_guides)
         return make_trace_kernel(features, make_scene_queries(self.geometry), light_set_funcs(features.light_key))
 
     def has_environment(self) -> bool:
@@ -240,7 +244,8 @@ class PreparedScene:
         """Load the trace kernel's module on the main thread (workers must not compile). Returns seconds."""
         s = settings or RenderSettings()
         t0 = time.perf_counter()
-        kernel = self.kernels(s.strategy, s.env_sampling, s.sampler, s.aovs, s.adaptive, s.light_samples)[0]
+        kernel = self.kernels(s.strategy, s.env_sampling, s.sampler, s.aovs, s.adaptive, s.light_samples,
+                              s.specular_guides)[0]  # fmt: skip
         wp.load_module(kernel.module, device=self.device)
         if self.has_environment():
             wp.load_module(fill_light_pool.module, device=self.device)
@@ -288,7 +293,7 @@ class PassRunner:
         self.settings, self.device = settings, device
         s = settings
         self.trace_kernel = prepared.kernels(s.strategy, s.env_sampling, s.sampler, s.aovs, s.adaptive,
-                                             s.light_samples)[0]  # fmt: skip
+                                             s.light_samples, s.specular_guides)[0]  # fmt: skip
         camera = camera or prepared.camera
         self.accum = wp.zeros((height, width), dtype=wp.vec3, device=device)
         self.nonfinite = wp.zeros(1, dtype=int, device=device)
