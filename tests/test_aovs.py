@@ -1,5 +1,7 @@
 """AOVs from the first visible hit, against closed forms: albedo, normal, depth, samples, variance."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from scenes import constant_env, lambert, rotate_y, sphere_scene, translate
@@ -148,3 +150,18 @@ def test_specular_guides_see_the_plane_in_a_mirror_times_its_reflectance():
                                RenderSettings(**args, specular_guides=True))  # fmt: skip
     np.testing.assert_allclose(open_sky.aovs["albedo"][centre, centre], reflectance * sky / (1.0 + sky), rtol=2e-3)
     np.testing.assert_allclose(open_sky.aovs["normal"][centre, centre], np.broadcast_to(n, (6, 6, 3)), atol=1e-5)
+
+
+def test_render_takes_specular_guides_for_a_stage_and_a_scene():
+    """``warp_ibl.render(..., specular_guides=True)``: on race the glass ball's albedo changes (the floor and the
+    forest behind it), nothing else does, and the beauty is the same; a ``Scene`` takes the keyword too."""
+    import warp_ibl
+
+    race = Path(__file__).resolve().parents[1] / "usd_scenes" / "race.usda"
+    args = dict(spp=2, width=32, height=32, aovs=("albedo", "normal"), return_result=True)
+    first, guided = (warp_ibl.render(race, **args, specular_guides=g) for g in (False, True))
+    np.testing.assert_array_equal(first.image, guided.image)
+    changed = np.abs(first.aovs["albedo"] - guided.aovs["albedo"]).max(axis=2) > 1e-4
+    assert 0.01 < changed.mean() < 0.2, changed.mean()  # the glass ball only (6% of the image at 256 px)
+    scene = warp_ibl.render(_mirror_scene(plane=True), **{**args, "width": 8, "height": 8}, specular_guides=True)
+    np.testing.assert_allclose(scene.aovs["normal"][4, 4], (-1.0, 0.0, 0.0), atol=1e-6)

@@ -609,13 +609,14 @@ def render_scene(
     noise_threshold: float | None = None,
     adaptive_min_spp: int = DEFAULT_MIN_SPP,
     light_samples: int = 1,
+    specular_guides: bool = False,
 ) -> RenderResult:
     """Render a ``Scene`` once (upload, compile, passes); ``warp_ibl.render`` is the USD-facing wrapper.
     ``noise_threshold``: adaptive sampling (``renderer.adaptive``), ``spp`` then being a pixel's most.
 
     ``strategy`` ("mis", "nee", "bsdf"), ``env_sampling`` ("importance", "uniform") and ``sampler``
     ("independent", "sobol") pick the integrator variant (see warp_ibl.renderer.integrator); ``light_samples``
-    NEE samples at the first hit.
+    NEE samples at the first hit; ``specular_guides``: the albedo and normal AOVs through mirrors and glass.
     """
     if not isinstance(scene, Scene):
         raise TypeError(f"render_scene takes a warp_ibl.scene.Scene, got {type(scene).__name__}")
@@ -623,6 +624,7 @@ def render_scene(
         width=width, height=height, spp=spp, time_limit=time_limit, max_depth=max_depth, seed=seed, threads=threads,
         progress=progress, strategy=strategy, env_sampling=env_sampling, sampler=sampler, aovs=tuple(aovs),
         noise_threshold=noise_threshold, adaptive_min_spp=adaptive_min_spp, light_samples=light_samples,
+        specular_guides=specular_guides,
     )  # fmt: skip
     settings.validate()  # before the upload: a bad setting costs nothing
     check_film_memory(width, height)
