@@ -288,7 +288,12 @@ def main() -> int:
             chain = chains.get(off) or [("?", "?", 0)]
             # The innermost frame of the generated .cpp is the @wp.func (or the kernel) the code came from; a
             # native frame inside it (mesh.h, bvh.h, ...) is a Warp builtin such as a mesh query.
-            gen = next(((f, ln) for f, fl, ln in chain if fl.endswith(".cpp")), ("?", 0))
+            # C++ operators (the vector types of a native snippet such as the 4-wide BVH's) belong to the frame
+            # that called them.
+            gen = next(
+                ((f, ln) for f, fl, ln in chain if fl.endswith(".cpp") and not clean_name(f).startswith("operator")),
+                ("?", 0),
+            )
             owner = clean_name(gen[0])
             native = Path(chain[0][1]).name if not chain[0][1].endswith(".cpp") else ""
             label = f"{owner} -> {clean_name(chain[0][0])} ({native})" if native in NATIVE_QUERIES else owner
