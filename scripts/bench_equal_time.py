@@ -90,8 +90,9 @@ def main() -> int:
         be.log(f"{bs.name}: references")
         wref, mref = references(bs, prepared, scene, convs[args.mitsuba_samplers[0]], variant, args.size)
         lines = {"warp_ibl": []} | {f"mitsuba {s}": [] for s in args.mitsuba_samplers}
-        adaptive_name = f"warp_ibl adaptive {args.warp_adaptive:g} (consistent, biased)"
+        adaptive_name = None
         if args.warp_adaptive is not None:
+            adaptive_name = f"warp_ibl adaptive {args.warp_adaptive:g} (consistent, biased)"
             lines[adaptive_name] = []
         for pair in range(args.pairs):
             seed = 1000 + 17 * pair
