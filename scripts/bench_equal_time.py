@@ -20,6 +20,7 @@ its ratio is its own over the first Mitsuba sampler's.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import statistics
 import sys
 import time
@@ -36,14 +37,25 @@ MITSUBA_SAMPLERS = ("independent", "stratified", "multijitter", "orthogonal", "l
 MITSUBA_SCENES = ("race", "default", "teapot_studio", "teapot_city", "furnace", "lights_100", "race_sun")
 
 
-def references(bs, prepared, scene, conv, variant, size):
+def parallel_suns(scene):
+    """The scene with every distant light parallel (angle 0), or None when it has no distant light with an
+    extent. Mitsuba's ``directional`` emitter has none (``scene_to_mitsuba`` gives it the cone's irradiance), so
+    its render has neither the sun's disc in mirrors nor its caustics: to compare the same integral, warp_ibl
+    renders the sun the same way (a normalized distant light keeps its irradiance at angle 0)."""
+    if not any(light.kind == "distant" and light.angle > 0.0 for light in scene.lights):
+        return None
+    lights = [dataclasses.replace(light, angle=0.0) if light.kind == "distant" else light for light in scene.lights]
+    return dataclasses.replace(scene, lights=lights)
+
+
+def references(bs, prepared, scene, conv, variant, size, extra=None):
     """(warp_ibl reference, Mitsuba reference), rendered once and cached as bench_error.py does. A scene with an
     analytic answer (the furnace) is compared with converged renders too: at the benchmark's max depth both
     renderers share a small bias against the analytic value, which would otherwise floor both errors alike and
     hide the noise the comparison is about (the analytic value is tested in tests/test_analytic.py)."""
     mode = be.MODES["full"]
     cap = bs.ref_cap_s or mode["ref_cap_s"]
-    key = be.reference_key(bs.name, bs.files, "warp_ibl", size, mode["ref_spp"], cap)
+    key = be.reference_key(bs.name, bs.files, "warp_ibl", size, mode["ref_spp"], cap, extra)
     wref = be.cached_reference(
         key, lambda n, seed: be.warp_half(prepared, size, n, seed, cap), mode["ref_spp"], refresh=False
     )
@@ -82,13 +94,18 @@ def main() -> int:
             be.log(f"{bs.name}: skipped (missing files)")
             continue
         scene = bs.build()
+        extra = None
+        parallel = parallel_suns(scene)
+        if parallel is not None:
+            be.log(f"{bs.name}: distant lights made parallel on both sides (Mitsuba's directional has no extent)")
+            scene, extra = parallel, {"distant_lights": "parallel"}
         prepared = PreparedScene(scene, "cpu")
         convs = {
             s: scene_to_mitsuba(scene, prepared.camera, args.size, args.size, max_depth=be.MAX_DEPTH, sampler=s)
             for s in args.mitsuba_samplers
         }
         be.log(f"{bs.name}: references")
-        wref, mref = references(bs, prepared, scene, convs[args.mitsuba_samplers[0]], variant, args.size)
+        wref, mref = references(bs, prepared, scene, convs[args.mitsuba_samplers[0]], variant, args.size, extra)
         lines = {"warp_ibl": []} | {f"mitsuba {s}": [] for s in args.mitsuba_samplers}
         adaptive_name = None
         if args.warp_adaptive is not None:

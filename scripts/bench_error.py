@@ -224,7 +224,12 @@ def suite() -> list[BenchScene]:
             configs=EXTRA_CONFIGS,
             ref_cap_s=240.0,  # the headline scene gets the most converged reference
         ),
-        BenchScene("default", usd_scene(ROOT / "usd_scenes" / "default.usda"), [ROOT / "usd_scenes" / "default.usda"]),
+        BenchScene(  # meshes, spheres, glass, metals and a coated floor: all of it converts to Mitsuba
+            "default",
+            usd_scene(ROOT / "usd_scenes" / "default.usda"),
+            [ROOT / "usd_scenes" / "default.usda"],
+            mitsuba=True,
+        ),
         BenchScene(
             "seed_csg", usd_scene(ROOT / "usd_scenes" / "seed_csg.usda"), [ROOT / "usd_scenes" / "seed_csg.usda"]
         ),
