@@ -34,9 +34,11 @@ from .camera_rays import camera_ray
 from .launch import PassInputs, SceneInputs
 from .sobol import pixel_seed, sobol_2d
 
-# Russian roulette starts after this many surface interactions; survival probability is capped
-# below 1 so very bright throughputs still terminate eventually.
-RR_START = 3
+# Russian roulette starts after this many surface interactions (as Mitsuba 3's default rr_depth = 5); survival
+# probability is capped below 1 so very bright throughputs still terminate eventually. Starting earlier cut
+# paths whose survivors then met a small sun with weight 1 / q: from 3 to 5, relMSE at 16 spp fell to 0.80x on
+# race, 0.26x on default (its sun's caustics), 0.69x on lights_100, at the same CPU time (docs/benchmarking.md).
+RR_START = 5
 RR_MAX_SURVIVAL = 0.95
 
 

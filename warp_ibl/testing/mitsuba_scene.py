@@ -526,8 +526,9 @@ def scene_dict(
     what was approximated."""
     d = {
         "type": "scene",
-        # Mitsuba's max_depth counts path segments like warp_ibl's; rr_depth 4 ~ warp_ibl's RR after 3 bounces.
-        "integrator": {"type": "path", "max_depth": int(max_depth), "rr_depth": 4, "hide_emitters": False},
+        # Mitsuba's max_depth counts path segments like warp_ibl's; its default rr_depth (5 interactions) is
+        # warp_ibl's RR_START.
+        "integrator": {"type": "path", "max_depth": int(max_depth), "hide_emitters": False},
         "sensor": sensor_dict(camera, width, height, sampler=sampler),
     }
     env = environment or scene.environment
