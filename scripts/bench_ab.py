@@ -1,6 +1,7 @@
 """Paired A/B throughput: the working tree against a git revision, alternating in one process.
 
-    python scripts/bench_ab.py [--baseline REV] [--scene race.usda] [--pairs 20] [--spp 2] [--threads 1]
+    python scripts/bench_ab.py [--baseline REV] [--scene race.usda | teapot_studio | furnace] [--pairs 20] [--spp 2]
+                               [--threads 1]
                                [--error REF_SPP] [--sampler sobol --base-sampler independent]
 
 These machines drift by up to 2x within minutes, so two benchmark runs minutes apart cannot tell a 5%
@@ -12,6 +13,8 @@ the median of the per-pair ratios is reported with its interquartile range.
 import argparse
 import dataclasses
 import importlib
+import io
+import pickle
 import re
 import statistics
 import subprocess
@@ -60,6 +63,29 @@ def import_side(package: str):
     raise SystemExit(f"{package}: no known renderer layout")
 
 
+class _BaseUnpickler(pickle.Unpickler):
+    """Unpickles the working tree's objects as the baseline package's classes (same names, renamed package)."""
+
+    def find_class(self, module, name):
+        if module == "warp_ibl" or module.startswith("warp_ibl."):
+            module = BASE_NAME + module[len("warp_ibl") :]
+        return super().find_class(module, name)
+
+
+def suite_scenes(name: str):
+    """A scene of scripts/bench_error.py's suite (``furnace``, ``teapot_studio``, ...; the Teapot and the HDRIs are
+    read from ../shared) built once by the working tree, as (baseline's copy, working tree's): the same scene on
+    both sides, in each side's own classes."""
+    sys.path.insert(0, str(ROOT / "scripts"))
+    import bench_error
+
+    suite = {bs.name: bs for bs in bench_error.suite()}
+    if name not in suite:
+        raise SystemExit(f"{name}: not a file in usd_scenes/ nor one of {', '.join(suite)}")
+    scene = suite[name].build()
+    return _BaseUnpickler(io.BytesIO(pickle.dumps(scene))).load(), scene
+
+
 def make_settings(renderer, **values):
     """``RenderSettings`` from keywords, dropping those this revision does not have (e.g. the old ``device``)."""
     known = {f.name for f in dataclasses.fields(renderer.RenderSettings)}
@@ -69,7 +95,11 @@ def make_settings(renderer, **values):
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--baseline", default="HEAD", help="git revision to compare against (default HEAD)")
-    ap.add_argument("--scene", default="race.usda", help="a scene in usd_scenes/")
+    ap.add_argument(
+        "--scene", default="race.usda",
+        help="a scene in usd_scenes/, or one of scripts/bench_error.py's suite (furnace, teapot_studio, ...: the "
+        "Teapot and HDRIs from ../shared), built by the working tree for both sides",
+    )  # fmt: skip
     ap.add_argument("--pairs", type=int, default=20)
     ap.add_argument("--spp", type=int, default=2)
     ap.add_argument("--threads", type=int, default=1)
@@ -90,17 +120,24 @@ def main() -> int:
         new_renderer, new_loader = import_side("warp_ibl")
         base_renderer, base_loader = import_side(BASE_NAME)
 
-        paths = {"base": ROOT / "usd_scenes" / args.scene, "new": ROOT / "usd_scenes" / args.scene}
-        base_copy = Path(tmp) / "usd_scenes" / args.scene
-        if base_copy.is_file():  # beside the working tree's, so its relative asset paths resolve alike
-            paths["base"] = ROOT / "usd_scenes" / f".bench_ab_base_{args.scene}"
-            paths["base"].write_bytes(base_copy.read_bytes())
         sides = {}
-        try:
-            for name, renderer, loader in (("base", base_renderer, base_loader), ("new", new_renderer, new_loader)):
-                prepared = renderer.PreparedScene(loader.load_scene(paths[name]), "cpu")
+        if not (ROOT / "usd_scenes" / args.scene).is_file():  # a suite scene (furnace, teapot_studio, ...)
+            scenes = dict(zip(("base", "new"), suite_scenes(args.scene), strict=True))
+            for name, renderer in (("base", base_renderer), ("new", new_renderer)):
+                prepared = renderer.PreparedScene(scenes[name], "cpu")
                 prepared.compile()
                 sides[name] = (renderer, prepared)
+        paths = {"base": ROOT / "usd_scenes" / args.scene, "new": ROOT / "usd_scenes" / args.scene}
+        base_copy = Path(tmp) / "usd_scenes" / args.scene
+        if not sides and base_copy.is_file():  # beside the working tree's, so its relative asset paths resolve alike
+            paths["base"] = ROOT / "usd_scenes" / f".bench_ab_base_{args.scene}"
+            paths["base"].write_bytes(base_copy.read_bytes())
+        try:
+            for name, renderer, loader in (("base", base_renderer, base_loader), ("new", new_renderer, new_loader)):
+                if name not in sides:
+                    prepared = renderer.PreparedScene(loader.load_scene(paths[name]), "cpu")
+                    prepared.compile()
+                    sides[name] = (renderer, prepared)
         finally:
             if paths["base"] != paths["new"]:
                 paths["base"].unlink()

@@ -233,13 +233,17 @@ def main() -> int:
         thread.join()
         perf.send_signal(2)
         perf.wait()
-        script = subprocess.run(["perf", "script", "-i", data, "-F", "ip,dso"], capture_output=True, text=True)
+        script = subprocess.run(["perf", "script", "-i", data, "-F", "ip,sym,dso"], capture_output=True, text=True)
     r = result["r"]
     ips = []
+    libm_syms: dict[str, int] = collections.Counter()  # libm's samples by function (which transcendental)
     for line in script.stdout.splitlines():
-        parts = line.split()
-        if parts:
-            ips.append((int(parts[0], 16), " ".join(parts[1:])))
+        m = re.match(r"\s*([0-9a-f]+)\s+(.*?)\s*(\([^()]*\))?\s*$", line)
+        if m:
+            ip, sym, dso = int(m.group(1), 16), m.group(2), m.group(3) or ""
+            ips.append((ip, dso))
+            if "libm" in dso:
+                libm_syms[re.sub(r"\+0x[0-9a-f]+$", "", sym) or "?"] += 1
     # Samples in the kernel's sections become (section, offset); the rest are named by their DSO.
     in_kernel: dict[tuple[str, int], int] = collections.Counter()
     outside: dict[str, int] = collections.Counter()
@@ -311,6 +315,10 @@ def main() -> int:
     print("\n| where | share |\n|---|---|")
     for k, v in sorted(by_cat.items(), key=lambda kv: -kv[1]):
         print(f"| {k} | {v / total:.1%} |")
+    if libm_syms:
+        print("\nlibm by function\n| function | share |\n|---|---|")
+        for k, v in libm_syms.most_common(args.top):
+            print(f"| {k} | {v / total:.1%} |")
     print("\ntop functions (innermost frame)\n| function | share |\n|---|---|")
     for k, v in by_func.most_common(args.top):
         print(f"| {k} | {v / total:.1%} |")
