@@ -732,6 +732,16 @@ def nearest_step(steps: list[dict], budget: float) -> dict | None:
     return None
 
 
+# Where the other speed-vs-error tables are (this report renders each line once, so its ratios carry the drift).
+EQUAL_TIME_POINTER = (
+    "The paired equal-time comparison the issue tracker asks for (warp_ibl and Mitsuba renders alternated in one "
+    "process, medians of 3 pairs, against Mitsuba's independent, stratified and multijitter samplers) is "
+    "`scripts/bench_equal_time.py`, its tables in [bench/equal_time.md](bench/equal_time.md); this script's "
+    "denoised lines (`--denoised`: race, default, seed_csg, Teapot) are in "
+    "[denoise/benchmarks.md](denoise/benchmarks.md)."
+)
+
+
 def markdown(report: dict, mode_name: str, plot_names: tuple[str, str]) -> str:
     mode = report["mode"]
     info = report["machine"]
@@ -748,6 +758,8 @@ def markdown(report: dict, mode_name: str, plot_names: tuple[str, str]) -> str:
         f"{TRIM * 100:g}% of pixels with the largest error; FLIP is LDR-FLIP on x/(1+x)-tone-mapped sRGB images. "
         "Each renderer is compared with its own converged reference (see the references table); 'floor' is the "
         "reference's own noise (estimated from two independent halves), which adds to every relMSE below.",
+        "",
+        EQUAL_TIME_POINTER,
         "",
     ]
     # Headline: race at the table times.
