@@ -26,7 +26,7 @@ from ..geometry.hit import T_MISS, Hit, spawn_origin
 from ..lights.light_set import SHADOW_T_SCALE
 from ..lights.records import AREA_KINDS, KIND_DISTANT
 from ..materials.alpha import make_alpha_queries
-from ..materials.bsdf import bsdf_funcs, is_lambertian
+from ..materials.bsdf import BsdfSample, SurfaceParams, bsdf_funcs, is_lambertian, opaque_spec_probability
 from ..materials.normal_map import consistent_sides, mapped_normal, pick_transmission
 from ..materials.preview_surface import MaterialFeatures
 from ..materials.textures import make_surface_at
@@ -40,6 +40,10 @@ from .sobol import pixel_seed, sobol_2d
 # race, 0.26x on default (its sun's caustics), 0.69x on lights_100, at the same CPU time (docs/benchmarking.md).
 RR_START = 5
 RR_MAX_SURVIVAL = 0.95
+# Diagnostics (scripts/bench_fireflies.py): when > 0 at kernel build time, every contribution whose largest
+# channel exceeds this is printed (``FF`` lines: pixel, pass, event, the path's materials and lobes, weights).
+# 0 compiles none of it; set it before the first kernel is built, in a process of its own.
+FIREFLY_LOG = 0.0
 
 
 @dataclass(frozen=True)
@@ -145,6 +149,8 @@ def _path_kernels(features: Features, queries, light_funcs):
     # The clear coat and the thin-walled slab only where present.
     bsdf_eval_pdf, bsdf_sample, bsdf_has_smooth_lobe = bsdf_funcs(mf.coat, mf.thin_walled)
     alpha_intersect, alpha_occluded = make_alpha_queries(scene_intersect)
+    firefly_log = float(FIREFLY_LOG)
+    log_fireflies = firefly_log > 0.0
 
     @wp.func
     def intersect(scene: SceneInputs, ro: wp.vec3, rd: wp.vec3, t_max: float, cone: float, seed: int) -> Hit:
@@ -179,6 +185,33 @@ def _path_kernels(features: Features, queries, light_funcs):
         if guide_open == 0 or depth == 0:
             return albedo
         return wp.cw_mul(tint, wp.cw_div(emitted, emitted + wp.vec3(1.0)))
+
+    @wp.func
+    def log_contribution(x: int, y: int, sample: int, depth: int, kind: int, c: wp.vec3, mis: float,
+                         path: wp.vec2i, weights: wp.vec3, pdf_bsdf: float, pdf_light: float):  # fmt: skip
+        """FIREFLY_LOG: one line per large contribution ``c``. kind 1: NEE, 2: escaped ray (environment, distant
+        lights), 3: area light hit. path: the materials, a hex digit per vertex (material index + 1, the first
+        vertex leading), and the lobes, an octal digit per vertex in the same order (1: the specular lobe chosen,
+        2: delta, 4: transmitted); weights: the first two vertices' BSDF weights and the roulette's 1 / survival
+        product; the pdfs are the last vertex's (BSDF and light)."""
+        m = max_component(c)
+        if m > wp.static(firefly_log):
+            wp.printf("FF %d %d %d %d %d %x %o %g %g %g %g %g %g %g\n", x, y, sample, depth, kind, path[0], path[1],
+                      m, mis, weights[0], weights[1], weights[2], pdf_bsdf, pdf_light)  # fmt: skip
+
+    @wp.func
+    def lobe_code(surface: SurfaceParams, n: wp.vec3, wo: wp.vec3, u0: float, bs: BsdfSample) -> int:
+        """FIREFLY_LOG: which lobe bsdf_sample took (see log_contribution)."""
+        code = int(0)
+        cos_o = wp.dot(wo, n)
+        if bs.delta != 0:
+            code = code + 2
+        if wp.dot(bs.wi, n) * cos_o < 0.0:
+            code = code + 4
+        if surface.dielectric == 0 and is_lambertian(surface) == 0:
+            if u0 < opaque_spec_probability(surface, wp.abs(cos_o)):
+                code = code + 1
+        return code
 
     @wp.kernel(enable_backward=False, module="unique")
     def trace_pass(scene: SceneInputs, frame: PassInputs):
@@ -221,6 +254,8 @@ def _path_kernels(features: Features, queries, light_funcs):
         first_depth = wp.vec2(0.0)
         guide_tint = wp.vec3(1.0)  # specular_guides: the delta chain's weight so far (refraction's 1/eta^2 out)
         guide_open = int(wp.static(int(want_guides)))  # 1 while the guides look past delta vertices
+        log_path = wp.vec2i(0, 0)  # FIREFLY_LOG's record of the path (log_contribution)
+        log_weights = wp.vec3(0.0, 0.0, 1.0)
 
         for depth in range(frame.max_depth):
             # `depth` surface interactions precede this ray, so it is segment depth + 1 of the path.
@@ -236,6 +271,9 @@ def _path_kernels(features: Features, queries, light_funcs):
                 if lit.distance < hit.t:
                     w = escaped_weight(prev_delta, prev_pdf, lit.pdf * prev_light_samples)
                     radiance += wp.cw_mul(throughput, lit.radiance) * w
+                    if wp.static(log_fireflies):
+                        log_contribution(x, y, frame.sample_index, depth, 3, wp.cw_mul(throughput, lit.radiance) * w, w,
+                                         log_path, log_weights, prev_pdf, lit.pdf)  # fmt: skip
                     if wp.static(want_guides):
                         first_albedo = guide_albedo_escaped(guide_open, depth, guide_tint, lit.radiance, first_albedo)
                     break
@@ -245,10 +283,18 @@ def _path_kernels(features: Features, queries, light_funcs):
                         seen = light_escaped(scene.lights, j, rd)
                         w = escaped_weight(prev_delta, prev_pdf, seen.pdf * prev_light_samples)
                         radiance += wp.cw_mul(throughput, seen.radiance) * w
+                        if wp.static(log_fireflies):
+                            log_contribution(x, y, frame.sample_index, depth, 2,
+                                             wp.cw_mul(throughput, seen.radiance) * w, w, log_path, log_weights,
+                                         prev_pdf, seen.pdf)  # fmt: skip
                 elif wp.static(has_environment):
                     seen = light_escaped(scene.lights, 0, rd)  # radiance and NEE pdf from one texel lookup
                     w = escaped_weight(prev_delta, prev_pdf, seen.pdf * prev_light_samples)
                     radiance += wp.cw_mul(throughput, seen.radiance) * w
+                    if wp.static(log_fireflies):
+                        log_contribution(x, y, frame.sample_index, depth, 2,
+                                         wp.cw_mul(throughput, seen.radiance) * w, w, log_path, log_weights,
+                                         prev_pdf, seen.pdf)  # fmt: skip
                     if wp.static(want_guides):
                         first_albedo = guide_albedo_escaped(guide_open, depth, guide_tint, seen.radiance, first_albedo)
                 break
@@ -356,6 +402,11 @@ def _path_kernels(features: Features, queries, light_funcs):
                                         weight = power_heuristic(light.pdf * nee_scale, light_bsdf_pdf)
                                 contribution = wp.cw_mul(wp.cw_mul(throughput, f), light.radiance)
                                 radiance += contribution * (weight / (light.pdf * nee_scale))
+                                if wp.static(log_fireflies):
+                                    here = wp.vec2i(log_path[0] * 16 + hit.material + 1, log_path[1])  # + this vertex
+                                    log_contribution(x, y, frame.sample_index, depth, 1,
+                                                     contribution * (weight / (light.pdf * nee_scale)), weight, here,
+                                                     log_weights, light_bsdf_pdf, light.pdf)  # fmt: skip
 
             # Continue the path by sampling the BSDF.
             bs = bsdf_sample(surface, n, wo, u_bsdf)
@@ -366,6 +417,11 @@ def _path_kernels(features: Features, queries, light_funcs):
                     break  # the mapped normal would send the path through the surface: absorbed
             throughput = wp.cw_mul(throughput, bs.weight)
             eta_scale = eta_scale * bs.eta_scale
+            if wp.static(log_fireflies):
+                log_path = wp.vec2i(log_path[0] * 16 + hit.material + 1, log_path[1] * 8 + lobe_code(surface, n, wo,
+                                    u_bsdf[0], bs))  # fmt: skip
+                if depth < 2:
+                    log_weights[depth] = max_component(bs.weight)
             if wp.static(want_guides):
                 if guide_open != 0:
                     guide_tint = wp.cw_mul(guide_tint, bs.weight) / bs.eta_scale
@@ -381,6 +437,8 @@ def _path_kernels(features: Features, queries, light_funcs):
                 if wp.randf(rng) >= survive:
                     break
                 throughput = throughput / survive
+                if wp.static(log_fireflies):
+                    log_weights[2] = log_weights[2] / survive
 
         if wp.isfinite(radiance):
             frame.accum[y, x] = frame.accum[y, x] + radiance

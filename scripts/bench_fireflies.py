@@ -1,0 +1,162 @@
+"""Which paths make a scene's largest samples: the integrator's FIREFLY_LOG record, summed by path class.
+
+    python scripts/bench_fireflies.py [--scene default] [--size 128] [--spp 256] [--threshold 50] [--seed 0]
+                                      [--top 15]
+
+A child process sets ``warp_ibl.renderer.integrator.FIREFLY_LOG`` before its kernel is built and renders the
+scene of ``scripts/bench_error.py``'s suite on one thread; every contribution whose largest channel exceeds
+``--threshold`` is printed by the kernel (``FF`` lines). Here they are grouped by path class (the event: NEE,
+escaped ray or area light; the materials and the lobes of the vertices before it) and each class's share of
+the image's relMSE is estimated against the suite's converged reference (the same cache and key as
+bench_equal_time, made on first use): a contribution c to a pixel of N samples adds about (c / N)^2 / (ref^2
++ 0.01) / pixels. The largest single contributions are listed with their path.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+KINDS = {1: "NEE", 2: "escaped", 3: "area light"}
+LOBES = {0: "diffuse", 1: "spec", 2: "delta", 3: "spec-delta", 4: "trans", 5: "spec-trans", 6: "delta-trans",
+         7: "spec-delta-trans"}  # fmt: skip
+
+
+def parse_line(line: str) -> dict | None:
+    parts = line.split()
+    if len(parts) != 15 or parts[0] != "FF":
+        return None
+    x, y, sample, depth, kind = (int(p) for p in parts[1:6])
+    mats, lobes = int(parts[6], 16), int(parts[7], 8)
+    m, mis, w0, w1, rr, pdf_b, pdf_l = (float(p) for p in parts[8:15])
+    return dict(x=x, y=y, sample=sample, depth=depth, kind=kind, mats=mats, lobes=lobes, value=m, mis=mis, w0=w0,
+                w1=w1, rr=rr, pdf_bsdf=pdf_b, pdf_light=pdf_l)  # fmt: skip
+
+
+def digits(code: int, base: int, count: int) -> list[int]:
+    out = []
+    for _ in range(count):
+        out.append(code % base)
+        code //= base
+    return out[::-1]
+
+
+def describe(rec: dict, names: list[str]) -> str:
+    """'Floor:diffuse > Chrome:delta > escaped' style path text (first vertex first)."""
+    n_lobes = rec["depth"]  # vertices with a sampled lobe before the event's segment
+    lobes = digits(rec["lobes"], 8, n_lobes)
+    n_mats = n_lobes + (1 if rec["kind"] == 1 else 0)  # NEE: the vertex it samples from has no lobe yet
+    mats = digits(rec["mats"], 16, n_mats)
+    steps = []
+    for i, m in enumerate(mats):
+        name = names[m - 1] if 0 < m <= len(names) else f"mat{m - 1}"
+        steps.append(f"{name}:{LOBES.get(lobes[i], lobes[i])}" if i < len(lobes) else name)
+    return " > ".join(steps + [KINDS.get(rec["kind"], str(rec["kind"]))])
+
+
+def probe(args) -> None:
+    """Child: render with FIREFLY_LOG and print the FF lines (the kernel's printf) and a JSON line on stderr."""
+    sys.path.insert(0, str(ROOT / "scripts"))
+    import warp_ibl.renderer.integrator as integrator
+
+    integrator.FIREFLY_LOG = float(args.threshold)
+    import bench_error as be
+
+    from warp_ibl.renderer.passes import PreparedScene, render_prepared
+
+    bs = {b.name: b for b in be.suite()}[args.scene]
+    prepared = PreparedScene(bs.build())
+    settings = be.warp_settings(args.size, spp=args.spp, seed=args.seed)
+    settings.threads = 1
+    res = render_prepared(prepared, settings)
+    np.save(args.image_out, res.image)
+    names = [m.name.rsplit("/", 1)[-1] for m in prepared.scene.materials]
+    sys.stderr.write("JSON " + json.dumps({"names": names, "spp": res.spp, "seconds": res.seconds}) + "\n")
+
+
+def reference(scene: str, size: int) -> np.ndarray:
+    sys.path.insert(0, str(ROOT / "scripts"))
+    import bench_error as be
+
+    from warp_ibl.renderer.passes import PreparedScene
+
+    bs = {b.name: b for b in be.suite()}[scene]
+    mode = be.MODES["full"]
+    cap = bs.ref_cap_s or mode["ref_cap_s"]
+    key = be.reference_key(bs.name, bs.files, "warp_ibl", size, mode["ref_spp"], cap)
+    path = be.CACHE / f"{key}.npz"
+    if not path.is_file():
+        prepared = PreparedScene(bs.build())
+        return be.cached_reference(
+            key, lambda n, seed: be.warp_half(prepared, size, n, seed, cap), mode["ref_spp"], False
+        ).image
+    return np.load(path)["image"]
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--scene", default="default")
+    ap.add_argument("--size", type=int, default=128)
+    ap.add_argument("--spp", type=int, default=256)
+    ap.add_argument("--threshold", type=float, default=50.0, help="log contributions above this (largest channel)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--top", type=int, default=15)
+    ap.add_argument("--probe", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--image-out", default="/tmp/bench_fireflies_image.npy", help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.probe:
+        probe(args)
+        return 0
+    cmd = [sys.executable, __file__, "--probe", "--scene", args.scene, "--size", str(args.size), "--spp",
+           str(args.spp), "--threshold", str(args.threshold), "--seed", str(args.seed), "--image-out",
+           args.image_out]  # fmt: skip
+    out = subprocess.run(cmd, capture_output=True, text=True)
+    info = [ln for ln in out.stderr.splitlines() if ln.startswith("JSON ")]
+    if out.returncode != 0 or not info:
+        print(out.stderr[-3000:])
+        return 1
+    meta = json.loads(info[-1][5:])
+    names, spp = meta["names"], meta["spp"]
+    recs = [r for r in (parse_line(ln) for ln in out.stdout.splitlines()) if r is not None]
+    ref = reference(args.scene, args.size)
+    image = np.load(args.image_out)
+    ref_max = ref.max(axis=2)
+    denom = ref.astype(np.float64) ** 2 + 0.01
+    d = ((image.astype(np.float64) - ref) ** 2 / denom).mean(axis=2)
+    total = float(d.mean())
+    npix = d.size
+    flat = np.sort(d.ravel())[::-1]
+    print(f"{args.scene} {args.size} px, {spp} spp, seed {args.seed}, {meta['seconds']:.1f} s: relMSE {total:.4g}; "
+          f"top 10 pixels hold {flat[:10].sum() / max(d.sum(), 1e-30):.0%}; {len(recs)} contributions above "
+          f"{args.threshold:g}")  # fmt: skip
+    classes: dict[str, list] = collections.defaultdict(lambda: [0, 0.0, 0.0])
+    for r in recs:
+        r["path"] = describe(r, names)
+        # Its share of the squared error: (c / N)^2 over the pixel's denominator (3 channels ~ the largest one).
+        r["rel"] = (r["value"] / spp) ** 2 / float(denom[r["y"], r["x"]].mean()) / npix
+        r["ratio"] = r["value"] / max(float(ref_max[r["y"], r["x"]]), 1e-6)
+        c = classes[r["path"]]
+        c[0] += 1
+        c[1] += r["rel"]
+        c[2] = max(c[2], r["value"])
+    print("\n| path (first vertex first) | contributions | share of relMSE | largest |")
+    print("|---|---|---|---|")
+    for path, (count, rel, largest) in sorted(classes.items(), key=lambda kv: -kv[1][1])[: args.top]:
+        print(f"| {path} | {count} | {rel / max(total, 1e-30):.1%} | {largest:.4g} |")
+    print("\nlargest contributions: value, x value / reference pixel, MIS weight, first two BSDF weights, 1/q, pdfs")
+    for r in sorted(recs, key=lambda r: -r["value"])[: args.top]:
+        print(f"  {r['value']:9.4g} {r['ratio']:8.1f}x  mis {r['mis']:.3g}  w0 {r['w0']:.3g} w1 {r['w1']:.3g} "
+              f"rr {r['rr']:.3g} pdf_bsdf {r['pdf_bsdf']:.3g} pdf_light {r['pdf_light']:.3g}  ({r['x']},{r['y']}) "
+              f"{r['path']}")  # fmt: skip
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
