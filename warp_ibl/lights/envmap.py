@@ -33,7 +33,7 @@ import warp as wp
 
 from ..renderer.sobol import pixel_seed, sobol_2d
 from ..scene.description import Environment
-from .latlong import INV_PI, TWO_PI, latlong_cos_theta, latlong_direction, latlong_u, texel_of
+from .latlong import TWO_PI, latlong_direction, latlong_uv, texel_of
 
 LUMINANCE = (0.2126, 0.7152, 0.0722)  # Rec.709 / sRGB primaries
 
@@ -328,10 +328,10 @@ def _texel_pdf(env: EnvData, i: int, c0: float, c1: float) -> float:
 @wp.func
 def env_texel(env: EnvData, d: wp.vec3) -> wp.vec2i:
     """(row, column) of the texel seen in world direction d (any length; the zero vector is finite)."""
-    local = env.dome_from_world * d
     # u in [0, 1]: u = 1 (from atan2 = -pi) wraps to column 0 below.
-    u = latlong_u(local)
-    v = wp.acos(latlong_cos_theta(local)) * INV_PI
+    uv = latlong_uv(env.dome_from_world * d)
+    u = uv[0]
+    v = uv[1]
     j = int(u * float(env.width))
     if j >= env.width:
         j = j - env.width
