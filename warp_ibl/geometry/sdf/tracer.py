@@ -254,15 +254,17 @@ def make_march(field, with_normal, interval=None):
         rd = rdv / rd_len
         ro = affine_point(P, so + BLOCK_XFORM, ro_w)
         tmax_o = wp.min(t_max, 1.0e30) * rd_len  # object-space lengths are world lengths * rd_len
+        iv = Interval()
+        iv.ok = 0
+        if wp.static(closed):
+            iv = interval(data, c, b, ro, rd)
+            if iv.ok == 1:  # (before the box's slab test, which a closed form does not need)
+                return _closed_form_hit(P, solid, iv, tmax_o, rd_len, rd_w, res)
         lo = wp.vec3(P[so + BLOCK_BOX_LO], P[so + BLOCK_BOX_LO + 1], P[so + BLOCK_BOX_LO + 2])
         hi = wp.vec3(P[so + BLOCK_BOX_HI], P[so + BLOCK_BOX_HI + 1], P[so + BLOCK_BOX_HI + 2])
         span = slab(ro, rd, lo, hi)
-        if wp.static(closed):
-            iv = interval(data, c, b, ro, rd)
-            if iv.ok == 1:
-                return _closed_form_hit(P, solid, iv, tmax_o, rd_len, rd_w, res)
-            if iv.ok == 2:  # a tighter bound than the box: march only there (outside it: no evaluation)
-                span = wp.vec2(wp.max(span[0], iv.t0), wp.min(span[1], iv.t1))
+        if iv.ok == 2:  # a tighter bound than the box: march only there (outside it: no evaluation)
+            span = wp.vec2(wp.max(span[0], iv.t0), wp.min(span[1], iv.t1))
         t_start = wp.max(span[0], 0.0)
         t_end = wp.min(span[1], tmax_o)
         if t_start > t_end:
