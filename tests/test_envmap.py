@@ -440,6 +440,22 @@ def test_light_pool_holds_one_net_point_per_cell(size):
     np.testing.assert_array_equal(got[2][cells], pdf)
 
 
+@pytest.mark.parametrize("size", [64, em.LIGHT_POOL_SIZE])
+def test_two_step_pool_fill_is_fill_light_pool(size):
+    """The renderer's fill (net points stored by cell, then sampled cell after cell) makes fill_light_pool's pool
+    bit for bit."""
+    import warp as wp
+
+    tables = em.build_env_tables(Environment(smooth_random_map(64, 128), world_from_dome=random_rotation(5)))
+    data = em.upload_env(tables, "cpu")
+    seed = 29
+    points = wp.empty(size, dtype=wp.vec2, device="cpu")
+    pool = wp.empty(2 * size, dtype=wp.vec4, device="cpu")
+    wp.launch(em.pool_points, dim=size, inputs=[seed, points], device="cpu")
+    wp.launch(em.fill_pool_cells, dim=size, inputs=[data, points, pool], device="cpu")
+    np.testing.assert_array_equal(pool.numpy(), eb.light_pool(data, seed, size).numpy())
+
+
 def test_sanitizes_bad_texels():
     img = smooth_random_map(8, 16)
     img[0, 0] = np.nan

@@ -444,16 +444,42 @@ def pool_cell(u: wp.vec2, n: int) -> int:
     return ix * POOL_CELLS_Y + iy
 
 
-@wp.kernel(enable_backward=False)
-def fill_light_pool(env: EnvData, seed: int, pool: wp.array(dtype=wp.vec4)):
-    """Net point k of the pass (seed): pool[2c] = (direction, pdf), pool[2c + 1] = (radiance, 0) of its
-    env_sample, c its cell (each cell receives exactly one point)."""
-    k = wp.tid()
-    u = sobol_2d(pixel_seed(seed, 0), 0, k)
-    c = pool_cell(u, pool.shape[0] // 2)
+@wp.func
+def _write_pool_entry(env: EnvData, u: wp.vec2, c: int, pool: wp.array(dtype=wp.vec4)):
+    """pool[2c] = (direction, pdf), pool[2c + 1] = (radiance, 0) of env_sample(u)."""
     s = env_sample(env, u)
     pool[2 * c] = wp.vec4(s.direction[0], s.direction[1], s.direction[2], s.pdf)
     pool[2 * c + 1] = wp.vec4(s.radiance[0], s.radiance[1], s.radiance[2], 0.0)
+
+
+@wp.kernel(enable_backward=False)
+def fill_light_pool(env: EnvData, seed: int, pool: wp.array(dtype=wp.vec4)):
+    """Net point k of the pass (seed): its env_sample goes to the entry of its cell (each cell receives exactly
+    one point). The renderer fills the same pool in two steps (``pool_points``, ``fill_pool_cells``)."""
+    k = wp.tid()
+    u = sobol_2d(pixel_seed(seed, 0), 0, k)
+    _write_pool_entry(env, u, pool_cell(u, pool.shape[0] // 2), pool)
+
+
+# Filling in two steps gives the same pool as fill_light_pool, faster on the CPU (one thread runs a launch's
+# indices in order): the net's points are first stored by cell, then sampled cell after cell. Consecutive cells
+# share their u.x to 1/128 and go up in u.y, so env_sample reads the CDF rows and texels nearly in order (cache
+# lines and the hardware prefetcher are reused) instead of at random over a map larger than the caches.
+
+
+@wp.kernel(enable_backward=False)
+def pool_points(seed: int, points: wp.array(dtype=wp.vec2)):
+    """points[c] = the net point of the pass (seed) in cell c (see fill_light_pool)."""
+    k = wp.tid()
+    u = sobol_2d(pixel_seed(seed, 0), 0, k)
+    points[pool_cell(u, points.shape[0])] = u
+
+
+@wp.kernel(enable_backward=False)
+def fill_pool_cells(env: EnvData, points: wp.array(dtype=wp.vec2), pool: wp.array(dtype=wp.vec4)):
+    """The pool entry of cell c from its net point (``pool_points``): the pool fill_light_pool makes."""
+    c = wp.tid()
+    _write_pool_entry(env, points[c], c, pool)
 
 
 @wp.func

@@ -19,7 +19,7 @@ import warp as wp
 
 from ..geometry.scene_geometry import make_scene_queries, upload_geometry
 from ..lights.environment import SAMPLINGS, EnvironmentData, EnvironmentOptions
-from ..lights.envmap import LIGHT_POOL_SIZE, fill_light_pool
+from ..lights.envmap import LIGHT_POOL_SIZE, fill_light_pool, fill_pool_cells, pool_points
 from ..lights.light_set import LightsData, LightSetUpload, light_set_funcs, upload_lights, with_environment_options
 from ..materials.preview_surface import build_material_array, material_features
 from ..materials.textures import upload_textures
@@ -248,7 +248,7 @@ class PreparedScene:
                               s.specular_guides)[0]  # fmt: skip
         wp.load_module(kernel.module, device=self.device)
         if self.has_environment():
-            wp.load_module(fill_light_pool.module, device=self.device)
+            wp.load_module(fill_light_pool.module, device=self.device)  # also pool_points, fill_pool_cells
         return time.perf_counter() - t0
 
     def inputs(self, camera: Camera, width: int, height: int, env_sampling: str = "importance", pool=None):
@@ -316,6 +316,7 @@ class PassRunner:
             wp.empty(2 * LIGHT_POOL_SIZE, dtype=wp.vec4, device=device) if uses_pool else None
             for _ in range(self.threads)
         ]
+        self.pool_points = [wp.empty(LIGHT_POOL_SIZE, dtype=wp.vec2, device=device) if p else None for p in self.pools]
         self.env = prepared.lights(settings.env_sampling).data.environment.env
         self.inputs = [prepared.inputs(camera, width, height, settings.env_sampling, pool) for pool in self.pools]
         # Adaptive sampling: once fewer pixels than POOL_MIN_PIXELS are left, the pool would cost more to fill
@@ -341,7 +342,9 @@ class PassRunner:
         pool = self.pools[row_start] if self.pooling else None
         if pool is not None:
             pool_seed = _hash32(s.seed, pass_index, POOL_STREAM)
-            wp.launch(fill_light_pool, dim=LIGHT_POOL_SIZE, inputs=[self.env, pool_seed, pool], device=device)
+            points = self.pool_points[row_start]  # fill_light_pool's pool, cell by cell (lights.envmap)
+            wp.launch(pool_points, dim=LIGHT_POOL_SIZE, inputs=[pool_seed, points], device=device)
+            wp.launch(fill_pool_cells, dim=LIGHT_POOL_SIZE, inputs=[self.env, points, pool], device=device)
         frame = self.frames[row_start]  # each thread's own; wp.launch copies it, so only the seeds change
         frame.pass_seed, frame.sample_index = _hash32(s.seed, pass_index), pass_index
         rows = (s.height - row_start + threads - 1) // threads
