@@ -59,7 +59,10 @@ def references(bs, prepared, scene, conv, variant, size, extra=None):
     wref = be.cached_reference(
         key, lambda n, seed: be.warp_half(prepared, size, n, seed, cap), mode["ref_spp"], refresh=False
     )
-    key = be.reference_key(bs.name, bs.files, f"mitsuba_{variant}", size, mode["ref_spp"], cap)
+    from warp_ibl.testing.mitsuba_scene import CONVERSION_VERSION
+
+    mextra = {"conversion": CONVERSION_VERSION} if CONVERSION_VERSION > 1 else None  # version 1: the old keys
+    key = be.reference_key(bs.name, bs.files, f"mitsuba_{variant}", size, mode["ref_spp"], cap, mextra)
     mref = be.cached_reference(key, lambda n, seed: be.mitsuba_half(conv, n, seed, cap), mode["ref_spp"], refresh=False)
     return wref, mref
 

@@ -2,6 +2,7 @@
 
     python scripts/bench_fireflies.py [--scene default] [--size 128] [--spp 256] [--threshold 50] [--seed 0]
                                       [--top 15]
+    python scripts/bench_fireflies.py --floor [--unscaled] [--size 64] [--spp 1024]
 
 A child process sets ``warp_ibl.renderer.integrator.FIREFLY_LOG`` before its kernel is built and renders the
 scene of ``scripts/bench_error.py``'s suite on one thread; every contribution whose largest channel exceeds
@@ -10,6 +11,11 @@ escaped ray or area light; the materials and the lobes of the vertices before it
 the image's relMSE is estimated against the suite's converged reference (the same cache and key as
 bench_equal_time, made on first use): a contribution c to a pixel of N samples adds about (c / N)^2 / (ref^2
 + 0.01) / pixels. The largest single contributions are listed with their path.
+
+``--floor``: the default scene's floor (UsdPreviewSurface, diffuse 0.45, ior 1.5, roughness 0.8) in warp_ibl, in
+Mitsuba as ``warp_ibl.testing.mitsuba_scene`` converts it, and in the formula of OpenUSD's own implementation
+(Storm's ``previewSurface.glslfx``: diffuse / pi (1 - F(e.h)) plus a Schlick-GGX lobe): directional albedo and
+f cos towards the sky's sun, then the floor's mean radiance at max depth 2 (direct light) in both renderers.
 """
 
 from __future__ import annotations
@@ -100,6 +106,92 @@ def reference(scene: str, size: int) -> np.ndarray:
     return np.load(path)["image"]
 
 
+FLOOR = dict(diffuse_color=(0.45, 0.45, 0.42), ior=1.5, roughness=0.8, metallic=0.0)
+SUN_THETA = 55.0  # the built-in sky's sun is 35 degrees up
+
+
+def _dirs(theta_deg, phi_deg) -> np.ndarray:
+    t, p = np.radians(np.asarray(theta_deg, float)), np.radians(np.asarray(phi_deg, float))
+    t, p = np.broadcast_arrays(t, p)
+    return np.stack([np.sin(t) * np.cos(p), np.sin(t) * np.sin(p), np.cos(t)], -1).reshape(-1, 3)
+
+
+def storm_preview_surface(wo: np.ndarray, wi: np.ndarray, base: float, ior: float, roughness: float) -> np.ndarray:
+    """f cos_i of OpenUSD's reference GLSL (usdImaging previewSurface.glslfx, evaluateLight, metallic 0): diffuse
+    base / pi (1 - F), specular F D G / (4 cos_i cos_o) with Schlick F(e.h) from F0 = ((1 - ior)/(1 + ior))^2 to
+    F90 = 1, GGX D with alpha = roughness^2 and Schlick-GGX G (k = alpha / 2); its EPSILON guards left out."""
+    h = wo + wi
+    h /= np.linalg.norm(h, axis=-1, keepdims=True)
+    ndl, nde, ndh, edh = wi[:, 2], wo[:, 2], h[:, 2], np.sum(h * wo, -1)
+    r = (1.0 - ior) / (1.0 + ior)
+    f = r * r + (1.0 - r * r) * np.maximum(0.0, 1.0 - edh) ** 5
+    a = roughness * roughness
+    d = a * a / (np.pi * (ndh**2 * (a * a - 1.0) + 1.0) ** 2)
+    k = 0.5 * a
+    g = nde / (nde * (1.0 - k) + k) * ndl / (ndl * (1.0 - k) + k)
+    return (base / np.pi * (1.0 - f) + f * d * g / (4.0 * ndl * nde)) * ndl
+
+
+def floor_report(args) -> None:
+    """The floor's three models side by side, then its direct-light radiance in both renderers' renders."""
+    sys.path.insert(0, str(ROOT / "scripts"))
+    import bench_error as be
+
+    from warp_ibl.materials.bsdf import make_surface_params
+    from warp_ibl.renderer.passes import PreparedScene, RenderSettings, render_prepared
+    from warp_ibl.scene.description import Material
+    from warp_ibl.testing import mitsuba_scene as ms
+    from warp_ibl.testing.bsdf_batch import eval_pdf_batch
+
+    mi, variant = ms.setup_mitsuba()
+    if args.unscaled:  # the conversion before CONVERSION_VERSION 2: the base colour as Mitsuba's diffuse reflectance
+        ms.plastic_diffuse_scale = lambda *a: np.ones(3)
+    mat = Material(**FLOOR)
+    alpha = FLOOR["roughness"] ** 2
+    s = make_surface_params(base_color=FLOOR["diffuse_color"], alpha=alpha, ior=FLOOR["ior"])
+    converted = mi.load_dict(ms.bsdf_dict(mat)["bsdf"])
+    rng = np.random.default_rng(1)
+    u = rng.random((200_000, 2))
+    wi = _dirs(np.degrees(np.arccos(u[:, 0])), 360.0 * u[:, 1])  # uniform over the hemisphere: pdf 1 / (2 pi)
+    n = np.array([0.0, 0.0, 1.0])
+    base = FLOOR["diffuse_color"][1]
+
+    def models(wo, wis):
+        w = eval_pdf_batch(s, n, wo, wis)[0][:, 1].astype(np.float64)
+        m = ms._bsdf_eval_local(mi, variant, converted, np.broadcast_to(wo, wis.shape), wis)
+        return w, m, storm_preview_surface(np.broadcast_to(wo, wis.shape), wis, base, FLOOR["ior"], FLOOR["roughness"])
+
+    print(f"floor {FLOOR}; Mitsuba: {ms.bsdf_dict(mat)['bsdf']['type']} as converted ({variant})")
+    print("\n| cos_o | albedo warp_ibl | Mitsuba | Storm (OpenUSD GLSL) |\n|---|---|---|---|")
+    for theta in (85.0, 75.0, 60.0, 45.0, 0.0):
+        w, m, st = models(_dirs(theta, 0.0)[0], wi)
+        print(f"| {np.cos(np.radians(theta)):.2f} | {2 * np.pi * w.mean():.3f} | {2 * np.pi * m.mean():.3f} | "
+              f"{2 * np.pi * st.mean():.3f} |")  # fmt: skip
+    print(f"\nf cos towards the sun ({90 - SUN_THETA:.0f} deg up), viewer at theta_o, azimuth from the sun's phi:")
+    print("| theta_o | phi | warp_ibl | Mitsuba | Storm | warp_ibl / Mitsuba | warp_ibl / Storm |")
+    print("|---|---|---|---|---|---|---|")
+    for theta in (80.0, 70.0, 45.0):
+        for phi in (0.0, 90.0, 180.0):
+            w, m, st = models(_dirs(theta, 0.0)[0], _dirs(SUN_THETA, phi))
+            print(f"| {theta:.0f} | {phi:.0f} | {w[0]:.4f} | {m[0]:.4f} | {st[0]:.4f} | {w[0] / m[0]:.2f} | "
+                  f"{w[0] / st[0]:.2f} |")  # fmt: skip
+    bs = {b.name: b for b in be.suite()}["default"]
+    scene = bs.build()
+    prepared = PreparedScene(scene)
+    settings = RenderSettings(width=args.size, height=args.size, spp=args.spp, max_depth=2, aovs=("albedo",))
+    res = render_prepared(prepared, settings)
+    floor = np.all(np.abs(res.aovs["albedo"] - np.asarray(FLOOR["diffuse_color"], np.float32)) < 1e-3, axis=2)
+    conv = ms.scene_to_mitsuba(scene, prepared.camera, args.size, args.size, max_depth=2)
+    mimg = ms.render_mitsuba(conv, args.spp)[0]
+    wv, mv = res.image[floor][:, 1], mimg[floor][:, 1]
+    ratio = wv / np.maximum(mv, 1e-6)
+    print(
+        f"\nmax depth 2, {args.size} px, {args.spp} spp, {int(floor.sum())} floor pixels: mean radiance warp_ibl "
+        f"{wv.mean():.4f}, Mitsuba {mv.mean():.4f}, ratio of means {wv.mean() / mv.mean():.3f}; per pixel "
+        f"median {np.median(ratio):.3f}, 10-90% {np.percentile(ratio, 10):.3f}-{np.percentile(ratio, 90):.3f}"
+    )
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--scene", default="default")
@@ -108,11 +200,16 @@ def main() -> int:
     ap.add_argument("--threshold", type=float, default=50.0, help="log contributions above this (largest channel)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--top", type=int, default=15)
+    ap.add_argument("--floor", action="store_true", help="compare the default floor's models (see above)")
+    ap.add_argument("--unscaled", action="store_true", help="--floor with the plastic's diffuse reflectance unscaled")
     ap.add_argument("--probe", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--image-out", default="/tmp/bench_fireflies_image.npy", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.probe:
         probe(args)
+        return 0
+    if args.floor:
+        floor_report(args)
         return 0
     cmd = [sys.executable, __file__, "--probe", "--scene", args.scene, "--size", str(args.size), "--spp",
            str(args.spp), "--threshold", str(args.threshold), "--seed", str(args.seed), "--image-out",

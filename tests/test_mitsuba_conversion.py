@@ -332,3 +332,53 @@ def test_scene_lighting_follows_warp_ibls_rule(mi):
     conv = ms.scene_to_mitsuba(Scene(camera=cam, lights=[broken, LIGHTS["point"]]), cam, 8, 8)
     assert conv.scene.environment() is None and len(conv.scene.emitters()) == 1
     assert len(conv.skipped) == 1 and "broken" in conv.skipped[0] and "width" in conv.skipped[0]
+
+
+def _white_sky_albedo_mitsuba(mi, bsdf: dict, m: int = 400_000) -> float:
+    """Green-channel albedo of a Mitsuba BSDF under a uniform sky (viewers cosine-distributed), by its sampler."""
+    import drjit as dr
+
+    _, variant = ms.setup_mitsuba()
+    if variant.startswith("scalar"):
+        pytest.skip("needs a vectorized Mitsuba variant (libLLVM-19)")
+    rng = np.random.default_rng(5)
+    u = rng.random((m, 5)).astype(np.float32)
+    r, phi = np.sqrt(u[:, 0]), 2.0 * np.pi * u[:, 1]
+    wo = np.stack([r * np.cos(phi), r * np.sin(phi), np.sqrt(np.maximum(0.0, 1.0 - r * r))], 1).astype(np.float32)
+    si = dr.zeros(mi.SurfaceInteraction3f, m)
+    si.wi = mi.Vector3f(*wo.T)
+    si.sh_frame = mi.Frame3f(mi.Vector3f(0.0, 0.0, 1.0))
+    _, weight = mi.load_dict(bsdf).sample(mi.BSDFContext(), si, mi.Float(u[:, 2]), mi.Point2f(u[:, 3], u[:, 4]))
+    return float(np.asarray(weight, dtype=np.float64).reshape(3, -1)[1].mean())
+
+
+def _white_sky_albedo_warp(mat: Material, m: int = 400_000) -> float:
+    from warp_ibl.materials.bsdf import make_surface_params
+    from warp_ibl.testing.bsdf_batch import sample_batch
+
+    rng = np.random.default_rng(6)
+    u = rng.random((m, 5))
+    r, phi = np.sqrt(u[:, 0]), 2.0 * np.pi * u[:, 1]
+    wo = np.stack([r * np.cos(phi), r * np.sin(phi), np.sqrt(np.maximum(0.0, 1.0 - r * r))], 1)
+    s = make_surface_params(base_color=mat.diffuse_color, metallic=mat.metallic, alpha=mat.roughness**2, ior=mat.ior)
+    out = sample_batch(s, (0.0, 0.0, 1.0), wo, u[:, 2:])
+    return float(np.where(out["valid"], out["weight"][:, 1], 0.0).mean())
+
+
+@pytest.mark.parametrize(
+    "mat",
+    [
+        Material(diffuse_color=(0.45, 0.45, 0.42), ior=1.5, roughness=0.8),  # the default scene's floor
+        Material(diffuse_color=(0.1, 0.25, 0.7), ior=1.5, roughness=0.35),  # its blue plastic
+        Material(diffuse_color=(0.8, 0.8, 0.8), ior=1.5, roughness=0.0),  # smooth: Mitsuba's plastic
+    ],
+    ids=["floor", "blue_plastic", "smooth"],
+)
+def test_coated_diffuse_converts_with_warp_ibls_albedo(mi, mat):
+    """A coated diffuse converts to a Mitsuba plastic of warp_ibl's white-sky albedo (its diffuse reflectance
+    scaled by plastic_diffuse_scale). Without the scale, the default floor's Mitsuba albedo was 0.52x warp_ibl's."""
+    d = ms.bsdf_dict(mat)["bsdf"]
+    assert d["type"] in ("roughplastic", "plastic")
+    warp = _white_sky_albedo_warp(mat)
+    mitsuba = _white_sky_albedo_mitsuba(mi, d)
+    assert abs(mitsuba / warp - 1.0) < 0.05, (warp, mitsuba)

@@ -43,9 +43,11 @@ The conversion starts from the ``Scene`` (not from USD again). What maps exactly
   Fresnel), or ``conductor`` when smooth; glass (transmission 1) -> ``dielectric`` / ``roughdielectric``
   (``int_ior`` = ior), a transmission between 0 and 1 -> ``blendbsdf`` of the opaque BSDF and the dielectric;
   anything else (a dielectric-coated diffuse) -> ``roughplastic`` / ``plastic``,
-  blended with the conductor by metallic. Exact only for glass, a white (F = 1) mirror and, up to
-  Smith G (Mitsuba: separable, warp_ibl: height-correlated), the white rough conductor; coloured metals
-  differ by Schlick's grazing brightening, and warp_ibl's diffuse lobe is not Lambert (see the notes
+  blended with the conductor by metallic, its diffuse reflectance scaled (``plastic_diffuse_scale``) so that its
+  diffuse white-sky albedo is warp_ibl's: Mitsuba's rough interface darkens the diffuse with alpha (the default
+  floor, roughness 0.8, converted to half warp_ibl's albedo without it). Exact only for glass, a white (F = 1)
+  mirror and, up to Smith G (Mitsuba: separable, warp_ibl: height-correlated), the white rough conductor;
+  coloured metals differ by Schlick's grazing brightening, and warp_ibl's diffuse lobe is not Lambert (see the notes
   in docs/benchmarks.md). Opaque BSDFs are wrapped in ``twosided`` (warp_ibl's opaque BSDF is
   two-sided).
   The clear coat (``Material.coat``) is not mapped: Mitsuba's ``principled`` coat is Disney's (GTR1 with
@@ -88,6 +90,9 @@ LLVM19_CANDIDATES = (
 )
 
 _STATE: dict = {}
+# Bumped whenever a conversion changes what Mitsuba renders, so cached Mitsuba references are not reused across it
+# (scripts/bench_equal_time.py puts it into their cache keys).
+CONVERSION_VERSION = 2  # 2: the plastic's diffuse reflectance scaled to warp_ibl's albedo
 
 
 def find_libllvm19() -> str | None:
@@ -257,6 +262,103 @@ def _texture_dict(scene: Scene, index: int, fallback) -> dict | list:
     return _bitmap_dict(texture_rgb(scene, index))
 
 
+def _gauss_legendre01(n: int) -> tuple[np.ndarray, np.ndarray]:
+    x, w = np.polynomial.legendre.leggauss(n)
+    return 0.5 * (x + 1.0), 0.5 * w
+
+
+def warp_diffuse_albedo(mat: Material) -> np.ndarray:
+    """White-sky albedo (cosine-weighted mean over incident directions) of warp_ibl's diffuse lobe per unit base
+    colour, per channel: (1 - F0) [t (28/23) (2 int_0^1 AS(mu) mu dmu)^2 + (1 - t)], with AS(mu) = 1 - (1 - mu/2)^5,
+    t = F90 = saturate(50 max F0) (warp_ibl.materials.bsdf, opaque_eval_pdf_local); metallic is applied apart."""
+    if mat.use_specular_workflow:
+        f0 = np.clip(np.asarray(_rgb(mat.specular_color), np.float64), 0.0, 1.0)
+    else:
+        r = (float(mat.ior) - 1.0) / max(float(mat.ior) + 1.0, 1e-6)
+        f0 = np.full(3, r * r)
+    t = min(max(50.0 * float(f0.max()), 0.0), 1.0)
+    mu, w = _gauss_legendre01(64)
+    shaped = 28.0 / 23.0 * (2.0 * np.sum(w * (1.0 - (1.0 - 0.5 * mu) ** 5) * mu)) ** 2
+    return (1.0 - f0) * (t * shaped + (1.0 - t))
+
+
+_PLASTIC_ALBEDO: dict = {}
+
+
+def mitsuba_plastic_diffuse_albedo(alpha: float, ior: float, smooth: bool) -> float:
+    """White-sky albedo of the diffuse part of Mitsuba's ``plastic`` / ``roughplastic`` (GGX alpha, int_ior ior,
+    nonlinear off) per unit diffuse reflectance: the eval of reflectance 1 less that of reflectance 0 (the
+    specular lobe; the smooth plastic's delta lobe is not in eval), integrated by Gauss-Legendre quadrature over
+    both hemispheres. Mitsuba's own numbers: its rough interface's transmittance tables make this fall with
+    alpha (0.44 at alpha 0.64 and ior 1.5, 0.99 when smooth)."""
+    key = (round(float(alpha), 6), round(float(ior), 6), bool(smooth))
+    if key in _PLASTIC_ALBEDO:
+        return _PLASTIC_ALBEDO[key]
+    mi, variant = setup_mitsuba(verbose=False)
+    mu, w = _gauss_legendre01(24)
+    n_phi = 24
+    phi = (np.arange(n_phi) + 0.5) * (2.0 * np.pi / n_phi)
+    mo, mi_, ph = (a.ravel() for a in np.meshgrid(mu, mu, phi, indexing="ij"))
+    wts = np.meshgrid(w, w, np.full(n_phi, 2.0 * np.pi / n_phi), indexing="ij")
+    weight = (wts[0] * wts[1] * wts[2]).ravel()
+    so, si_ = np.sqrt(1.0 - mo * mo), np.sqrt(1.0 - mi_ * mi_)
+    wo = np.stack([so, np.zeros_like(so), mo], 1)
+    wi = np.stack([si_ * np.cos(ph), si_ * np.sin(ph), mi_], 1)
+    evals = []
+    for refl in (1.0, 0.0):
+        d = {"type": "plastic" if smooth else "roughplastic", "int_ior": float(ior), "ext_ior": 1.0,
+             "nonlinear": False, "diffuse_reflectance": {"type": "rgb", "value": [refl] * 3}}  # fmt: skip
+        if not smooth:
+            d.update(distribution="ggx", alpha=float(alpha))
+        evals.append(_bsdf_eval_local(mi, variant, mi.load_dict(d), wo, wi))
+    # white-sky albedo = (1/pi) int int f cos_i cos_o dw_i dw_o; Mitsuba's eval holds f cos_o (its wo is our wi).
+    # By symmetry in phi_o, (1/pi) 2 pi sum over (mu_o, mu_i, phi_i) of (f cos_i) cos_o.
+    value = float(2.0 * np.sum((evals[0] - evals[1]) * mo * weight))
+    _PLASTIC_ALBEDO[key] = value
+    return value
+
+
+def _bsdf_eval_local(mi, variant: str, bsdf, wo: np.ndarray, wi: np.ndarray) -> np.ndarray:
+    """Mitsuba ``bsdf.eval`` (green channel) in the local frame: its si.wi is our wo (towards the viewer), its
+    wo our wi (towards the light)."""
+    if variant.startswith("scalar"):
+        out = np.empty(len(wo))
+        ctx = mi.BSDFContext()
+        for k in range(len(wo)):
+            si = mi.SurfaceInteraction3f()
+            si.wi = mi.Vector3f(*(float(c) for c in wo[k]))
+            si.sh_frame = mi.Frame3f(mi.Vector3f(0.0, 0.0, 1.0))
+            out[k] = float(np.asarray(bsdf.eval(ctx, si, mi.Vector3f(*(float(c) for c in wi[k])))).reshape(-1)[1])
+        return out
+    import drjit as dr
+
+    si = dr.zeros(mi.SurfaceInteraction3f, len(wo))
+    si.wi = mi.Vector3f(*wo.T.astype(np.float32))
+    si.sh_frame = mi.Frame3f(mi.Vector3f(0.0, 0.0, 1.0))
+    val = bsdf.eval(mi.BSDFContext(), si, mi.Vector3f(*wi.T.astype(np.float32)))
+    return np.asarray(val, dtype=np.float64).reshape(3, -1)[1]
+
+
+def plastic_diffuse_scale(mat: Material, alpha: float, ior: float) -> np.ndarray:
+    """Per channel, the factor on the base colour that makes Mitsuba's plastic's diffuse white-sky albedo warp_ibl's
+    (warp_diffuse_albedo over mitsuba_plastic_diffuse_albedo). Without it the default scene's floor (base 0.45,
+    roughness 0.8) converted to a roughplastic of albedo 0.22 against warp_ibl's 0.44 at normal incidence. The
+    angular shapes still differ (Mitsuba: the rough interface's transmittances; warp_ibl: Ashikhmin-Shirley's
+    coupled factors); docs/bench/fireflies.md measures what is left."""
+    smooth = alpha < ALPHA_DELTA
+    return warp_diffuse_albedo(mat) / max(mitsuba_plastic_diffuse_albedo(alpha, ior, smooth), 1e-6)
+
+
+def _scaled_texture_dict(scene: Scene, index: int, fallback, scale) -> dict:
+    """The base colour (texture or constant) times ``scale`` per channel, as a raw bitmap (Mitsuba refuses an
+    ``rgb`` reflectance above 1, which the scale can make)."""
+    if index < 0 or index >= len(scene.textures):
+        img = np.asarray(_rgb(fallback), np.float32).reshape(1, 1, 3)
+    else:
+        img = texture_rgb(scene, index)
+    return _bitmap_dict(img * np.asarray(scale, np.float32))
+
+
 def material_kind(mat: Material) -> str:
     """How a material maps: 'lambert', 'conductor', 'dielectric', or 'coated' (approximated by roughplastic).
 
@@ -284,7 +386,7 @@ def bsdf_dict(mat: Material, scene: Scene | None = None) -> dict:
         glass.update(distribution="ggx", alpha=alpha)
     if kind == "dielectric":
         return glass
-    opaque = _opaque_bsdf(mat, kind, base, alpha, smooth, ior)
+    opaque = _opaque_bsdf(mat, kind, base, alpha, smooth, ior, scene)
     transmission = min(max(float(mat.transmission), 0.0), 1.0)
     if transmission <= 0.0:
         return opaque
@@ -292,7 +394,7 @@ def bsdf_dict(mat: Material, scene: Scene | None = None) -> dict:
     return {"type": "blendbsdf", "weight": transmission, "bsdf_0": opaque, "bsdf_1": glass}
 
 
-def _opaque_bsdf(mat: Material, kind: str, base, alpha: float, smooth: bool, ior: float) -> dict:
+def _opaque_bsdf(mat: Material, kind: str, base, alpha: float, smooth: bool, ior: float, scene: Scene) -> dict:
     """The opaque part of a material: Lambert, conductor, or a coated diffuse blended with the conductor."""
     if kind == "lambert":
         return {"type": "twosided", "bsdf": {"type": "diffuse", "reflectance": base}}
@@ -310,6 +412,9 @@ def _opaque_bsdf(mat: Material, kind: str, base, alpha: float, smooth: bool, ior
     }
     if not smooth:
         plastic.update(distribution="ggx", alpha=alpha)
+    # The diffuse reflectance that gives Mitsuba's plastic warp_ibl's diffuse albedo (see plastic_diffuse_scale).
+    scale = plastic_diffuse_scale(mat, alpha, ior)
+    plastic["diffuse_reflectance"] = _scaled_texture_dict(scene, mat.diffuse_texture, mat.diffuse_color, scale)
     if mat.use_specular_workflow:
         plastic["specular_reflectance"] = {"type": "rgb", "value": _rgb(mat.specular_color)}
     metallic = min(max(float(mat.metallic), 0.0), 1.0)
