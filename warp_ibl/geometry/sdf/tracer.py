@@ -549,38 +549,57 @@ def _tracers(classes: tuple, use_bvh: bool, split: bool = False):
             inv = safe_inverse(rd)
             stack = Stack()  # references (nodes >= 0, items < 0) and their entry distances, nearest on top
             dist = Dists()
-            sp = int(1)  # stack[0] = 0, dist[0] = 0: the root
-            while sp > 0:
-                sp -= 1
-                ref = stack[sp]
-                if dist[sp] < best.hit.t:  # else it lies behind the best hit: drop it
-                    if ref < 0:
-                        blk = -1 - ref
-                        if inside < 0 or int(data.params[blk * SOLID_BLOCK + BLOCK_PARENT]) != inside:
-                            # normals only for the nearest, at the end
-                            best = _nearer(best, march(data, blk, ro, rd, best.hit.t, cone, 0))
-                    else:
-                        # (inlined: a function returning both children as a struct made the walk 1.7x slower)
-                        o = 4 * ref
-                        e0 = box_entry(ro, inv, data.boxes[o], data.boxes[o + 1], best.hit.t)
-                        e1 = box_entry(ro, inv, data.boxes[o + 2], data.boxes[o + 3], best.hit.t)
-                        ch = data.children[ref]
-                        near = ch[0]
-                        far = ch[1]
-                        if e1 < e0:
-                            near = ch[1]
-                            far = ch[0]
-                            e = e0
-                            e0 = e1
-                            e1 = e
-                        if e1 < T_MISS:
-                            stack[sp] = far
-                            dist[sp] = e1
-                            sp += 1
-                        if e0 < T_MISS:
-                            stack[sp] = near
-                            dist[sp] = e0
-                            sp += 1
+            sp = int(0)
+            ref = int(0)  # the reference being visited: the root, then the nearer child of each node met
+            steps = best.steps
+            evals = best.evals
+            visits = best.visits
+            walking = int(1)
+            while walking == 1:
+                pop = int(1)
+                if ref < 0:
+                    blk = -1 - ref
+                    if inside < 0 or int(data.params[blk * SOLID_BLOCK + BLOCK_PARENT]) != inside:
+                        # normals only for the nearest, at the end; the work of every march is counted apart, so
+                        # that only a nearer hit copies the result
+                        r = march(data, blk, ro, rd, best.hit.t, cone, 0)
+                        steps += r.steps
+                        evals += r.evals
+                        visits += r.visits
+                        if r.hit.t < best.hit.t:
+                            best = r
+                else:
+                    # (inlined: a function returning both children as a struct made the walk 1.7x slower)
+                    o = 4 * ref
+                    e0 = box_entry(ro, inv, data.boxes[o], data.boxes[o + 1], best.hit.t)
+                    e1 = box_entry(ro, inv, data.boxes[o + 2], data.boxes[o + 3], best.hit.t)
+                    ch = data.children[ref]
+                    near = ch[0]
+                    far = ch[1]
+                    if e1 < e0:
+                        near = ch[1]
+                        far = ch[0]
+                        e = e0
+                        e0 = e1
+                        e1 = e
+                    if e1 < T_MISS:
+                        stack[sp] = far
+                        dist[sp] = e1
+                        sp += 1
+                    if e0 < T_MISS:  # the nearer child next, without a trip through the stack
+                        ref = near
+                        pop = int(0)
+                if pop == 1:
+                    walking = int(0)
+                    while sp > 0:
+                        sp -= 1
+                        if dist[sp] < best.hit.t:  # else it lies behind the best hit: drop it
+                            ref = stack[sp]
+                            walking = int(1)
+                            break
+            best.steps = steps
+            best.evals = evals
+            best.visits = visits
             if best.hit.t >= t_max:
                 best.hit = miss()
             else:
@@ -594,13 +613,14 @@ def _tracers(classes: tuple, use_bvh: bool, split: bool = False):
                     return True
             inv = safe_inverse(rd)
             stack = Stack()
-            sp = int(1)
+            sp = int(0)
+            ref = int(0)  # the reference being visited: the root, then the last child of each node met
             # Items whose box holds the origin (the solid a shadow ray leaves, which it seldom hits) are marched
             # last, after every other item the ray meets: any hit ends the walk, and those are the likely ones.
             held = wp.vec2i(0, 0)  # up to 2 such item references (< 0); 0: none
-            while sp > 0:
-                sp -= 1
-                ref = stack[sp]
+            walking = int(1)
+            while walking == 1:
+                nxt = int(0)  # the child to visit next (no child is the root, 0)
                 if ref < 0:
                     blk = -1 - ref
                     if inside < 0 or int(data.params[blk * SOLID_BLOCK + BLOCK_PARENT]) != inside:
@@ -619,8 +639,17 @@ def _tracers(classes: tuple, use_bvh: bool, split: bool = False):
                             if e <= 0.0 and ch[side] < 0 and held[1] == 0:
                                 held[wp.where(held[0] == 0, 0, 1)] = ch[side]
                             else:
-                                stack[sp] = ch[side]
-                                sp += 1
+                                if nxt != 0:
+                                    stack[sp] = nxt
+                                    sp += 1
+                                nxt = ch[side]
+                if nxt != 0:  # the last child met next, without a trip through the stack (the same order)
+                    ref = nxt
+                elif sp > 0:
+                    sp -= 1
+                    ref = stack[sp]
+                else:
+                    walking = int(0)
             for k in range(2):
                 if held[k] < 0:
                     blk = -1 - held[k]
