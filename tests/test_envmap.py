@@ -442,8 +442,8 @@ def test_light_pool_holds_one_net_point_per_cell(size):
 
 @pytest.mark.parametrize("size", [64, em.LIGHT_POOL_SIZE])
 def test_two_step_pool_fill_is_fill_light_pool(size):
-    """The renderer's fill (net points stored by cell, then sampled cell after cell) makes fill_light_pool's pool
-    bit for bit."""
+    """The renderer's fill (net points stored by cell, then sampled cell after cell, each step split in parts)
+    makes fill_light_pool's pool bit for bit."""
     import warp as wp
 
     tables = em.build_env_tables(Environment(smooth_random_map(64, 128), world_from_dome=random_rotation(5)))
@@ -451,8 +451,11 @@ def test_two_step_pool_fill_is_fill_light_pool(size):
     seed = 29
     points = wp.empty(size, dtype=wp.vec2, device="cpu")
     pool = wp.empty(2 * size, dtype=wp.vec4, device="cpu")
-    wp.launch(em.pool_points, dim=size, inputs=[seed, points], device="cpu")
-    wp.launch(em.fill_pool_cells, dim=size, inputs=[data, points, pool], device="cpu")
+    half = size // 2  # in two parts, as the renderer's threads share the work
+    for start in (half, 0):
+        wp.launch(em.pool_points, dim=half, inputs=[seed, start, points], device="cpu")
+    for start in (0, half):
+        wp.launch(em.fill_pool_cells, dim=half, inputs=[data, start, points, pool], device="cpu")
     np.testing.assert_array_equal(pool.numpy(), eb.light_pool(data, seed, size).numpy())
 
 

@@ -468,17 +468,19 @@ def fill_light_pool(env: EnvData, seed: int, pool: wp.array(dtype=wp.vec4)):
 
 
 @wp.kernel(enable_backward=False)
-def pool_points(seed: int, points: wp.array(dtype=wp.vec2)):
-    """points[c] = the net point of the pass (seed) in cell c (see fill_light_pool)."""
-    k = wp.tid()
+def pool_points(seed: int, start: int, points: wp.array(dtype=wp.vec2)):
+    """points[c] = the net point of the pass (seed) in cell c (see fill_light_pool), for net points start + tid
+    (a launch may make part of them: the renderer splits a pool over its threads)."""
+    k = start + wp.tid()
     u = sobol_2d(pixel_seed(seed, 0), 0, k)
     points[pool_cell(u, points.shape[0])] = u
 
 
 @wp.kernel(enable_backward=False)
-def fill_pool_cells(env: EnvData, points: wp.array(dtype=wp.vec2), pool: wp.array(dtype=wp.vec4)):
-    """The pool entry of cell c from its net point (``pool_points``): the pool fill_light_pool makes."""
-    c = wp.tid()
+def fill_pool_cells(env: EnvData, start: int, points: wp.array(dtype=wp.vec2), pool: wp.array(dtype=wp.vec4)):
+    """The pool entries of cells start + tid from their net points (every cell's ``pool_points`` done first):
+    the pool fill_light_pool makes."""
+    c = start + wp.tid()
     _write_pool_entry(env, points[c], c, pool)
 
 

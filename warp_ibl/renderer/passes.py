@@ -303,27 +303,23 @@ class PassRunner:
         self.active = wp.ones((height, width) if s.adaptive else (1, 1), dtype=wp.int32, device=device)
         is_cpu = wp.get_device(device).is_cpu
         self.threads = max(1, min(settings.threads or os.cpu_count() or 1, height)) if is_cpu else 1
-        # NEE draws from a pool of environment samples made afresh each pass (see warp_ibl.lights.envmap).
-        # Each thread fills its own copy with the same draws, so the image does not depend on the thread count;
-        # small images (where filling would cost more than it saves) sample directly, at every thread count.
+        # NEE draws from a pool of environment samples made afresh each pass (see warp_ibl.lights.envmap): one
+        # pool per pass of a block, filled by all threads together before a batch's passes are traced (the same
+        # pool at every thread count); small images (where filling would cost more than it saves) sample directly.
         uses_pool = (
             settings.env_sampling == "importance"
             and settings.strategy != "bsdf"
             and prepared.has_environment()
             and width * height >= POOL_MIN_PIXELS
         )
-        self.pools = [
-            wp.empty(2 * LIGHT_POOL_SIZE, dtype=wp.vec4, device=device) if uses_pool else None
-            for _ in range(self.threads)
-        ]
-        self.pool_points = [wp.empty(LIGHT_POOL_SIZE, dtype=wp.vec2, device=device) if p else None for p in self.pools]
+        slots = PASS_BLOCK if uses_pool else 0  # a batch never crosses a block: its passes' slots differ
+        self.pools = [wp.empty(2 * LIGHT_POOL_SIZE, dtype=wp.vec4, device=device) for _ in range(slots)]
+        self.pool_points = [wp.empty(LIGHT_POOL_SIZE, dtype=wp.vec2, device=device) for _ in range(slots)]
         self.env = prepared.lights(settings.env_sampling).data.environment.env
-        self.inputs = [prepared.inputs(camera, width, height, settings.env_sampling, pool) for pool in self.pools]
-        # Adaptive sampling: once fewer pixels than POOL_MIN_PIXELS are left, the pool would cost more to fill
-        # than it saves, so NEE samples directly (the switch depends on the mask alone, not on the threads).
-        self.direct_inputs = (
-            prepared.inputs(camera, width, height, settings.env_sampling) if uses_pool and s.adaptive else None
-        )
+        self.pool_inputs = [prepared.inputs(camera, width, height, settings.env_sampling, pool) for pool in self.pools]
+        # Without a pool (or, with adaptive sampling, once fewer pixels than POOL_MIN_PIXELS are left and the pool
+        # would cost more to fill than it saves) NEE samples directly; the switch depends on the mask alone.
+        self.direct_inputs = prepared.inputs(camera, width, height, settings.env_sampling)
         self.pooling = uses_pool
         self.frames = [self._frame(row_start) for row_start in range(self.threads)]
         self.executor = ThreadPoolExecutor(max_workers=self.threads) if self.threads > 1 else None
@@ -337,24 +333,36 @@ class PassRunner:
         self.films.attach(frame)
         return frame
 
+    def _fill_pools(self, part: int, first: int, count: int, step) -> None:
+        """Thread ``part``'s share (1 / threads of the entries) of one fill step of the pools of passes ``first`` ..
+        ``first + count - 1`` (step: ``pool_points``, then, once every part is done, ``fill_pool_cells``)."""
+        s, device = self.settings, self.device
+        start = part * LIGHT_POOL_SIZE // self.threads
+        n = (part + 1) * LIGHT_POOL_SIZE // self.threads - start
+        for pass_index in range(first, first + count):
+            slot = pass_index % PASS_BLOCK
+            if step is pool_points:
+                inputs = [_hash32(s.seed, pass_index, POOL_STREAM), start, self.pool_points[slot]]
+            else:
+                inputs = [self.env, start, self.pool_points[slot], self.pools[slot]]
+            wp.launch(step, dim=n, inputs=inputs, device=device)
+
     def _launch_rows(self, row_start: int, pass_index: int) -> None:
         s, device, threads = self.settings, self.device, self.threads
-        pool = self.pools[row_start] if self.pooling else None
-        if pool is not None:
-            pool_seed = _hash32(s.seed, pass_index, POOL_STREAM)
-            points = self.pool_points[row_start]  # fill_light_pool's pool, cell by cell (lights.envmap)
-            wp.launch(pool_points, dim=LIGHT_POOL_SIZE, inputs=[pool_seed, points], device=device)
-            wp.launch(fill_pool_cells, dim=LIGHT_POOL_SIZE, inputs=[self.env, points, pool], device=device)
         frame = self.frames[row_start]  # each thread's own; wp.launch copies it, so only the seeds change
         frame.pass_seed, frame.sample_index = _hash32(s.seed, pass_index), pass_index
         rows = (s.height - row_start + threads - 1) // threads
-        inputs = self.inputs[row_start] if pool is not None or self.direct_inputs is None else self.direct_inputs
+        inputs = self.pool_inputs[pass_index % PASS_BLOCK] if self.pooling else self.direct_inputs
         wp.launch(self.trace_kernel, dim=(rows, s.width), inputs=[inputs, frame], device=device)
 
     @quiet_warp()
     def run(self, first: int, count: int) -> None:
-        """Add passes ``first`` .. ``first + count - 1`` to ``accum`` (each thread its interleaved rows)."""
+        """Add passes ``first`` .. ``first + count - 1`` (within one block) to ``accum``: their light pools first,
+        split over the threads, then each thread its interleaved rows of every pass."""
         if self.executor is None:
+            if self.pooling:
+                for step in (pool_points, fill_pool_cells):
+                    self._fill_pools(0, first, count, step)
             for s in range(first, first + count):
                 self._launch_rows(0, s)
             wp.synchronize_device(self.device)
@@ -364,6 +372,10 @@ class PassRunner:
             for s in range(first, first + count):
                 self._launch_rows(row_start, s)
 
+        if self.pooling:
+            for step in (pool_points, fill_pool_cells):  # the second step reads every part of the first
+                list(self.executor.map(lambda part, step=step: self._fill_pools(part, first, count, step),
+                                       range(self.threads)))  # fmt: skip
         list(self.executor.map(rows, range(self.threads)))
 
     def take_block(self) -> np.ndarray:
@@ -377,7 +389,7 @@ class PassRunner:
         reached the noise threshold. False when every pixel has."""
         still = self.adaptive.update(total, self.films.squares.numpy())
         self.active.assign(self.adaptive.active)
-        if self.direct_inputs is not None and int(self.adaptive.active.sum()) < POOL_MIN_PIXELS:
+        if int(self.adaptive.active.sum()) < POOL_MIN_PIXELS:
             self.pooling = False
         return still
 
