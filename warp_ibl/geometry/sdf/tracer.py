@@ -220,15 +220,16 @@ def _closed_form_hit(P: wp.array(dtype=float), solid: int, iv: Interval, tmax_o:
 
 
 @wp.func
-def _relaxation(g: float) -> float:
-    """The relaxed step, in units of the field, from the field's slope ``g`` along the ray over the last step.
-    Were the field linear, the next unbounding sphere would still overlap this one up to a step of
-    2 / (1 - g): take a fraction of that (leaving a surface, g ~ cos of the angle to its normal, steps grow
-    fast; approaching one head on, g ~ -1, it is a plain step). A step past the overlap is detected and
-    redone as a plain one."""
-    if g >= 1.0:
+def _relaxation(rise: float, step: float) -> float:
+    """The relaxed step, in units of the field, from the field's rise over the last step (its slope along the
+    ray is g = rise / step). Were the field linear, the next unbounding sphere would still overlap this one up
+    to a step of 2 / (1 - g): take a fraction of that (leaving a surface, g ~ cos of the angle to its normal,
+    steps grow fast; approaching one head on, g ~ -1, it is a plain step). A step past the overlap is detected
+    and redone as a plain one. Written as 2 step / (step - rise): one division on the march's critical path."""
+    room = step - rise  # step * (1 - g)
+    if room <= 0.0:  # g >= 1
         return MAX_RELAX
-    return wp.clamp(RELAX_SAFETY * 2.0 / (1.0 - g), 1.0, MAX_RELAX)
+    return wp.clamp(RELAX_SAFETY * 2.0 * step / room, 1.0, MAX_RELAX)
 
 
 def make_march(field, with_normal, interval=None):
@@ -358,7 +359,7 @@ def make_march(field, with_normal, interval=None):
                     break
             relax = omega
             if omega > 1.0 and step > 0.0:
-                relax = _relaxation((r - prev_r) / step)
+                relax = _relaxation(r - prev_r, step)
             prev_r = r
             step = r * relax
             s = s + step
