@@ -3,6 +3,8 @@
     python scripts/bench_fireflies.py [--scene default] [--size 128] [--spp 256] [--threshold 50] [--seed 0]
                                       [--top 15]
     python scripts/bench_fireflies.py --floor [--unscaled] [--size 64] [--spp 1024]
+    python scripts/bench_fireflies.py --lobes
+    python scripts/bench_fireflies.py --per-sample [--scene default] [--size 128] [--spp 16] [--seeds 32]
 
 A child process sets ``warp_ibl.renderer.integrator.FIREFLY_LOG`` before its kernel is built and renders the
 scene of ``scripts/bench_error.py``'s suite on one thread; every contribution whose largest channel exceeds
@@ -16,9 +18,16 @@ bench_equal_time, made on first use): a contribution c to a pixel of N samples a
 Mitsuba as ``warp_ibl.testing.mitsuba_scene`` converts it, and in the formula of OpenUSD's own implementation
 (Storm's ``previewSurface.glslfx``: diffuse / pi (1 - F(e.h)) plus a Schlick-GGX lobe): directional albedo and
 f cos towards the sky's sun, then the floor's mean radiance at max depth 2 (direct light) in both renderers.
-"""
 
-from __future__ import annotations
+``--lobes``: how well warp_ibl samples the floor: per viewing angle, the second moment of its sample weight
+E[w^2] / E[w]^2 (1 would be sampling exactly proportional to f cos) with its lobe-selection probability, with the
+best constant probability found by a scan, and with 0.5; and the same moment of Mitsuba's converted roughplastic.
+
+``--per-sample``: the error per sample of both renderers, independent of the machine's load: ``--seeds`` renders
+of ``--spp`` each (warp_ibl with its default sampler, Mitsuba with ``independent``), relMSE against each one's
+converged reference (bench_equal_time's cache), printed as the mean over seeds (fireflies make it heavy-tailed),
+the median, and the mean x spp.
+"""
 
 import argparse
 import collections
@@ -192,6 +201,113 @@ def floor_report(args) -> None:
     )
 
 
+def spec_probability(s, cos_o: float) -> float:
+    """warp_ibl's probability of sampling the floor's specular lobe at this cos_o (bsdf.opaque_spec_probability)."""
+    import warp as wp
+
+    from warp_ibl.materials.bsdf import SurfaceParams, opaque_spec_probability
+
+    @wp.kernel(enable_backward=False)
+    def probability(s: SurfaceParams, cos_o: float, out: wp.array(dtype=float)):
+        out[0] = opaque_spec_probability(s, cos_o)
+
+    out = wp.zeros(1, dtype=float)
+    wp.launch(probability, 1, inputs=[s, float(cos_o), out])
+    return float(out.numpy()[0])
+
+
+def lobes_report() -> None:
+    """Second moments of the floor's sample weights: warp_ibl's lobe choice against the best constant one."""
+    from warp_ibl.materials.bsdf import make_surface_params
+    from warp_ibl.scene.description import Material
+    from warp_ibl.testing import mitsuba_scene as ms
+    from warp_ibl.testing.bsdf_batch import eval_pdf_batch, sample_batch
+
+    alpha = FLOOR["roughness"] ** 2
+    s = make_surface_params(base_color=FLOOR["diffuse_color"], alpha=alpha, ior=FLOOR["ior"])
+    rng = np.random.default_rng(0)
+    m = 1_000_000
+    u = rng.random((m, 2))
+    ct = np.sqrt(u[:, 0])
+    wi = _dirs(np.degrees(np.arccos(ct)), 360.0 * u[:, 1])  # cosine-distributed: q_cos = cos / pi
+    q_cos = ct / np.pi
+    n = np.array([0.0, 0.0, 1.0])
+    mi, variant = ms.setup_mitsuba()
+    converted = mi.load_dict(ms.bsdf_dict(Material(**FLOOR))["bsdf"])
+    print("| cos_o | albedo | warp_ibl p_spec | E[w^2]/E[w]^2 | best constant p: moment | p = 0.5 | Mitsuba |")
+    print("|---|---|---|---|---|---|---|")
+    for co in (0.1, 0.2, 0.3, 0.5, 0.8, 1.0):
+        wo = _dirs(np.degrees(np.arccos(co)), 0.0)[0]
+        f, pdf = eval_pdf_batch(s, n, wo, wi)
+        f, pdf = f[:, 1].astype(np.float64), pdf.astype(np.float64)
+        probe = sample_batch(s, n, wo, rng.random((200_000, 3)))
+        w_probe = np.where(probe["valid"], probe["weight"][:, 1], 0.0)
+        albedo = float(np.mean(f / q_cos))
+        p_spec = spec_probability(s, co)
+        q_spec = np.maximum(pdf - (1.0 - p_spec) * q_cos, 0.0) / max(p_spec, 1e-6)
+
+        def moment(p, f=f, q_spec=q_spec, albedo=albedo):
+            q = (1.0 - p) * q_cos + p * q_spec
+            return float(np.mean(f * f / (q * q_cos))) / albedo**2
+
+        scan = np.linspace(0.02, 0.98, 49)
+        vals = [moment(p) for p in scan]
+        best = int(np.argmin(vals))
+        own = float(np.mean(w_probe**2)) / float(np.mean(w_probe)) ** 2
+        mw = _mitsuba_weights(mi, variant, converted, wo, rng)
+        mits = float(np.mean(mw**2)) / float(np.mean(mw)) ** 2
+        print(f"| {co:.1f} | {albedo:.3f} | {p_spec:.3f} | {own:.3f} | {scan[best]:.2f}: {vals[best]:.3f} | "
+              f"{moment(0.5):.3f} | {mits:.3f} |")  # fmt: skip
+
+
+def _mitsuba_weights(mi, variant, bsdf, wo, rng, m: int = 200_000) -> np.ndarray:
+    import drjit as dr
+
+    if variant.startswith("scalar"):
+        return np.array([np.nan])
+    si = dr.zeros(mi.SurfaceInteraction3f, m)
+    si.wi = mi.Vector3f(*(float(c) for c in wo))
+    si.sh_frame = mi.Frame3f(mi.Vector3f(0.0, 0.0, 1.0))
+    u = rng.random((m, 3)).astype(np.float32)
+    _, w = bsdf.sample(mi.BSDFContext(), si, mi.Float(u[:, 0]), mi.Point2f(u[:, 1], u[:, 2]))
+    return np.asarray(w, dtype=np.float64).reshape(3, -1)[1]
+
+
+def per_sample_report(args) -> None:
+    """relMSE at a fixed spp over many seeds, warp_ibl and Mitsuba, each against its own reference."""
+    sys.path.insert(0, str(ROOT / "scripts"))
+    import bench_equal_time as bet
+
+    be = bet.be
+    from warp_ibl.renderer.passes import PreparedScene, render_prepared
+    from warp_ibl.testing.mitsuba_scene import render_mitsuba, scene_to_mitsuba, setup_mitsuba
+
+    _, variant = setup_mitsuba()
+    bs = {b.name: b for b in be.suite()}[args.scene]
+    scene = bs.build()
+    extra = None
+    parallel = bet.parallel_suns(scene)
+    if parallel is not None:
+        scene, extra = parallel, {"distant_lights": "parallel"}
+    prepared = PreparedScene(scene, "cpu")
+    conv = scene_to_mitsuba(scene, prepared.camera, args.size, args.size, max_depth=be.MAX_DEPTH)
+    wref, mref = bet.references(bs, prepared, scene, conv, variant, args.size, extra)
+    rows = {"warp_ibl": [], f"mitsuba {variant} independent": []}
+    for seed in range(args.seeds):
+        res = render_prepared(prepared, be.warp_settings(args.size, spp=args.spp, seed=SEED_BASE + seed))
+        rows["warp_ibl"].append(be.error_metrics(res.image, wref)["relmse"])
+        img = render_mitsuba(conv, args.spp, seed=SEED_BASE + seed)[0]
+        rows[f"mitsuba {variant} independent"].append(be.error_metrics(img, mref)["relmse"])
+    print(f"{args.scene}, {args.size} px, {args.spp} spp, {args.seeds} seeds (floors: warp_ibl {wref.floor:.3g}, "
+          f"Mitsuba {mref.floor:.3g})")  # fmt: skip
+    print("| renderer | relMSE mean | median | mean x spp |\n|---|---|---|---|")
+    for name, vals in rows.items():
+        print(f"| {name} | {np.mean(vals):.4g} | {np.median(vals):.4g} | {np.mean(vals) * args.spp:.4g} |")
+
+
+SEED_BASE = 500
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--scene", default="default")
@@ -201,6 +317,9 @@ def main() -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--top", type=int, default=15)
     ap.add_argument("--floor", action="store_true", help="compare the default floor's models (see above)")
+    ap.add_argument("--lobes", action="store_true", help="the floor's sampling: second moments of its weights")
+    ap.add_argument("--per-sample", action="store_true", help="relMSE at --spp over --seeds, both renderers")
+    ap.add_argument("--seeds", type=int, default=32)
     ap.add_argument("--unscaled", action="store_true", help="--floor with the plastic's diffuse reflectance unscaled")
     ap.add_argument("--probe", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--image-out", default="/tmp/bench_fireflies_image.npy", help=argparse.SUPPRESS)
@@ -210,6 +329,12 @@ def main() -> int:
         return 0
     if args.floor:
         floor_report(args)
+        return 0
+    if args.lobes:
+        lobes_report()
+        return 0
+    if args.per_sample:
+        per_sample_report(args)
         return 0
     cmd = [sys.executable, __file__, "--probe", "--scene", args.scene, "--size", str(args.size), "--spp",
            str(args.spp), "--threshold", str(args.threshold), "--seed", str(args.seed), "--image-out",

@@ -194,30 +194,63 @@ def opaque_specular_reflectance(s: SurfaceParams, cos_theta: float) -> wp.vec3:
 @wp.func
 def opaque_spec_probability(s: SurfaceParams, cos_o: float) -> float:
     """Probability of sampling the GGX (or mirror) lobe rather than the diffuse one; depends on wo only."""
-    w_diff = luminance(opaque_diffuse_albedo(s))
+    return terms_spec_probability(opaque_terms(s), cos_o)
+
+
+@wp.struct
+class OpaqueTerms:
+    """What the opaque model's lobes read from the material, computed once per eval or sample (opaque_terms)."""
+
+    base: wp.vec3  # clamped base colour (the conductor's F0)
+    metallic: float
+    f0: wp.vec3  # the coat's F0
+    f90: float  # the coat's F90
+    diffuse: wp.vec3  # opaque_diffuse_albedo
+    diffuse_lum: float
+
+
+@wp.func
+def opaque_terms(s: SurfaceParams) -> OpaqueTerms:
+    t = OpaqueTerms()
+    t.base = clamp01(s.base_color)
+    t.metallic = effective_metallic(s)
+    t.f0 = coat_f0(s)
+    t.f90 = coat_f90(t.f0)
+    t.diffuse = (1.0 - t.metallic) * wp.cw_mul(t.base, wp.vec3(1.0) - t.f0)
+    t.diffuse_lum = luminance(t.diffuse)
+    return t
+
+
+@wp.func
+def terms_specular_reflectance(t: OpaqueTerms, cos_theta: float) -> wp.vec3:
+    """opaque_specular_reflectance from the terms."""
+    coat = t.f0 + (wp.vec3(t.f90) - t.f0) * fresnel_schlick(wp.vec3(0.0), cos_theta)[0]
+    return t.metallic * fresnel_schlick(t.base, cos_theta) + (1.0 - t.metallic) * coat
+
+
+@wp.func
+def terms_spec_probability(t: OpaqueTerms, cos_o: float) -> float:
+    """opaque_spec_probability from the terms."""
+    w_diff = t.diffuse_lum
     if w_diff <= 0.0:
         return 1.0
-    f0 = coat_f0(s)
-    if effective_metallic(s) <= 0.0 and wp.max(f0[0], wp.max(f0[1], f0[2])) <= 0.0:
+    if t.metallic <= 0.0 and wp.max(t.f0[0], wp.max(t.f0[1], t.f0[2])) <= 0.0:
         return 0.0  # no conductor and no coat (F0 = F90 = 0): the specular lobes are identically zero
-    t = coat_f90(f0)
-    w_diff = w_diff * (t * as_diffuse_factor(cos_o) + (1.0 - t))
-    w_spec = luminance(opaque_specular_reflectance(s, cos_o))
+    w_diff = w_diff * (t.f90 * as_diffuse_factor(cos_o) + (1.0 - t.f90))
+    w_spec = luminance(terms_specular_reflectance(t, cos_o))
     p = w_spec / wp.max(w_spec + w_diff, 1.0e-12)
     return wp.clamp(p, P_MIN, 1.0 - P_MIN)
 
 
 @wp.func
-def opaque_eval_pdf_local(s: SurfaceParams, wo: wp.vec3, wi: wp.vec3):
-    """(f |cos_i|, pdf) of the non-delta lobes, sharing the half vector; 0 unless both are above the surface."""
+def terms_eval_pdf_local(s: SurfaceParams, t: OpaqueTerms, p_spec: float, wo: wp.vec3, wi: wp.vec3):
+    """opaque_eval_pdf_local given the terms and the lobe probability at wo."""
     if wo[2] <= 0.0 or wi[2] <= 0.0:
         return wp.vec3(0.0), 0.0
-    p_spec = opaque_spec_probability(s, wo[2])
     # Coupled diffuse: Ashikhmin-Shirley's shape under a full coat, blending to Lambert as the coat
     # vanishes (F90 -> 0), so a material without a coat is exactly Lambertian (white furnace).
-    t = coat_f90(coat_f0(s))
     shaped = AS_DIFFUSE_NORM * as_diffuse_factor(wo[2]) * as_diffuse_factor(wi[2])
-    f = opaque_diffuse_albedo(s) * ((t * shaped + (1.0 - t) * INV_PI) * wi[2])
+    f = t.diffuse * ((t.f90 * shaped + (1.0 - t.f90) * INV_PI) * wi[2])
     pdf = (1.0 - p_spec) * cosine_hemisphere_pdf(wi[2])
     if is_delta(s) == 0:
         a = s.alpha
@@ -225,22 +258,32 @@ def opaque_eval_pdf_local(s: SurfaceParams, wo: wp.vec3, wi: wp.vec3):
         d = ggx_d(h, a)
         root_o = ggx_lambda_root(wo, a)
         # F D G2 / (4 cos_o cos_i) * cos_i
-        f = f + opaque_specular_reflectance(s, wp.dot(wo, h)) * (0.25 * d * ggx_g2_over_cos(wo, wi, a) * wi[2])
+        f = f + terms_specular_reflectance(t, wp.dot(wo, h)) * (0.25 * d * ggx_g2_over_cos(wo, wi, a) * wi[2])
         # VNDF reflection pdf D / (2 (cos_o + root_o)), see ggx_reflect_pdf
         pdf = pdf + p_spec * d / wp.max(2.0 * (wo[2] + root_o), 1.0e-30)
     return f, pdf
 
 
 @wp.func
+def opaque_eval_pdf_local(s: SurfaceParams, wo: wp.vec3, wi: wp.vec3):
+    """(f |cos_i|, pdf) of the non-delta lobes, sharing the half vector; 0 unless both are above the surface."""
+    if wo[2] <= 0.0 or wi[2] <= 0.0:
+        return wp.vec3(0.0), 0.0
+    t = opaque_terms(s)
+    return terms_eval_pdf_local(s, t, terms_spec_probability(t, wo[2]), wo, wi)
+
+
+@wp.func
 def opaque_sample_local(s: SurfaceParams, wo: wp.vec3, u: wp.vec3) -> BsdfSample:
     r = invalid_sample()
-    p_spec = opaque_spec_probability(s, wo[2])
+    t = opaque_terms(s)
+    p_spec = terms_spec_probability(t, wo[2])
     u2 = wp.vec2(u[1], u[2])
     wi = wp.vec3(0.0)
     if u[0] < p_spec:
         if is_delta(s) == 1:
             r.wi = reflect_local(wo)
-            r.weight = opaque_specular_reflectance(s, wo[2]) / p_spec
+            r.weight = terms_specular_reflectance(t, wo[2]) / p_spec
             r.pdf = p_spec
             r.delta = 1
             r.valid = 1
@@ -251,7 +294,7 @@ def opaque_sample_local(s: SurfaceParams, wo: wp.vec3, u: wp.vec3) -> BsdfSample
         wi = sample_cosine_hemisphere(u2)
     if wi[2] <= 0.0:
         return r
-    f, pdf = opaque_eval_pdf_local(s, wo, wi)
+    f, pdf = terms_eval_pdf_local(s, t, p_spec, wo, wi)
     return smooth_sample(wi, f, pdf)
 
 
