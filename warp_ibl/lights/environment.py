@@ -83,6 +83,7 @@ class EnvironmentUpload:
     data: EnvironmentData
     radiance_integral_luminance: float  # the integral of the map's luminance over the sphere (light selection)
     warnings: list[str]
+    sampling_footprint: int = 0  # envmap.sampling_footprint: the memory importance sampling keeps reading
 
 
 def upload_environment_light(environment: Environment, device, options: EnvironmentOptions) -> EnvironmentUpload:
@@ -94,4 +95,4 @@ def upload_environment_light(environment: Environment, device, options: Environm
     data.pool = wp.zeros(2, dtype=wp.vec4, device=device)  # replaced by a filled pool per pass
     data.use_pool = 0
     power = float(np.asarray(LUMINANCE) @ tables.radiance_integral)
-    return EnvironmentUpload(data, power, list(tables.warnings))
+    return EnvironmentUpload(data, power, list(tables.warnings), tables.sampling_footprint)

@@ -71,6 +71,7 @@ class EnvTables:
     radiance_integral: np.ndarray  # (3,) float64
     uniform: bool = False
     warnings: list[str] = field(default_factory=list)
+    sampling_footprint: int = 0  # bytes of texel cache lines holding SAMPLING_MASS of env_sample's probability
 
     @property
     def height(self) -> int:
@@ -205,6 +206,7 @@ def build_env_tables(env: Environment) -> EnvTables:
     pdf = (pmf / omega_row[:, None]).astype(np.float32)
 
     radiance_integral = (radiance * omega_row[:, None, None]).sum(axis=(0, 1))
+    footprint = sampling_footprint(pmf)
     return EnvTables(
         name=name,
         radiance=np.ascontiguousarray(radiance, dtype=np.float32),
@@ -219,7 +221,25 @@ def build_env_tables(env: Environment) -> EnvTables:
         radiance_integral=radiance_integral,
         uniform=uniform,
         warnings=warnings,
+        sampling_footprint=footprint,
     )
+
+
+# The share of env_sample's probability whose texel cache lines make its footprint (sampling_footprint).
+SAMPLING_MASS = 0.9
+CACHE_LINE = 64
+
+
+def sampling_footprint(pmf: np.ndarray) -> int:
+    """Bytes of the device texel array's cache lines (``EnvData.texels``: W + 1 vec4 a row, 64-byte lines) that
+    hold SAMPLING_MASS of the probability of texel pmf (H, W): how much memory env_sample's draws keep reading.
+    The lights of studio.exr: 24 KB (they stay in cache); forest.exr, city.exr: 2.7-3.7 MB (mostly misses)."""
+    h, w = pmf.shape
+    per_line = CACHE_LINE // 16
+    line = (np.arange(h)[:, None] * (w + 1) + np.arange(w)[None, :]) // per_line
+    mass = np.sort(np.bincount(line.ravel(), weights=pmf.ravel()))[::-1]
+    lines = int(np.searchsorted(np.cumsum(mass), SAMPLING_MASS * mass.sum())) + 1
+    return min(lines, len(mass)) * CACHE_LINE
 
 
 # --------------------------------------------------------------------------------------------
@@ -424,6 +444,7 @@ def env_sample(env: EnvData, u: wp.vec2) -> EnvSample:
 # uniform number lost all of the gain (0.98x) and exact inversion cost 0.82x the throughput.
 
 # Entries of a pool (two vec4 each: 32 bytes): 256 KB, which stays in a core's L2 cache while the map does not.
+# (Small images take a smaller pool, renderer.passes.pool_size.)
 # (Each thread fills its own copy every pass: 8192 draws at ~140 ns are ~1.2 ms, about 1.5% of a 512 x 512 pass
 # on 2 threads; 16384 entries measured slower, 4096 no faster.)
 LIGHT_POOL_SIZE = 8192

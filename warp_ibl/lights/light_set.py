@@ -15,7 +15,7 @@ compiles no selection and no light geometry, exactly as before lights existed.
 from __future__ import annotations
 
 import functools
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import warp as wp
@@ -80,6 +80,7 @@ class LightSetUpload:
     warnings: list[str]
     count: int
     keep_alive: list
+    environment_footprint: int = 0  # bytes env_sample keeps reading (envmap.sampling_footprint); 0: no map
 
 
 def _scene_radius(bounds) -> float:
@@ -117,11 +118,13 @@ def upload_lights(scene: Scene, device, options: EnvironmentOptions, bounds) -> 
     env_data = EnvironmentData()
     env_slot = -1
     env_options = None
+    footprint = 0
     if environment is not None:
         env = upload_environment_light(environment, device, options)
         warnings += env.warnings
         env_data = env.data
         env_options = options
+        footprint = env.sampling_footprint
         env_slot = len(records)
         rec = LightRecord()
         rec.kind = KIND_ENVIRONMENT
@@ -160,7 +163,7 @@ def upload_lights(scene: Scene, device, options: EnvironmentOptions, bounds) -> 
     data.area_index = wp.array(np.asarray(area_slots or [0], dtype=np.int32), dtype=wp.int32, device=device)
     textured = any(int(r.texture) >= 0 for r in records if int(r.kind) == KIND_RECT)
     key = LightSetKey(tuple(sorted(kinds)), env_options, len(records) > 1, textured)
-    return LightSetUpload(data, key, warnings, len(records), keep_alive)
+    return LightSetUpload(data, key, warnings, len(records), keep_alive, footprint)
 
 
 def with_environment_options(upload: LightSetUpload, options: EnvironmentOptions) -> LightSetUpload:
@@ -168,7 +171,7 @@ def with_environment_options(upload: LightSetUpload, options: EnvironmentOptions
     if upload.key.environment is None:
         return upload
     key = LightSetKey(upload.key.kinds, options, upload.key.multiple, upload.key.textured)
-    return LightSetUpload(upload.data, key, upload.warnings, upload.count, upload.keep_alive)
+    return replace(upload, key=key)
 
 
 @functools.cache

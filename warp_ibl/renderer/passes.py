@@ -159,10 +159,28 @@ LIGHTS_SHARED_FIELDS = (
 # Mixed into the light pool's seed so its random stream differs from the paths' (seeded _hash32(seed, pass)).
 POOL_STREAM = 0x9E3779B9
 # The light pool is used when an image has at least this many pixels, whatever the thread count (so the
-# thread count never changes the image). Filling it costs LIGHT_POOL_SIZE env samples per thread and pass;
-# each pick saves ~0.85 of one (bench_components) and a pass makes ~1.3 NEE picks per pixel on the race
-# scene, so on 2 threads (16384 pixels each) the fill costs under half what it saves.
+# thread count never changes the image). Filling it costs LIGHT_POOL_SIZE env samples per pass (the threads share
+# them); each pick saves ~0.85 of one (bench_components) and a pass makes ~1.3 NEE picks per pixel on the race
+# scene.
 POOL_MIN_PIXELS = 4 * LIGHT_POOL_SIZE
+# Smaller images, from an eighth of that, take a pool of SMALL_POOL_SIZE entries where env_sample's draws spread
+# over more memory than the caches keep (its sampling_footprint, lights.envmap, at least POOL_MIN_FOOTPRINT):
+# there a direct draw waits for cache misses and a pooled one is an L2 hit. 128 px, 2 threads, 16 spp (bench_ab
+# --error 512): race 1.31x paths/s, Teapot under city.exr 1.07x, default 1.04x at the same relMSE (1.003, 0.998,
+# 1.000); under studio.exr (lights of 24 KB, in cache) the pool lost (0.84x) and is not used. The pool's cells
+# (SMALL_POOL_SIZE / 64 x 64) stratify a pixel's light samples over its first 2048 passes, as the Sobol points do.
+SMALL_POOL_SIZE = 2048
+POOL_MIN_FOOTPRINT = 256 * 1024
+
+
+def pool_size(pixels: int, footprint: int) -> int:
+    """Entries of the light pool for a pass of ``pixels`` pixels under a map of this sampling footprint (bytes;
+    0: no map); 0: NEE samples the map directly."""
+    if pixels >= POOL_MIN_PIXELS:
+        return LIGHT_POOL_SIZE
+    if pixels >= POOL_MIN_PIXELS // 8 and footprint >= POOL_MIN_FOOTPRINT:
+        return SMALL_POOL_SIZE
+    return 0
 
 
 def _hash32(*values: int) -> int:
@@ -306,19 +324,21 @@ class PassRunner:
         # NEE draws from a pool of environment samples made afresh each pass (see warp_ibl.lights.envmap): one
         # pool per pass of a block, filled by all threads together before a batch's passes are traced (the same
         # pool at every thread count); small images (where filling would cost more than it saves) sample directly.
+        self.footprint = prepared.lights(settings.env_sampling).environment_footprint
         uses_pool = (
             settings.env_sampling == "importance"
             and settings.strategy != "bsdf"
             and prepared.has_environment()
-            and width * height >= POOL_MIN_PIXELS
+            and pool_size(width * height, self.footprint) > 0
         )
+        self.pool_size = pool_size(width * height, self.footprint) if uses_pool else 0
         slots = PASS_BLOCK if uses_pool else 0  # a batch never crosses a block: its passes' slots differ
-        self.pools = [wp.empty(2 * LIGHT_POOL_SIZE, dtype=wp.vec4, device=device) for _ in range(slots)]
-        self.pool_points = [wp.empty(LIGHT_POOL_SIZE, dtype=wp.vec2, device=device) for _ in range(slots)]
+        self.pools = [wp.empty(2 * self.pool_size, dtype=wp.vec4, device=device) for _ in range(slots)]
+        self.pool_points = [wp.empty(self.pool_size, dtype=wp.vec2, device=device) for _ in range(slots)]
         self.env = prepared.lights(settings.env_sampling).data.environment.env
         self.pool_inputs = [prepared.inputs(camera, width, height, settings.env_sampling, pool) for pool in self.pools]
-        # Without a pool (or, with adaptive sampling, once fewer pixels than POOL_MIN_PIXELS are left and the pool
-        # would cost more to fill than it saves) NEE samples directly; the switch depends on the mask alone.
+        # Without a pool (or, with adaptive sampling, once too few pixels are left for one to pay, pool_size) NEE
+        # samples directly; the switch depends on the mask alone.
         self.direct_inputs = prepared.inputs(camera, width, height, settings.env_sampling)
         self.pooling = uses_pool
         self.frames = [self._frame(row_start) for row_start in range(self.threads)]
@@ -337,8 +357,8 @@ class PassRunner:
         """Thread ``part``'s share (1 / threads of the entries) of one fill step of the pools of passes ``first`` ..
         ``first + count - 1`` (step: ``pool_points``, then, once every part is done, ``fill_pool_cells``)."""
         s, device = self.settings, self.device
-        start = part * LIGHT_POOL_SIZE // self.threads
-        n = (part + 1) * LIGHT_POOL_SIZE // self.threads - start
+        start = part * self.pool_size // self.threads
+        n = (part + 1) * self.pool_size // self.threads - start
         for pass_index in range(first, first + count):
             slot = pass_index % PASS_BLOCK
             if step is pool_points:
@@ -389,7 +409,7 @@ class PassRunner:
         reached the noise threshold. False when every pixel has."""
         still = self.adaptive.update(total, self.films.squares.numpy())
         self.active.assign(self.adaptive.active)
-        if int(self.adaptive.active.sum()) < POOL_MIN_PIXELS:
+        if pool_size(int(self.adaptive.active.sum()), self.footprint) == 0:
             self.pooling = False
         return still
 
