@@ -372,8 +372,9 @@ def main() -> int:
     print("|---|---|---|---|")
     for path, (count, rel, largest) in sorted(classes.items(), key=lambda kv: -kv[1][1])[: args.top]:
         print(f"| {path} | {count} | {rel / max(total, 1e-30):.1%} | {largest:.4g} |")
-    print("\nlargest contributions: value, x value / reference pixel, MIS weight, first two BSDF weights, 1/q, pdfs")
-    for r in sorted(recs, key=lambda r: -r["value"])[: args.top]:
+    print("\nthe contributions with the largest share of relMSE: value, x the reference pixel, MIS weight, first")
+    print("two BSDF weights, 1/q (roulette), the last vertex's pdfs (BSDF: a delta lobe's is its probability; light)")
+    for r in sorted(recs, key=lambda r: -r["rel"])[: args.top]:
         print(f"  {r['value']:9.4g} {r['ratio']:8.1f}x  mis {r['mis']:.3g}  w0 {r['w0']:.3g} w1 {r['w1']:.3g} "
               f"rr {r['rr']:.3g} pdf_bsdf {r['pdf_bsdf']:.3g} pdf_light {r['pdf_light']:.3g}  ({r['x']},{r['y']}) "
               f"{r['path']}")  # fmt: skip
