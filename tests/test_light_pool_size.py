@@ -8,7 +8,6 @@ from warp_ibl.lights.envmap import CACHE_LINE, LIGHT_POOL_SIZE, build_env_tables
 from warp_ibl.renderer.passes import (
     POOL_MIN_FOOTPRINT,
     POOL_MIN_PIXELS,
-    SMALL_POOL_SIZE,
     PassRunner,
     PreparedScene,
     RenderSettings,
@@ -46,19 +45,19 @@ def test_sampling_footprint_counts_the_lines_that_hold_most_of_the_probability()
 
 def test_pool_size_rules():
     assert pool_size(POOL_MIN_PIXELS, 0) == LIGHT_POOL_SIZE
-    assert pool_size(POOL_MIN_PIXELS - 1, POOL_MIN_FOOTPRINT) == SMALL_POOL_SIZE
+    assert pool_size(POOL_MIN_PIXELS - 1, POOL_MIN_FOOTPRINT) == LIGHT_POOL_SIZE
     assert pool_size(POOL_MIN_PIXELS - 1, POOL_MIN_FOOTPRINT - 1) == 0  # the draws stay in cache: direct
-    assert pool_size(POOL_MIN_PIXELS // 8 - 1, 1 << 30) == 0  # too few pixels to repay a fill
+    assert pool_size(POOL_MIN_PIXELS // 4 - 1, 1 << 30) == 0  # too few pixels to repay a fill
 
 
-def test_small_images_under_a_spread_map_take_the_small_pool_and_the_same_estimate(monkeypatch):
-    """96 x 96 px under a spread map: the small pool; the image is the direct NEE's within noise, bit for bit the
+def test_small_images_under_a_spread_map_take_the_pool_and_the_same_estimate(monkeypatch):
+    """96 x 96 px under a spread map: a pool; the image is the direct NEE's within noise, bit for bit the
     same at 1 and 2 threads; a concentrated map at the same size samples directly."""
     scene = sphere_scene(spread_env(), albedo=(0.5, 0.5, 0.5))
     prepared = PreparedScene(scene, "cpu")
     settings = RenderSettings(width=96, height=96, spp=16, max_depth=3, seed=5, threads=1)
     runner = PassRunner(prepared, settings)
-    assert runner.pooling and runner.pool_size == SMALL_POOL_SIZE
+    assert runner.pooling and runner.pool_size == LIGHT_POOL_SIZE
     runner.close()
     pooled = render_prepared(prepared, settings).image
     two = render_prepared(prepared, RenderSettings(width=96, height=96, spp=16, max_depth=3, seed=5, threads=2))

@@ -443,11 +443,12 @@ def env_sample(env: EnvData, u: wp.vec2) -> EnvSample:
 # (256 px, 32 spp) relMSE 0.22x independent numbers at 0.89x the throughput, where a pool indexed by one
 # uniform number lost all of the gain (0.98x) and exact inversion cost 0.82x the throughput.
 
-# Entries of a pool (two vec4 each: 32 bytes): 256 KB, which stays in a core's L2 cache while the map does not.
-# (Small images take a smaller pool, renderer.passes.pool_size.)
-# (Each thread fills its own copy every pass: 8192 draws at ~140 ns are ~1.2 ms, about 1.5% of a 512 x 512 pass
-# on 2 threads; 16384 entries measured slower, 4096 no faster.)
-LIGHT_POOL_SIZE = 8192
+# Entries of a pool (two vec4 each: 32 bytes), which stays in a core's L2 cache while the map does not.
+# The threads share one pool per pass (renderer.passes). 2048 entries (64 KB) against 8192 (bench_ab, 2 threads, at
+# the same relMSE): race 1.04x paths/s at 256 and 512 px, Teapot under studio.exr 1.04x, under city.exr 1.07x and
+# 1.03x. The cells stratify a pixel's light samples over its first 2048 passes (later ones are uniform in their
+# cell): race at 64 px and 4096 spp, relMSE 1.008x direct NEE's (bench_ab --error 32768, 3 pairs).
+LIGHT_POOL_SIZE = 2048
 # The pool is a grid of (n / POOL_CELLS_Y) x POOL_CELLS_Y cells over the unit square of env_sample's u (n a
 # power of two, at least POOL_CELLS_Y): entry (ix, iy) holds env_sample at the one point of the pass's
 # Owen-scrambled (0, m, 2)-net (n = 2^m Sobol points, renderer.sobol) that lies in that cell. Each point is

@@ -161,25 +161,22 @@ POOL_STREAM = 0x9E3779B9
 # The light pool is used when an image has at least this many pixels, whatever the thread count (so the
 # thread count never changes the image). Filling it costs LIGHT_POOL_SIZE env samples per pass (the threads share
 # them); each pick saves ~0.85 of one (bench_components) and a pass makes ~1.3 NEE picks per pixel on the race
-# scene.
-POOL_MIN_PIXELS = 4 * LIGHT_POOL_SIZE
-# Smaller images, from an eighth of that, take a pool of SMALL_POOL_SIZE entries where env_sample's draws spread
-# over more memory than the caches keep (its sampling_footprint, lights.envmap, at least POOL_MIN_FOOTPRINT):
-# there a direct draw waits for cache misses and a pooled one is an L2 hit. 128 px, 2 threads, 16 spp (bench_ab
-# --error 512): race 1.31x paths/s, Teapot under city.exr 1.07x, default 1.04x at the same relMSE (1.003, 0.998,
-# 1.000); under studio.exr (lights of 24 KB, in cache) the pool lost (0.84x) and is not used. The pool's cells
-# (SMALL_POOL_SIZE / 64 x 64) stratify a pixel's light samples over its first 2048 passes, as the Sobol points do.
-SMALL_POOL_SIZE = 2048
+# scene. (With 2048 entries this threshold was 32768 pixels as with 8192 before: images below it are unchanged.)
+POOL_MIN_PIXELS = 16 * LIGHT_POOL_SIZE
+# Smaller images, from a quarter of that, use the pool too where env_sample's draws spread over more memory than
+# the caches keep (its sampling_footprint, lights.envmap, at least POOL_MIN_FOOTPRINT): there a direct draw waits
+# for cache misses and a pooled one is an L2 hit. 128 px, 2 threads, 16 spp (bench_ab --error 512): race 1.27x
+# paths/s, default 1.08x, lights_100 1.09x, Teapot under city.exr 0.99x, at the same relMSE (1.003, 1.000, 0.996,
+# 0.998); under studio.exr (lights of 24 KB, in cache) a pool for 128 px lost (0.84x) and is not used; at 64 px
+# the fill does not pay (race 0.95x).
 POOL_MIN_FOOTPRINT = 256 * 1024
 
 
 def pool_size(pixels: int, footprint: int) -> int:
     """Entries of the light pool for a pass of ``pixels`` pixels under a map of this sampling footprint (bytes;
     0: no map); 0: NEE samples the map directly."""
-    if pixels >= POOL_MIN_PIXELS:
+    if pixels >= POOL_MIN_PIXELS or (pixels >= POOL_MIN_PIXELS // 4 and footprint >= POOL_MIN_FOOTPRINT):
         return LIGHT_POOL_SIZE
-    if pixels >= POOL_MIN_PIXELS // 8 and footprint >= POOL_MIN_FOOTPRINT:
-        return SMALL_POOL_SIZE
     return 0
 
 
