@@ -190,6 +190,9 @@ def main() -> int:
     ap.add_argument("--spp", type=int, default=32)
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--top", type=int, default=25)
+    ap.add_argument(
+        "--annotate", metavar="TEXT", help="also list the hottest instructions of the Python lines containing TEXT"
+    )
     args = ap.parse_args()
     if not shutil.which("perf") or not shutil.which("addr2line"):
         print("profile_kernel needs Linux perf and addr2line (binutils)")
@@ -268,6 +271,7 @@ def main() -> int:
     by_cat: dict[str, int] = collections.Counter()
     by_func: dict[str, int] = collections.Counter()
     by_line: dict[str, int] = collections.Counter()
+    annotated: dict[tuple[str, int], int] = collections.Counter()  # --annotate: samples per instruction
     for section in {s for s, _ in keys}:
         offs = [o for s, o in keys if s == section]
         # addr2line -i prints the inline chain, innermost first: function name then file:line per frame.
@@ -306,6 +310,8 @@ def main() -> int:
             by_func[label] += n
             if cpp_lines:
                 by_line[f"{owner}: {python_line(cpp_lines, gen[1])}"] += n
+                if args.annotate and args.annotate in f"{owner}: {python_line(cpp_lines, gen[1])}":
+                    annotated[(section, off)] += n
     total = sum(in_kernel.values()) + sum(outside.values())
     for k, v in outside.items():
         by_cat[k] += v
@@ -325,6 +331,21 @@ def main() -> int:
     print("\ntop Python lines of the kernel\n| line | share |\n|---|---|")
     for k, v in by_line.most_common(args.top):
         print(f"| `{k}` | {v / total:.1%} |")
+    if annotated:
+        print(f"\nhottest instructions of the lines containing {args.annotate!r} (a sample lands on the instruction "
+              "after the one that stalled, or on the one waiting for a load)")  # fmt: skip
+        listings: dict[str, list[tuple[int, str]]] = {}
+        for (section, off), n in annotated.most_common(args.top):
+            if section not in listings:
+                dis = subprocess.run(["objdump", "-d", "--no-show-raw-insn", "-j", section, obj],
+                                     capture_output=True, text=True).stdout  # fmt: skip
+                rows = (re.match(r"\s*([0-9a-f]+):\s*(.*)", ln) for ln in dis.splitlines())
+                listings[section] = [(int(m.group(1), 16), m.group(2)) for m in rows if m]
+            rows = listings[section]
+            at = next((i for i, (a, _) in enumerate(rows) if a >= off), len(rows))
+            print(f"\n{n / total:.1%} at {section}+{off:#x}:")
+            for a, text in rows[max(at - 6, 0) : at + 1]:
+                print(f"    {'>' if a == off else ' '} {a:x}: {text}")
     return 0
 
 
