@@ -41,8 +41,8 @@ def _kernel(stats, occluded):
     return trace
 
 
-def trace(solids, ro, rd, use_bvh, t_max=1e30):
-    geom = make_sdf_geometry(solids, "cpu", use_bvh=use_bvh)
+def trace(solids, ro, rd, use_bvh, t_max=1e30, hulls=True):
+    geom = make_sdf_geometry(solids, "cpu", use_bvh=use_bvh, hulls=hulls)
     n = len(ro)
     outs = [wp.zeros(n, dtype=float), wp.zeros(n, dtype=wp.vec3), wp.zeros(n, dtype=int)]
     outs += [wp.zeros(n, dtype=int), wp.zeros(n, dtype=int)]

@@ -334,22 +334,24 @@ def _none(data: SdfData, b: int, ro: wp.vec3, rd: wp.vec3) -> Interval:
     return iv
 
 
-def _pick(gen: _IntervalGen, chosen: list, lo: int, hi: int):
-    """Dispatch on the class index over ``chosen`` = [(class, function)] (a balanced tree of comparisons)."""
+def _pick(gen: _IntervalGen, chosen: list, lo: int, hi: int, none=None):
+    """Dispatch on the class index over ``chosen`` = [(class, function of (data, b, ro, rd))] (a balanced tree
+    of comparisons); other classes get ``none`` (default: no interval). The result's type is the functions'."""
+    none = none or _none
     if hi - lo == 1:
         c0, g = chosen[lo]
 
-        def one(data: SdfData, c: int, b: int, ro: wp.vec3, rd: wp.vec3) -> Interval:
+        def one(data: SdfData, c: int, b: int, ro: wp.vec3, rd: wp.vec3):
             if c == c0:
                 return g(data, b, ro, rd)
-            return _none(data, b, ro, rd)
+            return none(data, b, ro, rd)
 
         return gen.func(one, "class")
     mid = (lo + hi) // 2
-    left, right = _pick(gen, chosen, lo, mid), _pick(gen, chosen, mid, hi)
+    left, right = _pick(gen, chosen, lo, mid, none), _pick(gen, chosen, mid, hi, none)
     c_mid = chosen[mid][0]
 
-    def pick(data: SdfData, c: int, b: int, ro: wp.vec3, rd: wp.vec3) -> Interval:
+    def pick(data: SdfData, c: int, b: int, ro: wp.vec3, rd: wp.vec3):
         if c < c_mid:
             return left(data, c, b, ro, rd)
         return right(data, c, b, ro, rd)

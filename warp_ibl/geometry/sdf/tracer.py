@@ -52,6 +52,7 @@ from .codegen import (
     transform_box,
 )
 from .curves import curve_spans
+from .hulls import NO_HULL, cutter_dispatch, hull_dispatch
 from .intervals import Interval, interval_dispatch
 from .item_bvh import T_MISS, Dists, Stack, box_entry, holds, safe_inverse
 from .params import (
@@ -86,6 +87,8 @@ CREEP = 0.25  # the field falling by less than this per unit of march is a grazi
 OMEGA = 1.6  # the first step's over-relaxation (no slope known yet)
 RELAX_SAFETY = 0.9  # fraction of the overlap limit 2 / (1 - slope) a relaxed step takes
 MAX_RELAX = wp.constant(8.0)  # most field values one relaxed step may take
+LEAVE_STEP = 1.0e-2  # the backward difference of the leaving test spans this times the coordinate magnitude
+CUT_BACK = 0.999  # a ray starting in a cutter starts marching this fraction of the way to the cutter's exit
 
 
 @wp.struct
@@ -232,12 +235,19 @@ def _relaxation(rise: float, step: float) -> float:
     return wp.clamp(RELAX_SAFETY * 2.0 * step / room, 1.0, MAX_RELAX)
 
 
-def make_march(field, with_normal, interval=None):
+def make_march(field, with_normal, interval=None, hull=None, cutter=None):
     """The march of any solid: ``field(data, class, base, p)`` is the scene's generated field dispatch;
     ``interval(data, class, base, ro, rd)`` (``intervals.interval_dispatch``), where some class may have a
-    closed form, answers those solids without marching."""
+    closed form, answers those solids without marching; ``hull(data, class, base, p)`` (``hulls.hull_dispatch``),
+    a convex field below the solid's, lets a ray that starts outside the hull and moves away from it skip the
+    march; ``cutter(data, class, base, ro, rd)`` (``hulls.cutter_dispatch``), the exit of a hard subtraction's
+    closed-form cutters that hold the ray's origin, where the march of a ray starting there begins."""
     closed = interval is not None
     interval = interval or _no_interval
+    hulled = hull is not None
+    hull = hull or _no_hull
+    cuts = cutter is not None
+    cutter = cutter or _no_cutter
 
     def march(
         data: SdfData, solid: int, ro_w: wp.vec3, rd_w: wp.vec3, t_max: float, cone: float, want_normal: int
@@ -282,6 +292,17 @@ def make_march(field, with_normal, interval=None):
             res.evals += 1
             if f0 < 0.0:
                 sgn = -1.0
+            elif wp.static(hulled):
+                # Outside a convex hull field a (field >= a) and leaving it: phi(t) = a(base + t rd) is convex, so
+                # phi(t) >= phi(0) + t phi'(0) >= phi(0) > 0 once the backward difference (a lower bound of
+                # phi'(0)) is positive beyond float noise: the ray never enters the hull, nor crosses the solid.
+                a0 = hull(data, c, b, base)
+                res.evals += 1
+                if a0 > 2.0 * eps_floor:
+                    a1 = hull(data, c, b, base - rd * (LEAVE_STEP * scale))
+                    res.evals += 1
+                    if a0 - a1 > 4.0 * eps_floor:
+                        return res
         s = float(0.0)  # distance marched from base
         s_end = t_end - t_start
         skin = SKIN_REL * scale  # |field| below this is float noise: a crossing needs field < -skin
@@ -297,6 +318,15 @@ def make_march(field, with_normal, interval=None):
         r_safe = float(0.0)
         if span[0] <= 0.0:
             r_safe = sgn * f0
+        if wp.static(cuts):
+            if span[0] <= 0.0 and sgn > 0.0:
+                # Inside a hard subtraction's cutter (a ray leaving the wall of a spherical hole): no point of the
+                # solid lies strictly inside it, so the march starts just before the cutter's exit.
+                t_cut = cutter(data, c, b, base, rd)
+                if t_cut > 0.0:
+                    if t_cut >= s_end:
+                        return res
+                    s = CUT_BACK * t_cut
         for _i in range(MAX_STEPS):
             if s > s_end:
                 if omega > 1.0 and step > prev_r:
@@ -456,6 +486,16 @@ def make_march(field, with_normal, interval=None):
 
 
 @wp.func
+def _no_hull(data: SdfData, c: int, b: int, p: wp.vec3) -> float:
+    return NO_HULL
+
+
+@wp.func
+def _no_cutter(data: SdfData, c: int, b: int, ro: wp.vec3, rd: wp.vec3) -> float:
+    return 0.0
+
+
+@wp.func
 def _no_interval(data: SdfData, c: int, b: int, ro: wp.vec3, rd: wp.vec3) -> Interval:
     iv = Interval()
     iv.ok = 0
@@ -489,7 +529,7 @@ def _nearer(best: TraceResult, r: TraceResult) -> TraceResult:
 
 
 @functools.cache
-def _tracers(classes: tuple, use_bvh: bool, split: bool = False):
+def _tracers(classes: tuple, use_bvh: bool, split: bool = False, hulls: bool = True):
     """intersect / occluded / intersect_stats for a set of solid structures (cached by the set).
 
     With ``use_bvh`` a ray visits only the items whose world box it meets (``wp.Bvh`` over the solids' boxes,
@@ -497,13 +537,16 @@ def _tracers(classes: tuple, use_bvh: bool, split: bool = False):
     nearest hit so far); without, every solid whole, in turn (the reference the BVH is tested against). A
     split solid's first hit from outside is the nearest of its pieces' (it is their union); a ray starting
     inside a piece (``split``: found by a point query on the BVH) marches the whole solid instead, and skips
-    its pieces (it leaves through the solid's surface, not through a piece's inside another)."""
+    its pieces (it leaves through the solid's surface, not through a piece's inside another). ``hulls=False``
+    leaves out the convex-hull leaving test (``hulls.py``: the reference it is tested against)."""
     field_any, module = field_dispatch(classes)
     with_normal = wp.func(make_normal(field_any), name="sdf_normal", module=module)
     # Out of line: the integrator calls intersect and occluded from several places, and each would otherwise
     # inline its own copies of the march (compile time; a call per solid visited costs nothing measurable).
-    march_f = make_march(field_any, with_normal, interval_dispatch(classes))
-    march = wp.func(march_f, name="sdf_march", module=module, inline=False)
+    hull = hull_dispatch(classes) if hulls else None
+    cutter = cutter_dispatch(classes) if hulls else None
+    march_f = make_march(field_any, with_normal, interval_dispatch(classes), hull, cutter)
+    march = wp.func(march_f, name="sdf_march" + ("" if hulls else "_unhulled"), module=module, inline=False)
 
     @wp.func
     def inside_split(data: SdfData, ro: wp.vec3) -> wp.vec2i:
@@ -676,7 +719,7 @@ def _tracers(classes: tuple, use_bvh: bool, split: bool = False):
                     return True
             return False
 
-    tag = ("bvh" if use_bvh else "all") + ("_split" if split else "")
+    tag = ("bvh" if use_bvh else "all") + ("_split" if split else "") + ("" if hulls else "_unhulled")
     stats_f = wp.func(stats, name=f"sdf_stats_{tag}", module=module)
 
     def intersect(data: SdfData, ro: wp.vec3, rd: wp.vec3, t_max: float, cone: float) -> Hit:
@@ -834,7 +877,7 @@ def world_boxes(solids: list[SdfSolid]) -> tuple[np.ndarray, np.ndarray]:
     return _padded(np.array([b[0] for b in boxes], np.float64), np.array([b[1] for b in boxes], np.float64))
 
 
-def make_sdf_geometry(solids: list[SdfSolid], device=None, use_bvh: bool = True) -> SdfGeometry:
+def make_sdf_geometry(solids: list[SdfSolid], device=None, use_bvh: bool = True, hulls: bool = True) -> SdfGeometry:
     """Generate (or reuse, by the set of structures) the tracing code for ``solids`` and upload their numbers.
 
     The BVH holds each solid's world box, except that a solid whose root is a tube curve is split into its
@@ -843,7 +886,7 @@ def make_sdf_geometry(solids: list[SdfSolid], device=None, use_bvh: bool = True)
     solids = list(solids)
     structures, classes, values, curves, items = _pack(solids, split=use_bvh)
     split = any(it[0] >= len(solids) for it in items)  # curve spans or union operands stand for some solid
-    intersect, occluded, stats, field_any, _module = _tracers(classes, use_bvh, split)
+    intersect, occluded, stats, field_any, _module = _tracers(classes, use_bvh, split, hulls)
     data = _data(values, curves, device)
     data.count = len(solids)
     bvh = None
@@ -865,7 +908,7 @@ def make_sdf_geometry(solids: list[SdfSolid], device=None, use_bvh: bool = True)
         intersect_stats=stats,
         field_any=field_any,
         bounds=bounds,
-        key=structure_key(classes) + ("" if use_bvh else "-all"),
+        key=structure_key(classes) + ("" if use_bvh else "-all") + ("" if hulls else "-unhulled"),
         structures=structures,
         classes=classes,
         params=data.params,
