@@ -89,6 +89,10 @@ def main() -> int:
     from warp_ibl.testing.mitsuba_scene import scene_to_mitsuba, setup_mitsuba
 
     _, variant = setup_mitsuba()
+    if not variant.startswith("llvm"):  # the issue compares with llvm_ad_rgb; scalar_rgb is several times slower
+        be.log(
+            f"WARNING: Mitsuba runs {variant}, not llvm_ad_rgb (apt-get install libllvm19): not the issue's baseline"
+        )
     rows = []
     for bs in be.suite():
         if bs.name not in args.scenes or not bs.mitsuba:
@@ -149,7 +153,7 @@ def main() -> int:
                     f"{med('relmse_minus_floor'):.3g})"
                     + (f", warp_ibl/this relMSE x s ratio {ratio:.2f}" if ratio is not None else "")
                 )
-    table = markdown(rows, args)
+    table = markdown(rows, args, variant)
     print(table)
     out = ROOT / "docs" / "bench" / "equal_time.md"
     if args.doc or (args.doc_append and not out.is_file()):
@@ -165,13 +169,14 @@ def main() -> int:
     return 0
 
 
-def markdown(rows, args) -> str:
+def markdown(rows, args, variant: str = "llvm_ad_rgb") -> str:
     cmd = "python scripts/bench_equal_time.py " + " ".join(sys.argv[1:])
     out = [
         "# Equal-time error: warp_ibl against Mitsuba 3",
         "",
         f"`{cmd}` ({time.strftime('%Y-%m-%d')}; {args.size}x{args.size}, depth {be.MAX_DEPTH}, medians of "
-        f"{args.pairs} alternated pairs; each renderer against its own converged reference). Ratio: warp_ibl's "
+        f"{args.pairs} alternated pairs; each renderer against its own converged reference; Mitsuba `{variant}`). "
+        "Ratio: warp_ibl's "
         "(relMSE - floor) x seconds over this line's, per pair, median (below 1: warp_ibl has the lower error at "
         "equal time).",
         "",
