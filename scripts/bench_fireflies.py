@@ -292,16 +292,20 @@ def per_sample_report(args) -> None:
     prepared = PreparedScene(scene, "cpu")
     conv = scene_to_mitsuba(scene, prepared.camera, args.size, args.size, max_depth=be.MAX_DEPTH)
     wref, mref = bet.references(bs, prepared, scene, conv, variant, args.size, extra)
-    rows = {"warp_ibl": [], f"mitsuba {variant} independent": []}
+    rows = {f"warp_ibl {args.warp_sampler or 'default sampler'}": [], f"mitsuba {variant} independent": []}
     for seed in range(args.seeds):
-        res = render_prepared(prepared, be.warp_settings(args.size, spp=args.spp, seed=SEED_BASE + seed))
-        rows["warp_ibl"].append(be.error_metrics(res.image, wref)["relmse"])
-        img = render_mitsuba(conv, args.spp, seed=SEED_BASE + seed)[0]
-        rows[f"mitsuba {variant} independent"].append(be.error_metrics(img, mref)["relmse"])
+        cfg = {"sampler": args.warp_sampler} if args.warp_sampler else None
+        res = render_prepared(prepared, be.warp_settings(args.size, spp=args.spp, seed=SEED_BASE + seed, cfg=cfg))
+        rows[next(iter(rows))].append(be.error_metrics(res.image, wref)["relmse"])
+        if not args.no_mitsuba:
+            img = render_mitsuba(conv, args.spp, seed=SEED_BASE + seed)[0]
+            rows[f"mitsuba {variant} independent"].append(be.error_metrics(img, mref)["relmse"])
     print(f"{args.scene}, {args.size} px, {args.spp} spp, {args.seeds} seeds (floors: warp_ibl {wref.floor:.3g}, "
           f"Mitsuba {mref.floor:.3g})")  # fmt: skip
     print("| renderer | relMSE mean | median | mean x spp |\n|---|---|---|---|")
     for name, vals in rows.items():
+        if not vals:
+            continue
         print(f"| {name} | {np.mean(vals):.4g} | {np.median(vals):.4g} | {np.mean(vals) * args.spp:.4g} |")
 
 
@@ -320,6 +324,8 @@ def main() -> int:
     ap.add_argument("--lobes", action="store_true", help="the floor's sampling: second moments of its weights")
     ap.add_argument("--per-sample", action="store_true", help="relMSE at --spp over --seeds, both renderers")
     ap.add_argument("--seeds", type=int, default=32)
+    ap.add_argument("--warp-sampler", default=None, help="--per-sample: warp_ibl's sampler (default: its default)")
+    ap.add_argument("--no-mitsuba", action="store_true", help="--per-sample: warp_ibl only")
     ap.add_argument("--unscaled", action="store_true", help="--floor with the plastic's diffuse reflectance unscaled")
     ap.add_argument("--probe", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--image-out", default="/tmp/bench_fireflies_image.npy", help=argparse.SUPPRESS)
