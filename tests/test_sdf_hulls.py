@@ -89,8 +89,9 @@ def _unit(v):
 
 def test_rays_leaving_surfaces_hit_what_they_hit_without_the_tests():
     """Secondary rays from surface points (first hits of random rays, offset along the normal, random
-    directions on its side) and rays from random points in the solids' boxes in random directions: the same
-    hits, points and normals with the hull and cutter tests as without, for fewer evaluations."""
+    directions on its side), rays from random points in the solids' boxes in random directions, and the first
+    rays themselves: the same hits, points and normals with the hull and cutter tests as without, for fewer
+    evaluations."""
     solids = _solids()
     n = 6000
     centres = np.array([[2.5 * i, 0.2 * i, 0.0] for i in range(len(solids))])[RNG.integers(0, len(solids), n)]
@@ -102,8 +103,8 @@ def test_rays_leaving_surfaces_hit_what_they_hit_without_the_tests():
     d = _unit(RNG.normal(size=(int(hit.sum()), 3)))
     d = np.where((d * n0[hit]).sum(axis=1, keepdims=True) < 0, -d, d)  # leaving: on the normal's side
     inner = centres[:2000] + RNG.uniform(-1.0, 1.0, (2000, 3))  # anywhere in the boxes, any direction
-    ro = np.concatenate([p, inner])
-    rd = np.concatenate([d, _unit(RNG.normal(size=(2000, 3)))])
+    ro = np.concatenate([p, inner, ro0])  # and the first rays, from outside the boxes (some through a cutter)
+    rd = np.concatenate([d, _unit(RNG.normal(size=(2000, 3))), rd0])
     t, nrm, evals = _trace(solids, ro, rd, True)
     t_ref, nrm_ref, evals_ref = _trace(solids, ro, rd, False)
     both = (t < 1e29) & (t_ref < 1e29)

@@ -319,14 +319,17 @@ def make_march(field, with_normal, interval=None, hull=None, cutter=None):
         if span[0] <= 0.0:
             r_safe = sgn * f0
         if wp.static(cuts):
-            if span[0] <= 0.0 and sgn > 0.0:
-                # Inside a hard subtraction's cutter (a ray leaving the wall of a spherical hole): no point of the
-                # solid lies strictly inside it, so the march starts just before the cutter's exit.
+            if sgn > 0.0:
+                # Inside a hard subtraction's cutter (a ray leaving the wall of a spherical hole, or entering the
+                # box through the hole): no point of the solid lies strictly inside it, so the march starts just
+                # before the cutter's exit.
                 t_cut = cutter(data, c, b, base, rd)
                 if t_cut > 0.0:
                     if t_cut >= s_end:
                         return res
                     s = CUT_BACK * t_cut
+                    if span[0] > 0.0:  # no field value at the box entry: the bracket's outside end is here
+                        s_safe = s
         for _i in range(MAX_STEPS):
             if s > s_end:
                 if omega > 1.0 and step > prev_r:
