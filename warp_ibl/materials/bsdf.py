@@ -275,8 +275,13 @@ def opaque_eval_pdf_local(s: SurfaceParams, wo: wp.vec3, wi: wp.vec3):
 
 @wp.func
 def opaque_sample_local(s: SurfaceParams, wo: wp.vec3, u: wp.vec3) -> BsdfSample:
+    return terms_sample_local(s, opaque_terms(s), wo, u)
+
+
+@wp.func
+def terms_sample_local(s: SurfaceParams, t: OpaqueTerms, wo: wp.vec3, u: wp.vec3) -> BsdfSample:
+    """opaque_sample_local given the terms."""
     r = invalid_sample()
-    t = opaque_terms(s)
     p_spec = terms_spec_probability(t, wo[2])
     u2 = wp.vec2(u[1], u[2])
     wi = wp.vec3(0.0)
@@ -417,6 +422,14 @@ def side_normal(n: wp.vec3, cos_o: float) -> wp.vec3:
 
 
 @wp.func
+def terms_lambertian(t: OpaqueTerms) -> int:
+    """is_lambertian of an opaque surface from its terms."""
+    if t.metallic == 0.0 and t.f90 == 0.0:
+        return 1
+    return 0
+
+
+@wp.func
 def is_lambertian(s: SurfaceParams) -> int:
     """1 for a pure Lambertian surface: opaque, not metallic, no coat (black specularColor)."""
     if s.dielectric == 0 and effective_metallic(s) == 0.0 and coat_f90(coat_f0(s)) == 0.0:
@@ -430,18 +443,22 @@ def bsdf_eval_pdf(s: SurfaceParams, n: wp.vec3, wo: wp.vec3, wi: wp.vec3):
     cos_o = wp.dot(wo, n)
     if cos_o == 0.0:
         return wp.vec3(0.0), 0.0
-    if is_lambertian(s) != 0:
+    if s.dielectric != 0:
+        frame = make_frame(side_normal(n, cos_o))
+        return dielectric_eval_pdf_local(s, to_local(frame, wo), to_local(frame, wi), dielectric_eta(s, cos_o))
+    t = opaque_terms(s)  # once: is_lambertian's test and the opaque model read the same terms
+    if terms_lambertian(t) != 0:
         # Fast path, the same values as the opaque model gives without a coat: f = base / pi.
         cos_i = wp.dot(wi, side_normal(n, cos_o))
         if cos_i <= 0.0:
             return wp.vec3(0.0), 0.0
-        return clamp01(s.base_color) * (cos_i * INV_PI), cos_i * INV_PI
+        return t.base * (cos_i * INV_PI), cos_i * INV_PI
     frame = make_frame(side_normal(n, cos_o))
     wo_l = to_local(frame, wo)
     wi_l = to_local(frame, wi)
-    if s.dielectric != 0:
-        return dielectric_eval_pdf_local(s, wo_l, wi_l, dielectric_eta(s, cos_o))
-    return opaque_eval_pdf_local(s, wo_l, wi_l)
+    if wo_l[2] <= 0.0 or wi_l[2] <= 0.0:
+        return wp.vec3(0.0), 0.0
+    return terms_eval_pdf_local(s, t, terms_spec_probability(t, wo_l[2]), wo_l, wi_l)
 
 
 @wp.func
@@ -469,17 +486,19 @@ def bsdf_sample(s: SurfaceParams, n: wp.vec3, wo: wp.vec3, u: wp.vec3) -> BsdfSa
     r = invalid_sample()
     if s.dielectric != 0:
         r = dielectric_sample_local(s, wo_l, u, dielectric_eta(s, cos_o))
-    elif is_lambertian(s) != 0:
-        # Fast path: cosine sampling, weight f cos / pdf = base colour (u.x, the lobe choice, is unused).
-        wi_l = sample_cosine_hemisphere(wp.vec2(u[1], u[2]))
-        if wi_l[2] > 0.0:
-            r.wi = wi_l
-            r.weight = clamp01(s.base_color)
-            r.pdf = wi_l[2] * INV_PI
-            r.delta = 0
-            r.valid = 1
     else:
-        r = opaque_sample_local(s, wo_l, u)
+        t = opaque_terms(s)
+        if terms_lambertian(t) != 0:
+            # Fast path: cosine sampling, weight f cos / pdf = base colour (u.x, the lobe choice, is unused).
+            wi_l = sample_cosine_hemisphere(wp.vec2(u[1], u[2]))
+            if wi_l[2] > 0.0:
+                r.wi = wi_l
+                r.weight = t.base
+                r.pdf = wi_l[2] * INV_PI
+                r.delta = 0
+                r.valid = 1
+        else:
+            r = terms_sample_local(s, t, wo_l, u)
     if r.valid != 0:
         r.wi = safe_normalize(to_world(frame, r.wi), side_normal(n, cos_o))
     return r
