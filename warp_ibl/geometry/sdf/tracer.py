@@ -297,7 +297,8 @@ def make_march(field, with_normal, interval=None, hull=None, cutter=None):
                 # phi(t) >= phi(0) + t phi'(0) >= phi(0) > 0 once the backward difference (a lower bound of
                 # phi'(0)) is positive beyond float noise: the ray never enters the hull, nor crosses the solid.
                 a0 = hull(data, c, b, base)
-                res.evals += 1
+                if a0 > NO_HULL:  # (a class without a hull evaluates nothing)
+                    res.evals += 1
                 if a0 > 2.0 * eps_floor:
                     a1 = hull(data, c, b, base - rd * (LEAVE_STEP * scale))
                     res.evals += 1
