@@ -15,7 +15,8 @@ the process's CPU time (steadier on a shared machine).
 ``--breakdown``: per scene and ray type (primary, diffuse secondary from the primary hits, shadow), CPU time
 per ray on one thread, marching steps, field evaluations and marches started (BVH items visited) per ray.
 ``--ab REV``: CPU time per render of race and the SDF scenes with the working tree against the same tree with
-``warp_ibl/geometry/sdf`` from git revision REV (the same renderer: the SDF code's share of a change).
+``warp_ibl/geometry/sdf`` from git revision REV (the same renderer: the SDF code's share of a change); with
+``--breakdown``, the breakdown's CPU time per ray of both in alternated fresh processes, and their work counts.
 ``--start``: cold (empty temporary Warp kernel cache) and warm (same cache) start to the end of the first
 pass of each scene, each in a fresh process: load, upload, compile or load kernels, one 1-spp pass at 64x64.
 
@@ -23,6 +24,7 @@ pass of each scene, each in a fresh process: load, upload, compile or load kerne
     python scripts/bench_sdf.py --start [scenes...]
     python scripts/bench_sdf.py --breakdown [--width 160 --height 120 --repeats 3] [scenes...]
     python scripts/bench_sdf.py --ab REV [--size 128 --rounds 3] [scenes...]
+    python scripts/bench_sdf.py --ab REV --breakdown [--width 160 --height 120 --repeats 3 --rounds 6] [scenes...]
 """
 
 import argparse
@@ -432,22 +434,27 @@ print(json.dumps(out))
 """
 
 
+def _ab_trees(rev: str, tmp: str) -> dict:
+    """{"new": the working tree's package, "old": the same with ``warp_ibl/geometry/sdf`` from ``rev``}: folders
+    to put on PYTHONPATH."""
+    import shutil
+
+    trees = {"new": Path(tmp) / "new", "old": Path(tmp) / "old"}
+    for tree in trees.values():
+        shutil.copytree(ROOT / "warp_ibl", tree / "warp_ibl", ignore=shutil.ignore_patterns("__pycache__"))
+    shutil.rmtree(trees["old"] / "warp_ibl" / "geometry" / "sdf")
+    cmd = ["git", "archive", rev, "warp_ibl/geometry/sdf"]
+    archive = subprocess.run(cmd, cwd=ROOT, capture_output=True, check=True)
+    subprocess.run(["tar", "-x", "-C", str(trees["old"])], input=archive.stdout, check=True)
+    return trees
+
+
 def sdf_ab(rev: str, names: list[str], size: int, rounds: int) -> None:
     """The working tree against the same tree with ``warp_ibl/geometry/sdf`` taken from ``rev``: the same
     renderer, so the ratio is the SDF code's alone. Fresh processes alternate (the two packages cannot share
     one), each rendering every scene; CPU time of the process per render (min of 3), median ratio over rounds."""
-    import shutil
-
     with tempfile.TemporaryDirectory() as tmp:
-        trees = {"new": Path(tmp) / "new", "old": Path(tmp) / "old"}
-        for tree in trees.values():
-            shutil.copytree(ROOT / "warp_ibl", tree / "warp_ibl", ignore=shutil.ignore_patterns("__pycache__"))
-        sdf = trees["old"] / "warp_ibl" / "geometry" / "sdf"
-        shutil.rmtree(sdf)
-        archive = subprocess.run(
-            ["git", "archive", rev, "warp_ibl/geometry/sdf"], cwd=ROOT, capture_output=True, check=True
-        )
-        subprocess.run(["tar", "-x", "-C", str(trees["old"])], input=archive.stdout, check=True)
+        trees = _ab_trees(rev, tmp)
         times = {k: [] for k in trees}
         for _ in range(rounds):
             for key, tree in trees.items():
@@ -461,6 +468,34 @@ def sdf_ab(rev: str, names: list[str], size: int, rounds: int) -> None:
         old = np.array([t[name] for t in times["old"]])
         new = np.array([t[name] for t in times["new"]])
         print(f"| {name} | {np.median(old):.3f} | {np.median(new):.3f} | {np.median(new / old):.2f} |")
+
+
+def breakdown_ab(rev: str, names: list[str], width: int, height: int, repeats: int, rounds: int) -> None:
+    """``--breakdown`` with the SDF code of ``rev`` and of the working tree, in fresh processes alternating (the
+    order swapped every round): per scene and ray type, the median CPU time per ray of each, the median ratio
+    over rounds, and the evaluations per ray of each (which do not depend on the load)."""
+    rows: dict = {"old": {}, "new": {}}
+    with tempfile.TemporaryDirectory() as tmp:
+        trees = _ab_trees(rev, tmp)
+        for r in range(rounds):
+            for key in ("old", "new") if r % 2 == 0 else ("new", "old"):
+                cmd = [sys.executable, str(ROOT / "scripts" / "bench_sdf.py"), "--breakdown", "--width", str(width)]
+                cmd += ["--height", str(height), "--repeats", str(repeats), *names]
+                env = dict(os.environ, PYTHONPATH=str(trees[key]))
+                out = subprocess.run(cmd, env=env, cwd=tmp, capture_output=True, text=True, check=True).stdout
+                for line in out.splitlines():
+                    cells = [c.strip() for c in line.split("|")[1:-1]]
+                    if len(cells) == 7 and cells[0] in names:
+                        rows[key].setdefault((cells[0], cells[1]), []).append((float(cells[2]), cells[4]))
+    print(f"{width}x{height} camera rays, one thread; CPU us per ray, median of {rounds} alternated rounds")
+    print("| scene | rays | us, SDF at rev | now | now / rev | evals/ray at rev -> now |\n|---|---|---|---|---|---|")
+    for key, old in rows["old"].items():
+        new = rows["new"][key]
+        ratio = np.median([n[0] / o[0] for o, n in zip(old, new, strict=True)])
+        print(
+            f"| {key[0]} | {key[1]} | {np.median([o[0] for o in old]):.3f} | {np.median([n[0] for n in new]):.3f} | "
+            f"{ratio:.2f} | {old[0][1]} -> {new[0][1]} |"
+        )
 
 
 def start_probe(scene: str) -> None:
@@ -514,6 +549,10 @@ def main(argv=None) -> int:
     if args.throughput:
         names = ["race"] + [n for n in (args.scenes if args.scenes != SCENES else SCENES + SYNTHETIC)]
         throughput([n for i, n in enumerate(names) if n not in names[:i]], args.size, args.spp, args.rounds)
+        return 0
+    if args.ab and args.breakdown:
+        names = args.scenes if args.scenes != SCENES else SCENES + SYNTHETIC
+        breakdown_ab(args.ab, names, args.width, args.height, args.repeats, args.rounds)
         return 0
     if args.ab:
         names = ["race"] + [n for n in (args.scenes if args.scenes != SCENES else SCENES + SYNTHETIC)]
