@@ -39,6 +39,9 @@ SAMPLE_HZ = 1999
 DEBUG_LINE_FLAGS = " -debug-info-kind=line-tables-only -dwarf-version=4"  # clang frontend (cc1) flags
 # Category of a sample, from the innermost source function's name or file (first match wins).
 CATEGORIES = (
+    # The per-scene generated SDF functions (sdf_stats_bvh_*, sdf_occluded_bvh_*) walk the SDF item BVH: SDF work,
+    # though their names match the mesh pattern below; they are made at run time, so no package names them.
+    ("SDF march", re.compile(r"^sdf_")),
     ("mesh BVH and triangles", re.compile(r"mesh_query|bvh|triangle|tri_|mesh|instance|big_")),
     ("SDF march", re.compile(r"sdf|march|field|csg|curve|solid")),
     ("lights and environment", re.compile(r"light|env|latlong|pool|alias|cdf|dome|escaped|column_bin|row_bin")),
