@@ -17,7 +17,8 @@ converged reference rendered by the same renderer at high spp:
 Outputs (full run; --quick writes to .bench_cache/quick/ unless --out is given, never to the committed docs):
 ``docs/bench/bench_full.json`` (every figure), ``docs/benchmarks.md`` (tables), ``docs/bench_error_time.png``
 and ``docs/bench_error_spp.png`` (log-log, one line per renderer/configuration). References are cached in
-``.bench_cache/`` keyed by scene content + settings (sha1); delete it or pass --refresh-refs to re-render.
+``.bench_cache/`` keyed by scene content, warp_ibl's code and the settings (sha1); delete it or pass
+--refresh-refs to re-render.
 
 Mitsuba 3 (optional ``bench`` extra) renders the scenes it can express (race, Teapot, furnace), converted
 from the same loaded Scene by warp_ibl/testing/mitsuba_scene.py, against its own reference at equal wall time.
@@ -88,7 +89,7 @@ STATIC_NOTES = [
     "References are rendered by this script with the same renderer (warp_ibl or Mitsuba) as two independent halves "
     "of up to ref_spp/2 samples each, a half stopping early at the time cap; the References table gives the spp "
     "reached and the time taken. They are cached in .bench_cache/ (never committed) under a sha1 of the scene "
-    "files' content and the settings; `--refresh-refs` re-renders them.",
+    "files' content, warp_ibl's source and the settings; `--refresh-refs` re-renders them.",
     "Mitsuba sees the same loaded Scene (warp_ibl/testing/mitsuba_scene.py): camera, dome orientation, spheres and "
     "meshes "
     "convert exactly; the lat-long map is resampled 2x onto Mitsuba's grid (it interpolates bilinearly, warp_ibl "
@@ -336,13 +337,20 @@ def file_digest(paths) -> str:
     return h.hexdigest()
 
 
+def package_digest() -> str:
+    """sha1 of warp_ibl's Python sources: both renderers' references depend on them (warp_ibl renders its own, and
+    Mitsuba's scene is converted from what warp_ibl's loader read), so a cached reference from other code is stale."""
+    return file_digest(sorted((ROOT / "warp_ibl").rglob("*.py")))
+
+
 def reference_key(scene_name: str, files, renderer: str, size: int, spp: int, cap: float, extra=None) -> str:
-    """Cache key: the scene's files (content), the renderer, resolution, spp, time cap and depth."""
+    """Cache key: the scene's files (content), warp_ibl's code, the renderer, resolution, spp, time cap and depth."""
     blob = json.dumps(
         {
             "cap_s": cap,
             "scene": scene_name,
             "files": file_digest(files),
+            "code": package_digest(),
             "renderer": renderer,
             "size": size,
             "spp": spp,
