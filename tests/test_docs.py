@@ -33,7 +33,7 @@ PACKAGE = ROOT / "warp_ibl"
 def test_usd_support_doc_matches_the_table():
     text = (ROOT / "docs" / "usd_support.md").read_text()
     assert support.doc_block(text) == support.markdown_tables(), (
-        "docs/usd_support.md is out of date: run `python -m warp_ibl.usd.support`"
+        "docs/usd_support.md is out of date: run `python -c 'import warp_ibl.usd.support as s; s.update_doc()'`"
     )
 
 

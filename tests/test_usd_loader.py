@@ -236,9 +236,38 @@ def test_indexed_st_uniform_normals_and_fallback_names():
     np.testing.assert_allclose(m.corner_uvs, expect, atol=1e-6)
 
 
-def test_smooth_vertex_normals_on_a_cube():
+def test_polygonal_meshes_without_normals_are_faceted():
+    """UsdGeomMesh: "If a polygonal mesh specifies neither normals nor primvars:normals, then it should be treated
+    and rendered as faceted" (subdivisionScheme none; Storm treats bilinear alike)."""
     stage = new_stage()
-    add_mesh(stage, "/Cube", CUBE_POINTS, [4] * 6, [i for f in CUBE_FACES for i in f])
+    add_mesh(stage, "/None", CUBE_POINTS, [4] * 6, [i for f in CUBE_FACES for i in f])
+    add_mesh(stage, "/Bilinear", CUBE_POINTS, [4] * 6, [i for f in CUBE_FACES for i in f], scheme="bilinear")
+    far = [(x + 1e5, y - 2e5, z + 3e5) for x, y, z in CUBE_POINTS]
+    add_mesh(stage, "/Far", far, [4] * 6, [i for f in CUBE_FACES for i in f])
+    scene = load_scene(stage)
+    assert not any("subdivision" in w for w in scene.warnings)
+    for m in scene.meshes:
+        p = np.asarray(m.points, np.float64)[m.triangles]
+        winding = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+        winding /= np.linalg.norm(winding, axis=1, keepdims=True)
+        # each corner carries its face's normal: the cube's axis-aligned winding normal, not a diagonal
+        np.testing.assert_allclose(m.corner_normals, np.repeat(winding, 3, axis=0), atol=1e-6, err_msg=m.name)
+        assert np.all(np.abs(m.corner_normals).max(axis=1) > 1 - 1e-6), m.name
+    # A non-planar quad: one normal for the whole polygon (its vector area, here +z), the same on both fan
+    # triangles, whose own winding normals are (-0.3, 0.3, 1) and (0.3, -0.3, 1).
+    add_mesh(stage, "/Warped", [(0, 0, 0), (1, 0, 0.3), (1, 1, 0), (0, 1, 0.3)], [4], [0, 1, 2, 3])
+    warped = {m.name: m for m in load_scene(stage).meshes}["/Warped"]
+    np.testing.assert_allclose(warped.corner_normals, [[0, 0, 1]] * 6, atol=1e-6)
+    # Authored normals still win over faceting.
+    mesh = add_mesh(stage, "/Authored", [(0, 0, 0), (1, 0, 0), (0, 1, 0)], [3], [0, 1, 2])
+    mesh.CreateNormalsAttr([(0, 1, 1)] * 3)
+    authored = {m.name: m for m in load_scene(stage).meshes}["/Authored"]
+    np.testing.assert_allclose(authored.vertex_normals, [[0, 2**-0.5, 2**-0.5]] * 3, atol=1e-6)
+
+
+def test_smooth_vertex_normals_on_a_cube():
+    stage = new_stage()  # a subdivision surface (not subdivided here) without normals: smooth normals
+    add_mesh(stage, "/Cube", CUBE_POINTS, [4] * 6, [i for f in CUBE_FACES for i in f], scheme="catmullClark")
     m = load_scene(stage).meshes[0]
     # Angle weighting: each corner sees 90 degrees of each of its 3 faces -> the exact diagonal,
     # whatever the triangulation (area weighting would not give this).
@@ -246,7 +275,7 @@ def test_smooth_vertex_normals_on_a_cube():
     np.testing.assert_allclose(m.corner_normals, expect, atol=1e-6)
     # Far from the origin (float32 points), the same normals.
     far = [(x + 1e5, y - 2e5, z + 3e5) for x, y, z in CUBE_POINTS]
-    add_mesh(stage, "/Far", far, [4] * 6, [i for f in CUBE_FACES for i in f])
+    add_mesh(stage, "/Far", far, [4] * 6, [i for f in CUBE_FACES for i in f], scheme="catmullClark")
     m_far = load_scene(stage).meshes[1]
     np.testing.assert_allclose(m_far.corner_normals, expect, atol=1e-5)
     # The helper alone, on a triangulation with uneven triangle areas at a vertex.

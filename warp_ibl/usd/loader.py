@@ -299,6 +299,20 @@ def smooth_vertex_normals(points: np.ndarray, triangles: np.ndarray) -> np.ndarr
     return normals
 
 
+def _faceted_normals(
+    points: np.ndarray, triangles: np.ndarray, tri_face: np.ndarray, n_faces: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """(per-corner unit normals, ok) of a faceted polygonal mesh: each corner takes its polygon's normal, the sum of
+    its fan's triangle cross products (Newell's vector area for a planar or non-planar polygon alike); a polygon of
+    zero area is not ok (the caller's smooth fallback takes over)."""
+    p = points.astype(np.float64)
+    p0, p1, p2 = p[triangles[:, 0]], p[triangles[:, 1]], p[triangles[:, 2]]
+    cross = np.cross(p1 - p0, p2 - p0)
+    face = np.stack([np.bincount(tri_face, cross[:, axis], minlength=n_faces) for axis in range(3)], axis=1)
+    normals, ok = _normalize_rows(np.repeat(face[tri_face], 3, axis=0))
+    return normals, ok
+
+
 class _Loader:
     def __init__(self, stage: Usd.Stage, time, source: str):
         self.stage = stage
@@ -547,8 +561,9 @@ class _Loader:
         if ntri.sum() == 0:
             self.warnings.add(warning("empty-mesh"), path)
             return None
-        scheme = mesh.GetSubdivisionSchemeAttr().Get(self.time)
-        if scheme and scheme != UsdGeom.Tokens.none:
+        scheme = mesh.GetSubdivisionSchemeAttr().Get(self.time)  # the schema's fallback: catmullClark
+        polygonal = scheme in (UsdGeom.Tokens.none, UsdGeom.Tokens.bilinear)
+        if not polygonal:
             self.warnings.add(warning("subdivision", scheme=scheme), path)
 
         # Fan triangulation in face-vertex space: triangle t of face f uses corners (s, s+k, s+k+1).
@@ -605,6 +620,11 @@ class _Loader:
             normals, ok = _normalize_rows(normals)
             if normals_per_vertex:
                 ok |= ~used  # a point no triangle uses needs no normal
+        elif polygonal:
+            # UsdGeomMesh: "If a polygonal mesh specifies neither normals nor primvars:normals, then it should be
+            # treated and rendered as faceted" (Storm smooths only catmullClark and loop; bilinear is faceted too).
+            normals, ok = _faceted_normals(points, triangles, tri_face, n_faces)
+            normals_per_vertex = False
         else:
             ok = ~used
         if not ok.all():

@@ -87,7 +87,9 @@ FEATURES: tuple[Feature, ...] = (
        "pinhole camera", "depth of field (fStop) ignored: pinhole camera"),
     _f("mesh", G, "`Mesh`", SUPPORTED,
        "n-gons fan-triangulated, `holeIndices` removed, `orientation = \"leftHanded\"` winding reversed; "
-       "`primvars:normals` > `normals` > angle-weighted smooth normals; st from the material's primvar reader, else "
+       "`primvars:normals` > `normals` > faceted for `subdivisionScheme` `none` and `bilinear` (UsdGeomMesh: a "
+       "polygonal mesh without normals is rendered faceted), angle-weighted smooth normals for subdivision "
+       "surfaces; st from the material's primvar reader, else "
        "`st`, `st0`, `UVMap`; any interpolation, indexed or not; bad data (NaN points, indices out of range, counts "
        "that do not add up, primvars of the wrong size) raises `SceneError`"),
     _f("mesh-subsets", G, "`GeomSubset` (face) with its own material binding", SUPPORTED,
@@ -95,7 +97,7 @@ FEATURES: tuple[Feature, ...] = (
     _f("degenerate-faces", G, "`Mesh` faces with fewer than 3 vertices", SKIPPED,
        "the other faces are kept", "faces with fewer than 3 vertices skipped"),
     _f("empty-mesh", G, "`Mesh` without a triangle", SKIPPED, "", "empty meshes skipped"),
-    _f("subdivision", G, "`Mesh` `subdivisionScheme` other than `none` (the fallback is `catmullClark`)",
+    _f("subdivision", G, "`Mesh` `subdivisionScheme` `catmullClark` (the fallback) or `loop`",
        APPROXIMATED, "not subdivided: the cage is rendered with smooth normals",
        "subdivision ({scheme}) not applied: cage rendered with smooth normals"),
     _f("implicit", G, "`Sphere`, `Cube`, `Cylinder`, `Cone`, `Capsule`, `Plane`", SUPPORTED,
