@@ -270,10 +270,11 @@ def _path_kernels(features: Features, queries, light_funcs):
                 lit = light_hit(scene.lights, scene.textures, ro, rd, hit.t)
                 if lit.distance < hit.t:
                     w = escaped_weight(prev_delta, prev_pdf, lit.pdf * prev_light_samples)
-                    radiance += wp.cw_mul(throughput, lit.radiance) * w
+                    c = wp.cw_mul(throughput, lit.radiance) * w
+                    radiance += c
                     if wp.static(log_fireflies):
-                        log_contribution(x, y, frame.sample_index, depth, 3, wp.cw_mul(throughput, lit.radiance) * w, w,
-                                         log_path, log_weights, prev_pdf, lit.pdf)  # fmt: skip
+                        log_contribution(x, y, frame.sample_index, depth, 3, c, w, log_path, log_weights, prev_pdf,
+                                         lit.pdf)  # fmt: skip
                     if wp.static(want_guides):
                         first_albedo = guide_albedo_escaped(guide_open, depth, guide_tint, lit.radiance, first_albedo)
                     break
@@ -282,19 +283,19 @@ def _path_kernels(features: Features, queries, light_funcs):
                     for j in range(scene.lights.escaped_count):
                         seen = light_escaped(scene.lights, j, rd)
                         w = escaped_weight(prev_delta, prev_pdf, seen.pdf * prev_light_samples)
-                        radiance += wp.cw_mul(throughput, seen.radiance) * w
+                        c = wp.cw_mul(throughput, seen.radiance) * w
+                        radiance += c
                         if wp.static(log_fireflies):
-                            log_contribution(x, y, frame.sample_index, depth, 2,
-                                             wp.cw_mul(throughput, seen.radiance) * w, w, log_path, log_weights,
-                                         prev_pdf, seen.pdf)  # fmt: skip
+                            log_contribution(x, y, frame.sample_index, depth, 2, c, w, log_path, log_weights,
+                                             prev_pdf, seen.pdf)  # fmt: skip
                 elif wp.static(has_environment):
                     seen = light_escaped(scene.lights, 0, rd)  # radiance and NEE pdf from one texel lookup
                     w = escaped_weight(prev_delta, prev_pdf, seen.pdf * prev_light_samples)
-                    radiance += wp.cw_mul(throughput, seen.radiance) * w
+                    c = wp.cw_mul(throughput, seen.radiance) * w
+                    radiance += c
                     if wp.static(log_fireflies):
-                        log_contribution(x, y, frame.sample_index, depth, 2,
-                                         wp.cw_mul(throughput, seen.radiance) * w, w, log_path, log_weights,
-                                         prev_pdf, seen.pdf)  # fmt: skip
+                        log_contribution(x, y, frame.sample_index, depth, 2, c, w, log_path, log_weights, prev_pdf,
+                                         seen.pdf)  # fmt: skip
                     if wp.static(want_guides):
                         first_albedo = guide_albedo_escaped(guide_open, depth, guide_tint, seen.radiance, first_albedo)
                 break
